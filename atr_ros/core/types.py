@@ -1,0 +1,61 @@
+"""Types that pass between the core's stages: templates (from the TemplateBank) into the
+detector, candidates (from the detector) into the pipeline that geo-registers them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Template:
+    """One projected silhouette T(Omega): 1 inside the target, 0 outside (thesis section 2.1).
+
+    `mask` is J x K (rows x columns), cropped to the silhouette's bounding box (plus any margin the
+    bank adds). The thesis' window centre of a J x K template is the 0-based element
+    (ceil(J/2) - 1, ceil(K/2) - 1); `offset` = (d_row, d_col) is the vector from that window centre
+    to the pixel where the target's footprint centre projects, so a correlation peak at window
+    centre (i, q) means the target stands at pixel (i + d_row, q + d_col).
+    """
+
+    mask: np.ndarray              # float32 J x K of 0/1
+    azimuth: float                # target yaw in the world frame, radians
+    offset: tuple[float, float]   # (d_row, d_col), pixels
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.mask.shape
+
+    @property
+    def count(self) -> float:
+        """|T|: number of pixels inside the silhouette (the normaliser of the first metric)."""
+        return float(self.mask.sum())
+
+
+@dataclass
+class ClassTemplates:
+    """All templates of one target class for one view geometry, with that class's thresholds
+    on the normalised metrics (t1 on z1, t2 on z2; both in [0, 1])."""
+
+    class_id: int
+    name: str
+    templates: list[Template]
+    t1: float = 0.8
+    t2: float = 0.7
+    meta: dict = field(default_factory=dict)
+
+
+#: What the detector returns for each kept candidate (one row per cluster maximum).
+CANDIDATE_DTYPE = np.dtype([
+    ("row", "<f4"), ("col", "<f4"),          # footprint-centre pixel (window centre + template offset)
+    ("wrow", "<i4"), ("wcol", "<i4"),        # window centre (i, q), 0-based
+    ("class_id", "<u2"),
+    ("template", "<i4"),                     # index into that class's template list
+    ("azimuth", "<f4"),                      # that template's azimuth, radians
+    ("z1", "<f4"), ("z2", "<f4"),            # normalised metrics, [0, 1], 1 = best
+    ("score", "<f4"),                        # a*z1 + (1-a)*z2
+    ("Z1", "<f4"), ("Z2", "<f4"),            # the thesis' raw Z(X', T) and Z(Xbar, T'), in [0, JK]
+    ("polarity", "u1"),                      # 0 bright target on dark ground, 1 dark on bright
+    ("declared", "u1"),                      # passes both thresholds of its class
+])
