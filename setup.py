@@ -40,7 +40,6 @@ setup(
     maintainer_email="atr-ros@example.com",
     description="Correlation-based ATR for swarmed UAVs (ROS 2 Jazzy)",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={
         "console_scripts": [
             "detector = atr_ros.nodes.detector:main",
