@@ -157,14 +157,19 @@ def build_model(spec: dict, base_dir: str = ".", where: str = "target") -> Targe
         if not os.path.isfile(full):
             raise ValueError(f"{where}: mesh file not found: {full}")
         try:
-            mesh = trimesh.load(full, force="mesh")
+            # unprocessed first: trimesh's processing would silently drop NaN vertices and their faces
+            mesh = trimesh.load(full, force="mesh", process=False)
         except Exception as e:  # trimesh raises many types for bad files
             raise ValueError(f"{where}: cannot load mesh {full}: {e}") from None
         if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
             raise ValueError(f"{where}: {full} holds no triangles")
+        if not np.all(np.isfinite(mesh.vertices)):
+            raise ValueError(f"{where}: {full} has non-finite vertex coordinates")
+        mesh = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)  # merge duplicate vertices
         scale = spec.get("scale", 1.0)
-        if not isinstance(scale, (int, float)) or scale <= 0:
-            raise ValueError(f"{where}: 'scale' must be a positive number")
+        if not isinstance(scale, (int, float)) or isinstance(scale, bool) or not math.isfinite(scale) \
+                or scale <= 0:
+            raise ValueError(f"{where}: 'scale' must be a positive number, got {scale!r}")
         mesh = mesh.copy()
         mesh.apply_scale(float(scale))
         lo, hi = mesh.bounds

@@ -1,0 +1,206 @@
+"""Rasterisation of image polygons into binary masks (for the silhouettes T(Omega)).
+
+Polygons are passed flattened: their vertices concatenated into `pts` (P, 2) [u, v] (column, row;
+pixel centres at integer coordinates), `lengths` (n,) vertex counts, and the view (output mask)
+each polygon belongs to. Many views are rasterised in one pass of numpy operations, which is
+what makes 36 azimuths x several classes cheap.
+
+Rule: a pixel is covered when its centre lies inside at least one polygon (each a simple
+polygon, convex or not, either orientation). Centres exactly on an edge follow the usual top-left
+convention (an edge owns the rows y with y_low <= y < y_high, an interval the columns
+x_left <= x < x_right), so shapes whose edges fall on pixel centres keep their exact area and two
+polygons sharing an edge leave no crack. Every edge is walked over the pixel rows it spans; per
+polygon and row the sorted crossings pair up into inside intervals (even-odd rule), and the
+intervals are summed into a per-row difference array whose running sum is the coverage:
+O(edge crossings * log + area).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class RasterTooLarge(ValueError):
+    """A view whose polygons span more than the allowed (rows, cols); `shape` is their span."""
+
+    def __init__(self, shape: tuple[int, int], limit: tuple[int, int]):
+        super().__init__(f"silhouette spans {shape[0]} x {shape[1]} px, more than the allowed "
+                         f"{limit[0]} x {limit[1]}")
+        self.shape = shape
+
+
+def flatten(polys: list) -> tuple[np.ndarray, np.ndarray]:
+    """A list of (n_i, 2) polygons as (concatenated points, lengths)."""
+    if not polys:
+        return np.zeros((0, 2)), np.zeros(0, np.int64)
+    return np.concatenate(polys).astype(float), np.array([len(p) for p in polys], dtype=np.int64)
+
+
+def next_vertex(lengths: np.ndarray) -> np.ndarray:
+    """Index of each flattened vertex's successor round its polygon."""
+    starts = np.cumsum(lengths) - lengths
+    nxt = np.arange(int(lengths.sum())) + 1
+    nxt[starts + lengths - 1] = starts
+    return nxt
+
+
+def view_bounds(pts: np.ndarray, lengths: np.ndarray, view: np.ndarray, n_views: int):
+    """Per view, the (min, max) of its polygons' u and v: four (n_views,) arrays (inf where a
+    view has no polygon)."""
+    per_vertex = np.repeat(view, lengths)
+    out = []
+    for col in (0, 1):
+        lo, hi = np.full(n_views, np.inf), np.full(n_views, -np.inf)
+        np.minimum.at(lo, per_vertex, pts[:, col])
+        np.maximum.at(hi, per_vertex, pts[:, col])
+        out += [lo, hi]
+    return out  # u_min, u_max, v_min, v_max
+
+
+def rasterise_polygons(views: list, max_shape: tuple[int, int] | None = None) -> list:
+    """Union of simple polygons per view: `views` is a list (one per view) of lists of (n, 2)
+    [u, v] polygons (n >= 3). See `rasterise_flat` for the result."""
+    pts, lengths, view = [], [], []
+    for i, polys in enumerate(views):
+        p, n = flatten([np.asarray(q, dtype=float).reshape(-1, 2) for q in polys])
+        pts.append(p)
+        lengths.append(n)
+        view.append(np.full(len(n), i, dtype=np.int64))
+    if not views:
+        return []
+    return rasterise_flat(np.concatenate(pts), np.concatenate(lengths), np.concatenate(view),
+                          len(views), max_shape)
+
+
+@dataclass
+class Coverage:
+    """Rasterised views in one buffer: view i's canvas is `covered[base[i]:base[i] + rows[i] *
+    cols[i]]` reshaped (rows[i], cols[i]), its element (j, k) the pixel (r0[i] + j, c0[i] + k);
+    `live[i]` is False for a view with nothing to draw (or refused as too large)."""
+
+    covered: np.ndarray
+    r0: np.ndarray
+    c0: np.ndarray
+    rows: np.ndarray
+    cols: np.ndarray
+    base: np.ndarray
+    live: np.ndarray
+    too_large: dict
+
+    def canvas(self, i: int) -> np.ndarray:
+        return self.covered[self.base[i]:self.base[i] + self.rows[i] * self.cols[i]].reshape(
+            int(self.rows[i]), int(self.cols[i]))
+
+
+def coverage(pts: np.ndarray, lengths: np.ndarray, view: np.ndarray, n_views: int,
+             max_shape: tuple[int, int] | None = None, align: int = 1) -> Coverage:
+    """The union of flattened simple polygons per view, on canvases whose origin and size are
+    multiples of `align` (so that blocks of align x align cells pool into coarser pixels).
+    Views spanning more than `max_shape` (rows, cols) are not drawn: `too_large[i]` = their span.
+    Polygons with fewer than 3 or non-finite vertices are ignored."""
+    pts = np.asarray(pts, dtype=float).reshape(-1, 2)
+    lengths = np.asarray(lengths, dtype=np.int64)
+    view = np.asarray(view, dtype=np.int64)
+    if len(lengths):
+        starts = np.cumsum(lengths) - lengths
+        keep = (lengths >= 3) & np.logical_and.reduceat(np.isfinite(pts).all(axis=1), starts)
+        if not keep.all():
+            pts, lengths, view = pts[np.repeat(keep, lengths)], lengths[keep], view[keep]
+    u_min, u_max, v_min, v_max = view_bounds(pts, lengths, view, n_views)
+    has = np.isfinite(v_min)
+    r_lo = np.ceil(np.where(has, v_min, 0)).astype(np.int64)        # rows y, r_lo <= y < r_hi
+    c_lo = np.ceil(np.where(has, u_min, 0)).astype(np.int64)
+    r_hi = np.where(has, np.ceil(np.where(has, v_max, 0)).astype(np.int64), r_lo)
+    c_hi = np.where(has, np.ceil(np.where(has, u_max, 0)).astype(np.int64), c_lo)
+    live = (r_hi > r_lo) & (c_hi > c_lo)
+    too_large = {}
+    if max_shape is not None:
+        big = live & (((r_hi - r_lo) > max_shape[0]) | ((c_hi - c_lo) > max_shape[1]))
+        too_large = {int(i): (int(r_hi[i] - r_lo[i]), int(c_hi[i] - c_lo[i])) for i in np.flatnonzero(big)}
+        live &= ~big
+    A = int(align)
+    r0, c0 = (r_lo // A) * A, (c_lo // A) * A
+    rows = np.where(live, -((r0 - r_hi) // A) * A, 0)                 # ceil to a multiple of A
+    cols = np.where(live, -((c0 - c_hi) // A) * A, 0)
+    size = rows * cols
+    base = np.cumsum(size) - size
+    n_cells = int(size.sum())
+    result = Coverage(np.zeros(n_cells, bool), r0, c0, rows, cols, base, live, too_large)
+    if len(lengths) and not live[view].all():
+        keep = live[view]
+        pts, lengths, view = pts[np.repeat(keep, lengths)], lengths[keep], view[keep]
+    if len(lengths) == 0 or n_cells == 0:
+        return result
+    # every edge's crossings with the pixel rows y_low <= y < y_high it owns
+    u, v = pts[:, 0], pts[:, 1]
+    idx = np.arange(len(pts))
+    nxt = next_vertex(lengths)
+    lower = v <= v[nxt]
+    ia, ib = np.where(lower, idx, nxt), np.where(lower, nxt, idx)
+    ya, yb, xa, xb = v[ia], v[ib], u[ia], u[ib]
+    e_r0 = np.ceil(ya).astype(np.int64)
+    e_n = (np.ceil(yb).astype(np.int64) - e_r0).clip(min=0)
+    edge = np.repeat(idx, e_n)
+    row = e_r0[edge] + (np.arange(len(edge)) - np.repeat(np.cumsum(e_n) - e_n, e_n))
+    x = xa[edge] + (row - ya[edge]) * ((xb - xa) / np.where(yb > ya, yb - ya, 1.0))[edge]
+    # sort the crossings by (polygon, row), then x: consecutive pairs bound the inside (even-odd)
+    poly = np.repeat(np.arange(len(lengths)), lengths)[edge]
+    vv = view[poly]
+    span = float(cols.max()) + 2.0
+    cell = poly * (int(rows.max()) + 1) + (row - r0[vv])
+    if float(cell.max(initial=0) + 1) * span < 2.0 ** 40:  # one float key keeps 1e-4 px of x
+        order = np.argsort(cell * span + (x - c0[vv] + 1.0))
+    else:
+        order = np.lexsort((x, cell))
+    x, vv, row = x[order], vv[order], row[order]
+    first = vv[0::2]
+    line = base[first] + (row[0::2] - r0[first]) * cols[first]        # the row's first cell
+    lo = np.ceil(x[0::2]).astype(np.int64) - c0[first]
+    hi = np.ceil(x[1::2]).astype(np.int64) - c0[first]                # exclusive
+    ok = lo < hi
+    # +1 where an interval starts, -1 where it ends; every row's changes sum to zero, so one
+    # running sum over the whole buffer is every canvas's coverage (an interval ending at its
+    # row's last column puts its -1 on the next row's first cell, where it belongs)
+    diff = (np.bincount(line[ok] + lo[ok], minlength=n_cells + 1)
+            - np.bincount(line[ok] + hi[ok], minlength=n_cells + 1))[:n_cells].astype(np.int32)
+    result.covered = np.cumsum(diff, dtype=np.int32) > 0
+    return result
+
+
+def rasterise_flat(pts: np.ndarray, lengths: np.ndarray, view: np.ndarray, n_views: int,
+                   max_shape: tuple[int, int] | None = None) -> list:
+    """Union of flattened simple polygons, per view.
+
+    Returns one entry per view: (mask, row0, col0) with boolean mask[j, k] = pixel
+    (row0 + j, col0 + k), cropped to the covered pixels; None when no pixel centre is covered; or a
+    RasterTooLarge (returned, not raised) when the view spans more than `max_shape` (rows, cols),
+    found before anything is allocated. Polygons with fewer than 3 or non-finite vertices are
+    ignored.
+    """
+    cov = coverage(pts, lengths, view, n_views, max_shape)
+    results: list = [None] * n_views
+    for i, shape in cov.too_large.items():
+        results[i] = RasterTooLarge(shape, max_shape)
+    for i in np.flatnonzero(cov.live):
+        results[i] = crop(cov.canvas(i), int(cov.r0[i]), int(cov.c0[i]))
+    return results
+
+
+def crop(mask: np.ndarray, row0: int, col0: int):
+    """(mask cropped to its True pixels, new row0, new col0), or None when none is True."""
+    rr = np.flatnonzero(mask.any(axis=1))
+    if len(rr) == 0:
+        return None
+    cc = np.flatnonzero(mask.any(axis=0))
+    return mask[rr[0]:rr[-1] + 1, cc[0]:cc[-1] + 1], row0 + int(rr[0]), col0 + int(cc[0])
+
+
+def pool_half_covered(fine: np.ndarray, S: int) -> np.ndarray:
+    """Pixels at least half covered, from a canvas of S x S samples per pixel (shape a multiple
+    of S): (rows/S, cols/S) booleans."""
+    if S == 1:
+        return fine
+    R, C = fine.shape
+    counts = fine.reshape(R // S, S, C // S, S).sum(axis=(1, 3), dtype=np.int32)
+    return counts * 2 >= S * S
