@@ -467,3 +467,13 @@ def test_rendering_36_azimuths_of_3_classes_takes_tens_of_ms(models):
     assert sum(len(c.templates) for c in out) == 108
     print(f"\n3 classes x 36 azimuths, cold: {1000 * min(times):.1f} ms")
     assert min(times) < 1.0                               # generous: ~40 ms on a 2-core laptop
+
+
+@pytest.mark.parametrize("f,h,R", [(800.0, 60.0, 0.8), (1200.0, 100.0, 1.5), (600.0, 30.0, 0.5)])
+def test_sphere_disk_radius_is_f_R_over_h_within_a_pixel(f, h, R):
+    """The issue's statement: with h the camera's height above the sphere's centre, the disk's
+    radius is f R / h to within 1 px (exactly f R / sqrt(h^2 - R^2), which differs by << 1 px)."""
+    cam = camera(f=f)
+    pose = CameraPose.looking_down([0.0, 0.0, h + R], 90.0, 0.0)
+    t = render(build_model({"name": "s", "shape": "sphere", "radius": R}), cam, pose, [0, 0, 0.0], 0.0)
+    assert math.sqrt(t.count / math.pi) == pytest.approx(f * R / h, abs=1.0)
