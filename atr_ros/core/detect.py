@@ -1,0 +1,370 @@
+"""The thesis' correlation detector (chapter 3): single target (eq. 3.1) and an unknown number of
+targets of several classes (eqs. 3.2-3.3, section 3.2), with soft scores for every candidate.
+
+`detect` (unknown number of targets), for each class and polarity:
+
+1. S1 (eq. 3.2): every window centre (i, q) whose best azimuth Omega (the template with the
+   largest z1 there) has z1 >= t1, z1 = C(X, T(Omega)) / |T(Omega)| the normalised first metric
+   (see `atr_ros.core.statistics`). Found by `atr_ros.core.search`: every pixel and template by
+   FFT (mode 'exhaustive') or the region-of-interest pre-screen of section 3.3 (mode 'fast');
+   both evaluate z1 with the same arithmetic, so they return the same S1.
+2. Clustering (section 3.1.2): S1's points, placed at their footprint centres (window centre +
+   template offset), are visited by decreasing z1 (ties: raster order of the window centre);
+   each is kept unless a kept point lies closer than J + K (times `cluster_factor`; J x K the
+   larger of the two points' templates). So no two kept candidates are closer than J + K, and
+   each cluster keeps its maximum of the first metric, as the thesis says.
+3. S2 (eq. 3.3): the second metric z2 = 1 - C(X-bar, T') / |T'| is evaluated only at the kept
+   points; declared = z2 >= t2. Candidates that fail t2 stay in the output with declared = 0
+   and their soft scores (z1, z2, score = a z1 + (1 - a) z2, raw Z1 = Z(X', T), Z2 = Z(X-bar, T')).
+
+Several classes (section 3.2) each use their own thresholds. Classes compete where their
+candidates overlap: over all classes (and both polarities), candidates are visited declared
+first, then by decreasing score (ties: lower class_id, bright before dark); one is dropped when a
+kept candidate of another class or polarity lies closer than `class_overlap` times the smaller of
+their two J + K (i.e. about half the smaller target's size by default). Same-class candidates
+were already clustered and never compete here.
+
+Polarity: the thesis assumes bright targets on dark ground ('bright'). 'dark' runs the same on
+the inverted image 1 - X (the binarisation rule is applied to the inverted image), 'both' runs
+both and merges them through the class competition; `polarity` in the output says which.
+"""
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from atr_ros.core import search
+from atr_ros.core.operators import as_image, check_weight
+from atr_ros.core.statistics import binarization_threshold, check_binarization_rule, raw_first, raw_second
+from atr_ros.core.types import CANDIDATE_DTYPE, ClassTemplates
+
+POLARITIES = ("bright", "dark", "both")
+MODES = ("fast", "exhaustive")
+
+
+def _unit(name, v, closed_top=True):
+    ok = isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool) and math.isfinite(v) \
+        and 0.0 <= float(v) and (float(v) <= 1.0 if closed_top else float(v) < 1.0)
+    if not ok:
+        raise ValueError(f"{name} must be a number in [0, 1{']' if closed_top else ')'}, got {v!r}")
+    return float(v)
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Settings of `detect` / `detect_single` (validated on construction: ValueError).
+
+    a                   weight of the first metric in the dual statistic (eq. 2.4, 3.1), [0, 1]
+    binarize_threshold  T of X-bar(T) in the second metric: a number in [0, 1], 'otsu', or
+                        'mean+<k>std' (per frame; see `atr_ros.core.statistics`)
+    polarity            'bright' targets on dark ground (the thesis), 'dark' on bright, 'both'
+    mode                'fast' (section 3.3 pre-screen) or 'exhaustive' (every pixel, azimuth, class)
+    screen_offset       the fast screen's ground offset c as a fraction of the smallest t1, [0, 1)
+                        (0: the plain bound C(X, U) >= t1 min|T|; results never depend on it,
+                        only the speed does)
+    screen_scale        block size s of the fast screen's block-summed image, integer >= 1
+                        (speed only, like screen_offset; see `atr_ros.core.search`)
+    cluster_factor      cluster distance = cluster_factor * (J + K) (thesis: 1), > 0
+    class_overlap       cross-class competition radius = class_overlap * min(J + K) of the two
+                        candidates, [0, 1] (0: classes never suppress each other)
+    margin              border of zero pixels around each silhouette in the second metric's
+                        window, as a fraction of the silhouette box's mean side (J + K) / 2,
+                        rounded up, >= 0 (0: the template exactly as given). Template banks crop
+                        silhouettes to their bounding box, where an axis-aligned box has no
+                        outside pixel at all (|T'| = 0) and the second metric could never reject
+                        anything; the margin gives T' the ring of background the thesis'
+                        Fig. 3.4 shows. z1 does not change (zero pixels add nothing to C(X, T));
+                        z2, Z2 and the window size J x K of the raw Z use the widened window;
+                        the cluster distance uses the silhouette's own J + K.
+    """
+
+    a: float = 0.5
+    binarize_threshold: float | str = 0.5
+    polarity: str = "bright"
+    mode: str = "fast"
+    screen_offset: float = 0.4
+    screen_scale: int = 2
+    cluster_factor: float = 1.0
+    class_overlap: float = 0.5
+    margin: float = 0.2
+
+    def __post_init__(self):
+        check_weight(self.a)
+        check_binarization_rule(self.binarize_threshold)
+        if self.polarity not in POLARITIES:
+            raise ValueError(f"polarity must be one of {', '.join(POLARITIES)}, got {self.polarity!r}")
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        _unit("screen_offset", self.screen_offset, closed_top=False)
+        if isinstance(self.screen_scale, bool) or not isinstance(self.screen_scale, (int, np.integer)) \
+                or not 1 <= self.screen_scale <= 16:
+            raise ValueError(f"screen_scale must be an integer in [1, 16], got {self.screen_scale!r}")
+        f = self.cluster_factor
+        if isinstance(f, bool) or not isinstance(f, (int, float)) or not math.isfinite(f) or f <= 0:
+            raise ValueError(f"cluster_factor must be a positive number, got {f!r}")
+        _unit("class_overlap", self.class_overlap)
+        m = self.margin
+        if isinstance(m, bool) or not isinstance(m, (int, float)) or not math.isfinite(m) or m < 0:
+            raise ValueError(f"margin must be a number >= 0, got {m!r}")
+
+    @property
+    def polarity_codes(self) -> tuple[int, ...]:
+        """0: bright targets (X as is), 1: dark targets (X inverted)."""
+        return {"bright": (0,), "dark": (1,), "both": (0, 1)}[self.polarity]
+
+
+def check_classes(classes, shape: tuple[int, int]) -> list[ClassTemplates]:
+    """The classes to search, validated against an image of `shape`: ValueError naming the class
+    and template for anything the detector cannot search. A class with no templates (the
+    template bank refused every silhouette for this view) is skipped."""
+    if isinstance(classes, ClassTemplates):
+        raise ValueError("classes must be a sequence of ClassTemplates, got a single ClassTemplates")
+    out = list(classes)
+    for c in out:
+        if not isinstance(c, ClassTemplates):
+            raise ValueError(f"classes must hold ClassTemplates, got {type(c).__name__}")
+        where = f"class {c.class_id} ({c.name})"
+        _unit(f"{where}: t1", c.t1)
+        _unit(f"{where}: t2", c.t2)
+        if not c.templates:
+            continue
+        for k, t in enumerate(c.templates):
+            m = np.asarray(t.mask)
+            tw = f"{where} template {k}"
+            if m.shape[0] > shape[0] or m.shape[1] > shape[1]:
+                raise ValueError(f"{tw}: template larger than image ({m.shape[0]}x{m.shape[1]} template, "
+                                 f"{shape[0]}x{shape[1]} image)")
+            if not all(math.isfinite(float(v)) for v in (*t.offset, t.azimuth)):
+                raise ValueError(f"{tw}: offset and azimuth must be finite")
+            if _VALID_MASKS.seen(m):
+                continue
+            if m.dtype == object or m.dtype.kind not in "fbiu":
+                raise ValueError(f"{tw}: mask must be a 0/1 array, got dtype {m.dtype}")
+            if m.ndim != 2 or m.size == 0:
+                raise ValueError(f"{tw}: mask must be a non-empty 2-D array, got shape {m.shape}")
+            if not np.all((m == 0) | (m == 1)):
+                raise ValueError(f"{tw}: mask must hold only 0 and 1 (NaN or other values found)")
+            if not m.any():
+                raise ValueError(f"{tw}: mask has no pixel inside the silhouette")
+            _VALID_MASKS.add(m)
+    return [c for c in out if c.templates]
+
+
+class _ValidMasks:
+    """Read-only mask arrays already checked (the template bank shares its masks, frozen, across
+    frames): checking their values again every frame costs more than the search of a class.
+    Writeable masks are checked every time, since they may have changed."""
+
+    def __init__(self, capacity: int = 4096):
+        self.capacity = capacity
+        self._refs: dict = {}
+
+    def seen(self, m: np.ndarray) -> bool:
+        ref = self._refs.get(id(m))
+        return ref is not None and ref() is m and not m.flags.writeable
+
+    def add(self, m: np.ndarray) -> None:
+        if isinstance(m, np.ndarray) and not m.flags.writeable:
+            if len(self._refs) >= self.capacity:
+                self._refs.clear()
+            try:
+                self._refs[id(m)] = weakref.ref(m)
+            except TypeError:
+                pass
+
+
+_VALID_MASKS = _ValidMasks()
+
+
+def _image(image) -> np.ndarray:
+    X = as_image(image, "image")
+    lo, hi = float(X.min()), float(X.max())
+    if lo < 0.0 or hi > 1.0:
+        raise ValueError(f"image: pixel values must lie in [0, 1], found [{lo:.4g}, {hi:.4g}]")
+    return np.ascontiguousarray(X, dtype=np.float32)
+
+
+def cluster_maxima(rows, cols, values, radius, order_key=None) -> np.ndarray:
+    """Indices of the points kept by the thesis' clustering (section 3.1.2): points visited by
+    decreasing `values` (ties: increasing `order_key`, default the index), each kept unless a
+    kept point lies closer than max(radius of the two). No two kept points are closer than that."""
+    n = len(values)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    key = np.arange(n) if order_key is None else np.asarray(order_key)
+    remaining = np.lexsort((key, -np.asarray(values, np.float64)))
+    pos = np.stack([np.asarray(rows, np.float64), np.asarray(cols, np.float64)], axis=1)
+    radius = np.asarray(radius, np.float64)
+    kept = []
+    while remaining.size:
+        k = remaining[0]
+        kept.append(k)
+        d2 = ((pos[remaining] - pos[k]) ** 2).sum(axis=1)
+        gate = np.maximum(radius[remaining], radius[k])
+        remaining = remaining[d2 >= gate * gate]
+    return np.array(kept, np.int64)
+
+
+def compete(cands: np.ndarray, gates: np.ndarray, overlap: float) -> np.ndarray:
+    """Mask of candidates kept by the class competition (module docstring)."""
+    n = len(cands)
+    keep = np.ones(n, bool)
+    if n < 2 or overlap <= 0:
+        return keep
+    order = np.lexsort((cands["polarity"], cands["class_id"], -cands["score"].astype(np.float64),
+                        -cands["declared"].astype(np.int64)))
+    group = cands["class_id"].astype(np.int64) * 2 + cands["polarity"]
+    kept: list[int] = []
+    for i in order:
+        if kept:
+            k = np.array(kept)
+            d2 = (cands["row"][k] - cands["row"][i]) ** 2 + (cands["col"][k] - cands["col"][i]) ** 2
+            r = overlap * np.minimum(gates[k], gates[i])
+            if np.any((group[k] != group[i]) & (d2 < r * r)):
+                keep[i] = False
+                continue
+        kept.append(int(i))
+    return keep
+
+
+def _records(img, prep, ct, polarity, flat, a_idx, z1, config) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate records (and their J + K gates) of one class's kept window centres."""
+    N = img.X.shape[1]
+    rows, cols = flat // N, flat % N
+    z2 = search.evaluate_second(img, prep, rows, cols, a_idx)
+    out = np.zeros(len(flat), CANDIDATE_DTYPE)
+    J, K = prep.windows[a_idx, 0], prep.windows[a_idx, 1]     # the second metric's window
+    inside = prep.inside[a_idx]
+    out["wrow"], out["wcol"] = rows, cols
+    out["row"] = rows + prep.offsets[a_idx, 0]
+    out["col"] = cols + prep.offsets[a_idx, 1]
+    out["class_id"] = ct.class_id
+    out["template"] = a_idx
+    out["azimuth"] = prep.azimuths[a_idx]
+    out["z1"], out["z2"] = z1, z2
+    out["score"] = config.a * z1 + (1 - config.a) * z2
+    out["Z1"] = raw_first(z1, J, K, inside)
+    out["Z2"] = raw_second(z2, J, K, inside)
+    out["polarity"] = polarity
+    out["declared"] = (z1 >= ct.t1) & (z2 >= ct.t2)
+    return out, prep.shapes[a_idx].sum(axis=1).astype(np.float64)
+
+
+def _search_images(X, preps, config, polarity):
+    Xp = X if polarity == 0 else np.subtract(1.0, X, dtype=np.float32)
+    return search.SearchImage.build(Xp, preps, binarization_threshold(Xp, config.binarize_threshold))
+
+
+def detect(image, classes: Sequence[ClassTemplates], config: DetectorConfig | None = None) -> np.ndarray:
+    """Candidates (CANDIDATE_DTYPE, best score first) of an unknown number of targets of several
+    classes in `image` (float H x W in [0, 1]): eqs. 3.2-3.3 per class and polarity, then the
+    class competition (module docstring). Every kept cluster maximum that passed t1 is returned;
+    declared = 1 for those that also pass t2. ValueError for invalid images, classes or config."""
+    config = config or DetectorConfig()
+    if not isinstance(config, DetectorConfig):
+        raise ValueError(f"config must be a DetectorConfig, got {type(config).__name__}")
+    X = _image(image)
+    classes = check_classes(classes, X.shape)
+    if not classes:
+        return np.zeros(0, CANDIDATE_DTYPE)
+    preps = [search.prepare(c, config.margin) for c in classes]
+    found, gates = [], []
+    for polarity in config.polarity_codes:
+        img = _search_images(X, preps, config, polarity)
+        x_spec = None
+
+        def x_spectrum():
+            nonlocal x_spec
+            if x_spec is None:
+                x_spec = search.image_spectrum(img.X - np.float32(img.mean), img.fft_shape)
+            return x_spec
+
+        if config.mode == "fast":
+            c = search.screen_level(min(ct.t1 for ct in classes), config.screen_offset)
+            screen = search.Screen.build(img, preps, c, config.screen_scale)
+        for ct, prep in zip(classes, preps):
+            if config.mode == "fast":
+                flats = search.fast_candidates(img, prep, ct.t1, screen, x_spectrum)
+            else:
+                flats = search.exhaustive_candidates(img, prep, ct.t1, x_spectrum())
+            flat, a_idx, z1 = search.evaluate_first(img, prep, flats)
+            s1 = z1 >= ct.t1
+            flat, a_idx, z1 = flat[s1], a_idx[s1], z1[s1]
+            N = X.shape[1]
+            radius = config.cluster_factor * (prep.shapes[a_idx].sum(axis=1))
+            keep = cluster_maxima(flat // N + prep.offsets[a_idx, 0], flat % N + prep.offsets[a_idx, 1],
+                                  z1, radius, order_key=flat)
+            recs, gate = _records(img, prep, ct, polarity, flat[keep], a_idx[keep], z1[keep], config)
+            found.append(recs)
+            gates.append(gate)
+    cands = np.concatenate(found)
+    gate = np.concatenate(gates)
+    cands = cands[compete(cands, gate, config.class_overlap)]
+    order = np.lexsort((cands["col"], cands["row"], cands["class_id"], -cands["score"].astype(np.float64)))
+    return cands[order]
+
+
+def detect_single(image, classes: Sequence[ClassTemplates], config: DetectorConfig | None = None,
+                  normalized: bool = False) -> np.ndarray:
+    """The single-target detector (eq. 3.1): per class, the (i, q, Omega) maximising
+
+        a Z(X', T(Omega)) + (1 - a) Z(X-bar, T'(Omega))
+
+    over every window centre and template (raw Z of eq. 2.5, T' inside the configured margin;
+    `normalized=True` maximises the normalised score a z1 + (1 - a) z2 instead, which does not
+    favour larger windows). One candidate per class (CANDIDATE_DTYPE, best score first), the
+    best of the configured polarities; declared says whether it passes the class's t1 and t2.
+    Exhaustive by nature (two FFT correlations per template); the reference, not the fast path.
+    """
+    config = config or DetectorConfig()
+    if not isinstance(config, DetectorConfig):
+        raise ValueError(f"config must be a DetectorConfig, got {type(config).__name__}")
+    X = _image(image)
+    classes = check_classes(classes, X.shape)
+    preps = [search.prepare(c, config.margin) for c in classes]
+    a = config.a
+    images = {p: _search_images(X, preps, config, p) for p in config.polarity_codes}
+    rows = []
+    for ct, prep in zip(classes, preps):
+        best = None         # (value, polarity, flat, template)
+        for polarity, img in images.items():
+            binary = (img.X >= img.binarize).astype(np.float32)
+            for k, mask in enumerate(prep.masks):
+                m = int(prep.margins[k])
+                J, K = prep.windows[k]
+                inside, outside = prep.inside[k], prep.outside[k]
+                bright_inside = search.correlate_anchored(img.X, mask, tuple(prep.centres[k]))    # C(X, T)
+                widened = np.pad(mask, m)
+                anchor = (int(prep.centres[k, 0]) + m, int(prep.centres[k, 1]) + m)
+                bright_outside = search.correlate_anchored(binary, 1 - widened, anchor)         # C(X-bar, T')
+                if normalized:
+                    z2 = 1 - bright_outside / outside if outside else np.ones_like(img.X)
+                    value = a * bright_inside / inside + (1 - a) * z2
+                else:   # Z(X', T) = JK - |T| + C(X, T); Z(X-bar, T') = JK - C(X-bar, T')
+                    value = a * (J * K - inside + bright_inside) + (1 - a) * (J * K - bright_outside)
+                flat = int(np.argmax(value))
+                v = float(value.ravel()[flat])
+                if best is None or v > best[0]:
+                    best = (v, polarity, flat, k)
+        _, polarity, flat, k = best
+        img = images[polarity]
+        z1 = np.array([correlate_window(img, prep, flat, k)], np.float32)
+        recs, _ = _records(img, prep, ct, polarity, np.array([flat]), np.array([k]), z1, config)
+        rows.append(recs)
+    out = np.concatenate(rows) if rows else np.zeros(0, CANDIDATE_DTYPE)
+    return out[np.argsort(-out["score"], kind="stable")]
+
+
+def correlate_window(img, prep, flat: int, k: int) -> float:
+    """z1 of template k at window centre `flat`, from the mean-padded image (eq. 2.2)."""
+    N = img.X.shape[1]
+    i, q = divmod(int(flat), N)
+    J, K = prep.shapes[k]
+    cj, ck = prep.centres[k]
+    up, _, left, _ = img.pad
+    win = img.padded[i - cj + up:i - cj + up + J, q - ck + left:q - ck + left + K]
+    return float((win * prep.masks[k]).sum(dtype=np.float64) / prep.inside[k])

@@ -1,0 +1,226 @@
+"""`atr bench`: time the detector's two search modes against the FFT floor, on one core.
+
+The benchmark is fixed: a 640 x 480 mono8 frame from a nadir camera (60 degree horizontal field of
+view) 60 m above flat ground, three classes (a 2 x 2 x 1 m box, a sphere of radius 0.8 m, the
+built-in truck) whose templates come from the TemplateBank at 10 degree azimuth steps (36
+azimuths before the symmetry of box and sphere removes duplicates), and a scene with one target
+of each class: bright silhouettes rendered through the same camera at off-grid azimuths, on
+smoothly textured dark ground, with per-frame pixel noise. The silhouettes are rendered for the
+templates' view geometry (the image centre), so they differ from the bank's only in azimuth.
+
+Reported: the median per-frame time (mono8 in, candidates out; warm-up frame excluded) of mode
+'fast' and mode 'exhaustive', their ratio, and the FFT floor = the time of one forward plus one
+inverse real FFT per class at the frame size (timed between the fast frames, so under the same
+machine load, same thread limits), with the fast mode's ratio to it. CPU time is shown beside
+the wall time: on a loaded machine it is the steadier of the two. Everything runs on one thread (BLAS via threadpoolctl,
+scipy.fft workers=1). It also checks what both modes declare: the fast mode must find what the
+exhaustive one declares at the same place (+-1 px), and the three targets should be declared.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics as stats
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.fft as sfft
+from scipy.ndimage import gaussian_filter
+
+WIDTH, HEIGHT, HFOV_DEG, ALTITUDE_M = 640, 480, 60.0, 60.0
+AZIMUTH_STEP_DEG = 10.0
+#: (class name, model spec, footprint pixel (u, v), world yaw in degrees)
+TARGETS = (
+    ("box", {"name": "box", "shape": "box", "size": [2.0, 2.0, 1.0]}, (170.0, 140.0), 23.0),
+    ("sphere", {"name": "sphere", "shape": "sphere", "radius": 0.8}, (470.0, 110.0), 0.0),
+    ("truck", {"name": "truck", "shape": "truck"}, (330.0, 340.0), 67.0),
+)
+GROUND_MEAN, GROUND_STD, TARGET_LEVEL, NOISE_STD = 0.22, 0.06, 0.92, 0.03
+
+
+@dataclass
+class Benchmark:
+    camera: object
+    pose: object
+    classes: list
+    frames: list          # uint8 H x W
+    truth: list           # (class_id, row, col) of each target's footprint centre
+
+
+def build_benchmark(n_frames: int, seed: int = 7) -> Benchmark:
+    """The fixed benchmark: camera, templates, and `n_frames` noisy mono8 frames of one scene."""
+    from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
+    from atr_ros.core.models import build_model
+    from atr_ros.core.operators import window_centre
+    from atr_ros.core.templates import TemplateBank
+
+    camera = PinholeCamera.from_fov(WIDTH, HEIGHT, HFOV_DEG)
+    pose = CameraPose.looking_down([0.0, 0.0, ALTITUDE_M], 90.0)
+    models = [build_model(spec) for _, spec, _, _ in TARGETS]
+    bank = TemplateBank(models, azimuth_step_deg=AZIMUTH_STEP_DEG)
+    centre, _ = ground_points(camera, pose, np.array([[camera.cx, camera.cy]]))
+    classes = bank.for_view(camera, pose, centre[0])
+
+    rng = np.random.default_rng(seed)
+    ground = gaussian_filter(rng.standard_normal((HEIGHT, WIDTH)), 4.0)
+    ground = GROUND_MEAN + GROUND_STD * ground / ground.std()
+    truth = []
+    for class_id, (model, (_, _, uv, yaw)) in enumerate(zip(models, TARGETS)):
+        # rendered for the templates' own view (the image centre) at an off-grid azimuth, so the
+        # scene differs from the bank only by the azimuth step, not by the relief displacement
+        # a nadir camera shows off-centre (the pipeline's range bands and view cache handle that)
+        t = bank.silhouette(model, camera, pose, centre[0], math.radians(yaw))
+        J, K = t.mask.shape
+        cj, ck = window_centre(J, K)
+        i, q = int(round(uv[1] - t.offset[0])), int(round(uv[0] - t.offset[1]))
+        region = ground[i - cj:i - cj + J, q - ck:q - ck + K]
+        region[t.mask > 0] = TARGET_LEVEL
+        truth.append((class_id, uv[1], uv[0]))
+    scene = gaussian_filter(ground, 0.6)          # a little optical blur
+    frames = []
+    for _ in range(n_frames):
+        noisy = scene + NOISE_STD * rng.standard_normal(scene.shape)
+        frames.append(np.clip(np.round(noisy * 255), 0, 255).astype(np.uint8))
+    return Benchmark(camera, pose, classes, frames, truth)
+
+
+def _fft_pair(x: np.ndarray) -> tuple[float, float, float]:
+    """Wall seconds of one rfft2 and of one irfft2 of `x` (float32), and CPU seconds of both."""
+    c0, t0 = time.process_time(), time.perf_counter()
+    spec = sfft.rfft2(x)
+    t1 = time.perf_counter()
+    sfft.irfft2(spec, s=x.shape)
+    t2 = time.perf_counter()
+    return t1 - t0, t2 - t1, time.process_time() - c0
+
+
+def _run(frames, classes, config, floor_classes: int = 0):
+    """Per-frame wall and CPU seconds (the first frame is a warm-up, excluded), the candidates of
+    the last frame, and, with `floor_classes`, the FFT floor measured between the frames (so
+    both see the same machine load): per frame, `floor_classes` forward + inverse pairs."""
+    from atr_ros.core.detect import detect
+
+    wall, cpu, fwd, inv, pair_cpu, cands = [], [], [], [], [], None
+    x = np.random.default_rng(0).random(frames[0].shape, dtype=np.float32)
+    for k, frame in enumerate([frames[0]] + list(frames)):
+        c0, t0 = time.process_time(), time.perf_counter()
+        gray = frame.astype(np.float32) * np.float32(1 / 255)
+        cands = detect(gray, classes, config)
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
+        pc = 0.0
+        for _ in range(floor_classes):
+            f, i, c = _fft_pair(x)
+            pc += c
+            if k:
+                fwd.append(f)
+                inv.append(i)
+        if k and floor_classes:
+            pair_cpu.append(pc)
+        if k:
+            wall.append(dt)
+            cpu.append(dc)
+    return wall, cpu, cands, fwd, inv, pair_cpu
+
+
+def _matches(reference, other, tol: float = 1.0) -> tuple[int, int]:
+    """(found, total): declared candidates of `reference` that `other` also declares, same class
+    and polarity, footprint within `tol` px in row and column."""
+    ref = reference[reference["declared"] == 1]
+    oth = other[other["declared"] == 1]
+    found = 0
+    for c in ref:
+        same = (oth["class_id"] == c["class_id"]) & (oth["polarity"] == c["polarity"]) & \
+            (np.abs(oth["row"] - c["row"]) <= tol) & (np.abs(oth["col"] - c["col"]) <= tol)
+        found += bool(same.any())
+    return found, len(ref)
+
+
+def _truth_found(cands, truth, tol: float = 3.0) -> int:
+    dec = cands[cands["declared"] == 1]
+    return sum(bool(((dec["class_id"] == c) & (np.hypot(dec["row"] - r, dec["col"] - q) <= tol)).any())
+               for c, r, q in truth)
+
+
+def run_benchmark(frames: int = 20, exhaustive_frames: int = 3, seed: int = 7) -> dict:
+    """All the benchmark's numbers (see the module docstring), single-threaded."""
+    from threadpoolctl import threadpool_limits
+
+    from atr_ros.core.detect import DetectorConfig, detect
+
+    bench = build_benchmark(max(frames, exhaustive_frames), seed)
+    n = len(bench.classes)
+    with threadpool_limits(limits=1), sfft.set_workers(1):
+        fast_t, fast_cpu, _, fwd, inv, floor_cpu = _run(bench.frames[:frames], bench.classes,
+                                             DetectorConfig(mode="fast"), floor_classes=n)
+        exh_t, exh_cpu, exh_c, _, _, _ = _run(bench.frames[:exhaustive_frames], bench.classes,
+                                           DetectorConfig(mode="exhaustive"))
+        # both modes on the same frame (the last exhaustive one) for the comparison
+        gray = bench.frames[exhaustive_frames - 1].astype(np.float32) * np.float32(1 / 255)
+        fast_same = detect(gray, bench.classes, DetectorConfig(mode="fast"))
+    found, total = _matches(exh_c, fast_same)
+    fast_s, exh_s = stats.median(fast_t), stats.median(exh_t)
+    f, i = stats.median(fwd), stats.median(inv)
+    floor = {"shape": [HEIGHT, WIDTH], "forward_s": f, "inverse_s": i, "floor_s": n * (f + i),
+             "floor_cpu_s": stats.median(floor_cpu)}
+    return {
+        "frame": [WIDTH, HEIGHT],
+        "classes": {c.name: len(c.templates) for c in bench.classes},
+        "frames": {"fast": len(fast_t), "exhaustive": len(exh_t)},
+        "fast_s": fast_s, "fast_fps": 1.0 / fast_s, "fast_cpu_s": stats.median(fast_cpu),
+        "exhaustive_s": exh_s, "exhaustive_fps": 1.0 / exh_s, "exhaustive_cpu_s": stats.median(exh_cpu),
+        "speedup": exh_s / fast_s,
+        "fft": floor, "fast_over_floor": fast_s / floor["floor_s"],
+        "fast_over_floor_cpu": stats.median(fast_cpu) / floor["floor_cpu_s"],
+        "agreement": {"exhaustive_declared": total, "fast_found": found,
+                      "fraction": found / total if total else 1.0},
+        "targets": {"total": len(bench.truth), "fast_declared": _truth_found(fast_same, bench.truth),
+                    "exhaustive_declared": _truth_found(exh_c, bench.truth)},
+        "candidates": {"fast": int(len(fast_same)), "exhaustive": int(len(exh_c))},
+        "load_average": [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None,
+    }
+
+
+def format_table(r: dict) -> str:
+    f = r["fft"]
+    lines = [
+        f"atr bench: {r['frame'][0]}x{r['frame'][1]} mono8, classes "
+        + ", ".join(f"{k} ({v} templates)" for k, v in r["classes"].items()) + ", one thread",
+        "",
+        f"{'':<28}{'ms/frame':>10}{'frames/s':>10}{'cpu ms':>10}",
+        f"{'fast':<28}{r['fast_s'] * 1e3:>10.2f}{r['fast_fps']:>10.1f}{r['fast_cpu_s'] * 1e3:>10.2f}",
+        f"{'exhaustive':<28}{r['exhaustive_s'] * 1e3:>10.2f}{r['exhaustive_fps']:>10.1f}"
+        f"{r['exhaustive_cpu_s'] * 1e3:>10.2f}",
+        f"{'FFT floor (fwd+inv)/class':<28}{f['floor_s'] * 1e3:>10.2f}{'':>10}{f['floor_cpu_s'] * 1e3:>10.2f}",
+        "",
+        f"exhaustive / fast: {r['speedup']:.1f}x    fast / FFT floor: {r['fast_over_floor']:.2f}x"
+        f" (cpu {r['fast_over_floor_cpu']:.2f}x)"
+        f"    (rfft2 {f['forward_s'] * 1e3:.2f} ms + irfft2 {f['inverse_s'] * 1e3:.2f} ms at "
+        f"{f['shape'][0]}x{f['shape'][1]}, x{len(r['classes'])} classes)",
+        f"fast finds {r['agreement']['fast_found']}/{r['agreement']['exhaustive_declared']} of what exhaustive "
+        f"declares (+-1 px); targets declared: fast {r['targets']['fast_declared']}/{r['targets']['total']}, "
+        f"exhaustive {r['targets']['exhaustive_declared']}/{r['targets']['total']}",
+        f"medians over {r['frames']['fast']} fast and {r['frames']['exhaustive']} exhaustive frames (warm-up "
+        "excluded; the floor is timed between the fast frames)"
+        + (f"; load average {r['load_average'][0]:.2f} on {os.cpu_count()} cores" if r.get("load_average") else ""),
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="atr bench", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=20, help="timed frames of the fast mode (default 20)")
+    ap.add_argument("--exhaustive-frames", type=int, default=3,
+                    help="timed frames of the exhaustive mode (default 3; it is slow)")
+    ap.add_argument("--seed", type=int, default=7, help="scene and noise seed (default 7)")
+    ap.add_argument("--json", action="store_true", help="print the results as JSON")
+    args = ap.parse_args(argv)
+    if args.frames < 1 or args.exhaustive_frames < 1:
+        print("atr bench: --frames and --exhaustive-frames must be at least 1", file=sys.stderr)
+        return 2
+    result = run_benchmark(args.frames, args.exhaustive_frames, args.seed)
+    print(json.dumps(result, indent=2) if args.json else format_table(result))
+    return 0
