@@ -1,0 +1,715 @@
+"""`atr demo`: the main job, end to end over DDS, with a report.
+
+    atr demo [-o DIR] [--scenario FILE] [--seed N] [--rate R] [--keep-bags]
+
+1. `atr simulate` renders the scenario (default: the three-UAV swarm, config/scenarios/swarm3.yaml)
+   into a bag.
+2. One `detector` per UAV namespace in the bag (`-r __ns:=/uavN --params-file
+   config/detector.yaml`), one `fusion` (`config/fusion.yaml`) and `atr record` of every
+   `NS/atr/detections`, `/atr/fused` and `/diagnostics` start as separate processes. The demo's
+   own node waits until the graph shows every input subscribed (each detector on its camera and
+   pose, the fusion on every UAV's detections, pose and camera_info, the recorder on every
+   output), then `atr play` publishes the bag's camera, camera_info and pose topics at `--rate`.
+3. The detectors keep only the newest image (they drop the rest under overload and count it in
+   /diagnostics); when playback ends the demo waits until every detector has handled every image
+   it received and the fusion has published its final map, then stops everything (SIGINT, then
+   SIGTERM, SIGKILL) so the recorder closes its bag.
+4. `atr evaluate` scores the recording against the bag's ground truth, on the frames the
+   detectors processed, and the fused maps (see "What is scored" in docs/demo.md).
+5. The report folder gets: the evaluation (ROC curves, tables, its own summary), annotated frames
+   from each UAV (drawn from the recorded detections with the detector's own drawing code), the
+   fused map over the ground truth (`atr_ros.tools.fused_map`), the process logs and a one-page
+   summary (summary.md and summary.html, figures inline), and its path is printed last.
+
+Progress goes to stdout as step lines with the elapsed time. A failing step stops the demo with
+a one-line reason and the tail of the failing process' log (exit 1); Ctrl-C or SIGTERM stops
+every process it started (exit 130). The report folder appears only when the whole run succeeds.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+
+from atr_ros.paths import config_path
+from atr_ros.tools import demo_report
+from atr_ros.tools.procs import ProcessGroup, venv_bin
+
+DEFAULT_SCENARIO = ("scenarios", "swarm3.yaml")
+#: playback speed: three detectors on the 2-core machine take many seconds per 640x480 frame and
+#: drop the frames that arrive meanwhile; slower playback processes more frames but takes longer
+DEFAULT_RATE = 0.2
+#: comparison run by `atr evaluate` on the same frames unless --compare says otherwise: the
+#: thesis' single statistic (about 10 s per 640x480 frame here), and only up to this many frames
+DEFAULT_COMPARE = ("single",)
+COMPARE_MAX_FRAMES = 20
+#: annotated frames drawn per UAV
+ANNOTATED_PER_UAV = 2
+#: the input topics `atr play` publishes per UAV namespace (the ground truth stays in the bag)
+INPUT_SUFFIXES = ("/camera/image_raw", "/camera/camera_info", "/pose")
+START_TIMEOUT_S = 90.0
+GRAPH_TIMEOUT_S = 60.0
+#: after playback, how long the detectors may take to finish the frames they hold
+DRAIN_TIMEOUT_S = 180.0
+PROGRESS_PERIOD_S = 10.0
+#: wall-clock seconds a detection may lag another UAV's and still be fused in stamp order (the
+#: fusion's reorder window is this times the rate, in bag time; later frames are fused out of order)
+FUSION_LAG_S = 20.0
+#: `atr play`'s progress line: "[atr play]    3.20 / 9.89 s ..."
+PLAY_PROGRESS = re.compile(r"\[atr play\]\s+([0-9.]+) / [0-9.]+ s")
+
+
+class DemoError(Exception):
+    """A step failed; the message says which and why (with a log tail when a process failed)."""
+
+
+class Interrupted(Exception):
+    """Ctrl-C or SIGTERM."""
+
+
+# --- progress ------------------------------------------------------------------------------------
+
+class Steps:
+    """Step lines on stdout, `[  12.3 s] text`, and each step's duration for the report."""
+
+    def __init__(self, stream=None):
+        self.stream = stream if stream is not None else sys.stdout
+        self.t0 = time.monotonic()
+        self.durations: list[tuple[str, float]] = []
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self.t0
+
+    def say(self, text: str) -> None:
+        print(f"[{self.elapsed():7.1f} s] {text}", file=self.stream, flush=True)
+
+    @contextlib.contextmanager
+    def step(self, name: str, text: str):
+        """Announce a step; on success record its duration and print the `done` line."""
+        self.say(text)
+        t = time.monotonic()
+        result: dict = {}
+        yield result
+        dt = time.monotonic() - t
+        self.durations.append((name, dt))
+        self.say(f"  {name} done in {dt:.1f} s" + (f": {result['done']}" if result.get("done") else ""))
+
+
+# --- the demo's own ROS node --------------------------------------------------------------------
+
+class GraphWatch:
+    """A node in this process (own rclpy context, spun on a thread) that checks the graph, keeps
+    the latest /diagnostics status of every node, and notes when /atr/fused messages arrive."""
+
+    def __init__(self):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import PointCloud2
+
+        from atr_ros.bag.session import ros_node
+        from atr_ros.nodes.qos import reliable_qos
+
+        self._stack = contextlib.ExitStack()
+        self.node, context = self._stack.enter_context(ros_node("atr_demo"))
+        self._lock = threading.Lock()
+        self.statuses: dict[str, tuple[float, dict]] = {}      # status name -> (monotonic, values)
+        self.fused_times: list[float] = []
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, reliable_qos(50))
+        self.node.create_subscription(PointCloud2, "/atr/fused", self._on_fused, reliable_qos(10), raw=True)
+        self._executor = SingleThreadedExecutor(context=context)
+        self._executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, name="atr-demo-watch", daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self._executor.spin()
+        except Exception:   # the context was shut down under it
+            pass
+
+    def _on_diagnostics(self, msg) -> None:
+        now = time.monotonic()
+        with self._lock:
+            for st in msg.status:
+                values = {kv.key: kv.value for kv in st.values}
+                values["level"] = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
+                values["message"], values["hardware_id"] = st.message, st.hardware_id
+                self.statuses[st.name] = (now, values)
+
+    def _on_fused(self, data, *info) -> None:
+        with self._lock:
+            self.fused_times.append(time.monotonic())
+
+    def detector(self, ns: str, newer_than: float = -math.inf) -> dict | None:
+        """The latest status of the detector in `ns` received after `newer_than` (monotonic)."""
+        with self._lock:
+            got = self.statuses.get(f"atr_ros detector: {ns}/detector")
+        return got[1] if got is not None and got[0] > newer_than else None
+
+    def fusion_uav(self, ns: str) -> dict | None:
+        with self._lock:
+            got = self.statuses.get(f"atr_ros fusion: {ns or '/'}")
+        return got[1] if got is not None else None
+
+    def fusion_node(self) -> dict | None:
+        got = self.fusion_status()
+        return got[1] if got is not None else None
+
+    def fusion_status(self, newer_than: float = -math.inf) -> tuple[float, dict] | None:
+        """(receipt time, values) of the fusion node's own latest status after `newer_than`."""
+        with self._lock:
+            got = self.statuses.get("atr_ros fusion: /fusion")
+        return got if got is not None and got[0] > newer_than else None
+
+    def fused_since(self, t: float) -> int:
+        with self._lock:
+            return sum(1 for x in self.fused_times if x > t)
+
+    def missing(self, needs: dict[str, int]) -> list[str]:
+        """The topics of `needs` (topic -> subscribers wanted) that have fewer subscribers."""
+        return [f"{t} ({self.node.count_subscribers(t)} of {n} subscribers)" for t, n in needs.items()
+                if self.node.count_subscribers(t) < n]
+
+    def close(self) -> None:
+        self._executor.shutdown(timeout_sec=1.0)
+        self._stack.close()
+        self._thread.join(timeout=2.0)
+
+
+# --- the run -----------------------------------------------------------------------------------
+
+@dataclass
+class UavCounts:
+    """One UAV's frames through the live pipeline."""
+
+    ns: str
+    played: int = 0                 # images `atr play` published
+    received: int = 0               # images the detector got (best effort: some may be lost)
+    processed: int = 0
+    dropped: int = 0                # replaced by a newer image before the detector was free
+    skipped: dict = field(default_factory=dict)
+    frame_time_ms: float = float("nan")
+    latency_ms: float = float("nan")
+    recorded: int = 0               # detection messages in the recording
+    candidates: int = 0
+    declared: int = 0
+    fused_frames: int = 0           # frames the fusion fused (from its /diagnostics) ...
+    fused_late: int = 0             # ... of them past its reorder window, fused out of stamp order
+    dropped_late: int = 0           # frames it dropped: older than one of the same UAV already fused
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="atr demo", description="Simulate a UAV swarm, run a detector per UAV "
+                                "and the fusion on it over DDS, record and evaluate their output, and write "
+                                "a report folder (its path is the last line printed).")
+    p.add_argument("-o", "--output", metavar="DIR", help="report folder (default report/demo-<timestamp>)")
+    p.add_argument("--scenario", metavar="FILE", help="scenario YAML (default config/scenarios/swarm3.yaml)")
+    p.add_argument("--seed", type=int, help="simulation seed (default: the scenario's)")
+    p.add_argument("--rate", type=float, default=DEFAULT_RATE,
+                   help=f"playback speed factor (default {DEFAULT_RATE}); a detector drops the frames it cannot "
+                        "keep up with, and the report counts them")
+    p.add_argument("--keep-bags", action="store_true",
+                   help="keep the simulated and the recorded bag in DIR/bags (and the work folder of a failed run)")
+    p.add_argument("--compare", nargs="*", metavar="METHOD",
+                   help="atr evaluate's comparisons on the same frames: single, matchtemplate (no METHOD: "
+                        f"none; default: {' '.join(DEFAULT_COMPARE)} when at most {COMPARE_MAX_FRAMES} "
+                        "frames were processed)")
+    args = p.parse_args(argv)
+    if not (args.rate > 0 and math.isfinite(args.rate)):
+        p.error(f"--rate must be a positive number, got {args.rate}")
+    if args.seed is not None and args.seed < 0:
+        p.error(f"--seed must be >= 0, got {args.seed}")
+    if args.output is None:
+        args.output = os.path.join("report", time.strftime("demo-%Y%m%d-%H%M%S"))
+    if args.scenario is None:
+        args.scenario = config_path(*DEFAULT_SCENARIO)
+    return args
+
+
+class Demo:
+    """One run: a work folder beside the output (bags, the report being built), the processes,
+    the step lines. `run()` returns the report folder."""
+
+    def __init__(self, args: argparse.Namespace, steps: Steps):
+        self.args, self.steps = args, steps
+        self.output = os.path.abspath(args.output)
+        if os.path.exists(self.output) and not os.path.isdir(self.output):
+            raise ValueError(f"{args.output}: exists and is not a folder")
+        parent = os.path.dirname(self.output)
+        os.makedirs(parent, exist_ok=True)
+        self.work = tempfile.mkdtemp(prefix=".demo-", dir=parent)
+        self.report = os.path.join(self.work, "report")
+        os.makedirs(self.report)
+        self.sim_bag = os.path.join(self.work, "sim.mcap")
+        self.rec_bag = os.path.join(self.work, "recorded.mcap")
+        self.env = dict(os.environ)
+        self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        self.env["ROS_LOG_DIR"] = os.path.join(self.work, "ros_logs")
+        self.env["PYTHONUNBUFFERED"] = "1"
+        self.info: dict = {"scenario": os.path.abspath(args.scenario), "seed": args.seed, "rate": args.rate,
+                           "ros_domain_id": self.env.get("ROS_DOMAIN_ID", "0 (unset)")}
+        self.uavs: dict[str, UavCounts] = {}
+        self.procs: ProcessGroup | None = None
+        self.notes: list[str] = []          # for the summary's Notes
+
+    # -- helpers ------------------------------------------------------------------------------
+
+    def _failed(self, name: str, what: str) -> DemoError:
+        proc = self.procs.procs.get(name) if self.procs else None
+        tail = proc.tail(25) if proc is not None else ""
+        # the log survives the run only in a kept work folder (--keep-bags)
+        log = f" ({proc.log})" if proc is not None and self.args.keep_bags else ""
+        return DemoError(f"{what}" + (f"\n--- last lines of {name}'s log{log} ---\n{tail}" if tail else ""))
+
+    def _start(self, name: str, argv: list[str]):
+        """Start a process with Ctrl-C / SIGTERM deferred until the group knows it, so an
+        interrupt can never leave a process behind that nobody stops. (Blocking the signals
+        instead would hand the blocked mask on to the child.)"""
+        with INTERRUPTS.deferred():
+            return self.procs.start(name, argv)
+
+    def _run_tool(self, name: str, argv: list[str], timeout: float, label: str) -> None:
+        """Run one command to completion as a named process; DemoError unless it exits 0."""
+        proc = self._start(name, argv)
+        end, next_note = time.monotonic() + timeout, time.monotonic() + PROGRESS_PERIOD_S * 3
+        while proc.alive():
+            if time.monotonic() > end:
+                self.procs.stop(name)
+                raise self._failed(name, f"{name} did not finish within {timeout:.0f} s")
+            if time.monotonic() > next_note:
+                next_note = time.monotonic() + PROGRESS_PERIOD_S * 3
+                self.steps.say(f"  {label} ...")
+            time.sleep(0.2)
+        rc = proc.popen.returncode
+        if rc != 0:
+            raise self._failed(name, f"{name} failed (exit {rc})")
+
+    def _check_alive(self, names) -> None:
+        for n in names:
+            if not self.procs.procs[n].alive():
+                raise self._failed(n, f"{n} exited unexpectedly (exit {self.procs.procs[n].popen.returncode})")
+
+    # -- steps --------------------------------------------------------------------------------
+
+    def simulate(self) -> None:
+        from atr_ros.bag.reader import BagReader
+        cmd = [venv_bin("atr"), "simulate", self.args.scenario, "-o", self.sim_bag]
+        if self.args.seed is not None:
+            cmd += ["--seed", str(self.args.seed)]
+        with self.steps.step("simulate", f"simulating {os.path.relpath(self.args.scenario)}"
+                             + (f" (seed {self.args.seed})" if self.args.seed is not None else "")) as r:
+            self._run_tool("simulate", cmd, 1800, "simulating")
+            with BagReader(self.sim_bag) as bag:
+                topics = bag.topics
+                self.bag_start_ns, self.bag_end_ns = bag.start_ns, bag.end_ns
+                for t in sorted(topics):
+                    if t.endswith(INPUT_SUFFIXES[0]) and len(t) > len(INPUT_SUFFIXES[0]):
+                        ns = t[: -len(INPUT_SUFFIXES[0])]
+                        self.uavs[ns] = UavCounts(ns)
+                images = {ns: bag.message_count(ns + INPUT_SUFFIXES[0]) for ns in self.uavs}
+                span = (bag.end_ns - bag.start_ns) / 1e9
+                self.frame_interval_s = max((span / max(n - 1, 1) for n in images.values()), default=0.0)
+                frames = sum(images.values())
+            if not self.uavs:
+                raise DemoError(f"{self.sim_bag}: the simulated bag has no NS/camera/image_raw topic")
+            self.span_s = (self.bag_end_ns - self.bag_start_ns) / 1e9
+            self.info.update(frames=frames, bag_span_s=self.span_s, uavs=list(self.uavs))
+            r["done"] = (f"{frames} frames from {len(self.uavs)} UAVs ({', '.join(self.uavs)}), "
+                         f"{self.span_s:.1f} s of bag time")
+
+    def start_nodes(self, watch: GraphWatch) -> None:
+        """The recorder, the detectors and the fusion; returns once the graph is wired."""
+        det_params, fus_params = config_path("detector.yaml"), config_path("fusion.yaml")
+        # frames wait this long (bag time) in the fusion to be fused in stamp order; more than the
+        # bag's span is never needed (and the node flushes after as many seconds of quiet input)
+        reorder = max(0.3, min(FUSION_LAG_S * self.args.rate, self.span_s + 1.0))
+        stale = max(2.0, 3.0 * self.frame_interval_s / self.args.rate + 10.0)
+        self.info["fusion_overrides"] = {"reorder_window": reorder, "stale_timeout": stale}
+        with self.steps.step("start", f"starting {len(self.uavs)} detectors, the fusion and the recorder") as r:
+            record = [f"{ns}/atr/detections" for ns in self.uavs] + ["/atr/fused", "/diagnostics"]
+            self._start("record", [venv_bin("atr"), "record", "-o", self.rec_bag, *record])
+            for ns in self.uavs:
+                self._start(f"detector{ns.replace('/', '_')}",
+                                 [venv_bin("detector"), "--ros-args", "-r", f"__ns:={ns}", "--params-file", det_params])
+            self._start("fusion", [venv_bin("fusion"), "--ros-args", "--params-file", fus_params,
+                                        "-p", f"reorder_window:={float(reorder)!r}",
+                                        "-p", f"stale_timeout:={float(stale)!r}"])
+            self.detector_names = [n for n in self.procs.procs if n.startswith("detector")]
+            self.node_names = ["record", *self.detector_names, "fusion"]
+            for name, text in [("record", "[atr record] recording to"), ("fusion", "fusion ready")] + \
+                    [(n, "detector ready") for n in self.detector_names]:
+                if not self.procs.wait_for_log(name, text, START_TIMEOUT_S):
+                    what = "exited" if not self.procs.procs[name].alive() else \
+                        f"was not ready within {START_TIMEOUT_S:.0f} s"
+                    raise self._failed(name, f"{name} {what}")
+            needs = {"/atr/fused": 2}              # the recorder and this demo
+            for ns in self.uavs:
+                needs.update({f"{ns}/camera/image_raw": 1, f"{ns}/camera/camera_info": 2, f"{ns}/pose": 2,
+                              f"{ns}/atr/detections": 2})   # detector (+ fusion); fusion and recorder
+            end = time.monotonic() + GRAPH_TIMEOUT_S
+            while True:
+                self._check_alive(self.node_names)
+                missing = watch.missing(needs)
+                if not missing:
+                    break
+                if time.monotonic() > end:
+                    raise DemoError(f"the nodes did not connect within {GRAPH_TIMEOUT_S:.0f} s; still waiting for: "
+                                    + ", ".join(missing))
+                time.sleep(0.2)
+            r["done"] = "every node is up and every input subscribed"
+
+    def _processed_line(self, watch: GraphWatch) -> str:
+        parts = []
+        for ns in self.uavs:
+            st = watch.detector(ns) or {}
+            parts.append(f"{ns.lstrip('/')} {st.get('frames_processed', 0)} processed/"
+                         f"{st.get('frames_dropped', 0)} dropped")
+        return ", ".join(parts)
+
+    def play(self, watch: GraphWatch) -> None:
+        topics = [ns + s for ns in self.uavs for s in INPUT_SUFFIXES]
+        stats_file = os.path.join(self.work, "play.json")
+        wall = self.span_s / self.args.rate
+        with self.steps.step("play", f"playing the bag at x{self.args.rate:g} "
+                             f"({self.span_s:.1f} s of bag time, about {wall:.0f} s)") as r:
+            proc = self._start("play", [venv_bin("atr"), "play", self.sim_bag, "--rate", f"{self.args.rate:g}",
+                                             "--topics", *topics, "--wait-for-subscribers", "10",
+                                             "--stats", stats_file])
+            end = time.monotonic() + wall + 60.0
+            next_note = time.monotonic() + PROGRESS_PERIOD_S
+            while proc.alive():
+                self._check_alive(self.node_names)
+                if time.monotonic() > end:
+                    self.procs.stop("play")
+                    raise self._failed("play", f"atr play did not finish within {wall + 60:.0f} s")
+                if time.monotonic() > next_note:
+                    next_note = time.monotonic() + PROGRESS_PERIOD_S
+                    played = PLAY_PROGRESS.findall(proc.tail(5))
+                    self.steps.say(f"  bag {float(played[-1]) if played else 0.0:5.1f} / {self.span_s:.1f} s; "
+                                   f"{self._processed_line(watch)}")
+                time.sleep(0.2)
+            if proc.popen.returncode != 0:
+                raise self._failed("play", f"atr play failed (exit {proc.popen.returncode})")
+            if "no subscriber yet" in proc.tail(200):
+                raise self._failed("play", "atr play found topics without a subscriber")
+            with open(stats_file) as f:
+                stats = json.load(f)
+            for ns, u in self.uavs.items():
+                u.played = int(stats["per_topic"].get(ns + INPUT_SUFFIXES[0], 0))
+            self.info["play"] = {k: stats[k] for k in ("published", "wall_s", "span_s", "last_late_ms", "max_late_ms")}
+            r["done"] = (f"{stats['published']} messages in {stats['wall_s']:.1f} s, last one "
+                         f"{stats['last_late_ms']:+.1f} ms from its due time")
+
+    def drain(self, watch: GraphWatch) -> None:
+        """Wait until every detector has handled every image it received, then for the fusion's
+        final map."""
+        with self.steps.step("drain", "waiting for the detectors to finish their last frames") as r:
+            t_end_play = time.monotonic()
+            end = t_end_play + DRAIN_TIMEOUT_S
+            next_note = time.monotonic() + PROGRESS_PERIOD_S
+            while True:
+                self._check_alive(self.node_names)
+                busy = []
+                for ns in self.uavs:
+                    st = watch.detector(ns, newer_than=t_end_play + 0.5)
+                    if st is None or _handled(st) < int(st.get("frames_received", 0)):
+                        busy.append(ns)
+                if not busy:
+                    break
+                if time.monotonic() > end:
+                    self.steps.say(f"  warning: {', '.join(busy)} still busy after {DRAIN_TIMEOUT_S:.0f} s; "
+                                   "its last frames are not in the report")
+                    break
+                if time.monotonic() > next_note:
+                    next_note = time.monotonic() + PROGRESS_PERIOD_S
+                    self.steps.say(f"  busy: {', '.join(busy)}; {self._processed_line(watch)}")
+                time.sleep(0.2)
+            t_idle = time.monotonic()
+            processed = sum(int((watch.detector(ns) or {}).get("frames_processed", 0)) for ns in self.uavs)
+            self._wait_fused(watch, t_idle, processed)
+            for ns, u in self.uavs.items():
+                st = watch.detector(ns) or {}
+                u.received = int(st.get("frames_received", 0))
+                u.processed = int(st.get("frames_processed", 0))
+                u.dropped = int(st.get("frames_dropped", 0))
+                u.skipped = {k.split(".", 1)[1]: int(v) for k, v in st.items() if k.startswith("skipped.")}
+                u.frame_time_ms = _float(st.get("frame_time_ms_mean"))
+                u.latency_ms = _float(st.get("latency_ms_mean"))
+                fu = watch.fusion_uav(ns) or {}
+                u.fused_frames, u.fused_late = int(fu.get("frames_fused", 0)), int(fu.get("late", 0))
+                u.dropped_late = int(fu.get("dropped_late", 0))
+            self.info["fusion"] = watch.fusion_node()
+            r["done"] = "; ".join(f"{u.ns.lstrip('/')}: {u.processed} of {u.played} frames processed"
+                                  for u in self.uavs.values())
+
+    def _wait_fused(self, watch: GraphWatch, t_idle: float, processed: int) -> None:
+        """Wait until the fusion has taken every detection message (none pending in its reorder
+        window, which it flushes once its input is quiet) and has published a map after that."""
+        # the node flushes its reorder window once no frame came for `reorder_window` seconds
+        end = t_idle + self.info["fusion_overrides"]["reorder_window"] + 30.0
+        taken = 0
+        while True:
+            self._check_alive(["fusion", "record"])
+            got = watch.fusion_status(newer_than=t_idle)
+            flushed = got is not None and got[1].get("pending") == "0" and watch.fused_since(got[0]) >= 1
+            taken = sum(int((watch.fusion_uav(ns) or {}).get(k, 0)) for ns in self.uavs
+                        for k in ("frames_fused", "dropped_late", "duplicates"))
+            if flushed and taken >= processed:
+                return
+            if time.monotonic() > end:
+                if flushed:      # best-effort input: a detection message may be lost on the way
+                    self.steps.say(f"  warning: the fusion received {taken} of {processed} detection messages")
+                    return
+                raise self._failed("fusion", f"the fusion did not publish its final map within "
+                                             f"{end - t_idle:.0f} s of the last detection")
+            time.sleep(0.1)
+
+    def stop_nodes(self) -> None:
+        with self.steps.step("stop", "stopping the nodes and the recorder") as r:
+            codes = {}
+            nodes = [*self.detector_names, "fusion"]
+            for name in nodes:              # all at once: each takes a moment to finish its frame
+                self.procs.kill(name, signal.SIGINT)
+            deadline = time.monotonic() + 10.0
+            for name in nodes:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    self.procs.procs[name].popen.wait(max(0.0, deadline - time.monotonic()))
+            for name in nodes + ["record"]:  # (SIGTERM, SIGKILL for any still running) the
+                # recorder last, once nothing publishes any more
+                codes[name] = self.procs.stop(name)
+            if codes["record"] != 0 or not os.path.exists(self.rec_bag):
+                raise self._failed("record", f"atr record did not close its bag cleanly (exit {codes['record']})")
+            bad = {n: c for n, c in codes.items() if c != 0}
+            if bad:
+                self.steps.say("  warning: " + ", ".join(f"{n} exited with {c}" for n, c in bad.items()))
+            from atr_ros.bag.reader import BagReader
+            with BagReader(self.rec_bag) as bag:
+                counts = {t: bag.message_count(t) for t in bag.topics}
+            self.info["recorded"] = counts
+            r["done"] = f"recorded {sum(counts.values())} messages"
+
+    def score(self) -> None:
+        """`atr evaluate` on the frames the detectors processed (see `scoring_bags`)."""
+        from atr_ros.baselines.frames import read_detections
+        with self.steps.step("evaluate", "scoring the recording against the ground truth (atr evaluate)") as r:
+            try:
+                dets = read_detections(self.rec_bag)
+            except ValueError as e:
+                raise DemoError(f"the recording holds no detections: {e}") from None
+            self.detections = dets
+            for (ns, _), recs in dets.items():
+                if ns in self.uavs:
+                    u = self.uavs[ns]
+                    u.recorded += 1
+                    u.candidates += len(recs)
+                    u.declared += int(recs["declared"].sum())
+            truth_bag = os.path.join(self.work, "truth_scored.mcap")
+            fused_bag = os.path.join(self.work, "recorded_scored.mcap")
+            kept = demo_report.scoring_bags(self.sim_bag, self.rec_bag, truth_bag, fused_bag, set(dets),
+                                self.bag_start_ns, self.bag_end_ns)
+            self.info["scoring"] = kept
+            cmd = [venv_bin("atr"), "evaluate", "--truth", truth_bag, "--detections", fused_bag,
+                   "-o", os.path.join(self.report, "evaluation")]
+            if kept["fused_maps"]:
+                cmd += ["--fused", fused_bag]
+            compare = self.args.compare
+            if compare is None:
+                compare = list(DEFAULT_COMPARE) if len(dets) <= COMPARE_MAX_FRAMES else []
+                if not compare:
+                    self.notes.append(
+                        f"The comparison with the single statistic was skipped: {len(dets)} frames were "
+                        f"processed (more than {COMPARE_MAX_FRAMES}, about 10 s each); `atr demo --compare single "
+                        "matchtemplate` runs it, or `atr evaluate` on the bags that `--keep-bags` keeps.")
+                    self.steps.say(f"  {len(dets)} frames: skipping the comparisons (--compare runs them)")
+            cmd += ["--compare", *compare]
+            self._run_tool("evaluate", cmd, 3600, "evaluating")
+            with open(os.path.join(self.report, "evaluation", "summary.json")) as f:
+                self.evaluation = json.load(f)
+            self.fused_bag = fused_bag if kept["fused_maps"] else None
+            dual = self.evaluation["methods"]["dual"]["operating"]
+            r["done"] = (f"{self.evaluation['frames']} frames, {self.evaluation['present']} targets present; "
+                         f"single frame Pd {dual['pd']:.2f} at {dual['fa_per_frame']:.2f} false alarms/frame")
+
+    def figures(self) -> None:
+        from atr_ros.baselines.frames import TruthBag, read_fused
+        from atr_ros.core.models import load_targets
+        from atr_ros.nodes.params import load_params_file
+        from atr_ros.tools.fused_map import draw_fused_map, map_data
+
+        with self.steps.step("figures", "drawing annotated frames and the fused map") as r:
+            models = load_targets(config_path("targets.yaml"))
+            det_params = load_params_file(config_path("detector.yaml"), "detector")
+            truth = TruthBag(self.sim_bag)
+            self.annotated = demo_report.draw_annotated(truth, self.detections, models,
+                                                        os.path.join(self.report, "annotated"), ANNOTATED_PER_UAV)
+            self.map_counts = None
+            if self.fused_bag is not None:
+                data = map_data(truth, read_fused(self.fused_bag), models, set(self.detections),
+                                float(det_params.get("ground_height", 0.0)), float(det_params.get("max_range", 500.0)))
+                self.map_counts = draw_fused_map(os.path.join(self.report, "fused_map.png"), data,
+                                                 f"atr demo: {self.scenario_name()}")
+            r["done"] = f"{len(self.annotated)} annotated frames" + (", fused map" if self.map_counts else "")
+
+    def scenario_name(self) -> str:
+        return getattr(self, "_scenario", None).name if getattr(self, "_scenario", None) else \
+            os.path.splitext(os.path.basename(self.args.scenario))[0]
+
+    def write_summary(self) -> None:
+        from atr_ros.tools import report
+        self.info["steps"] = dict(self.steps.durations)
+        self.info["uav_counts"] = {ns: u.__dict__ for ns, u in self.uavs.items()}
+        self.info["fused_map"] = self.map_counts.__dict__ if self.map_counts else None
+        self.info["total_s"] = self.steps.elapsed()
+        with open(os.path.join(self.report, "run.json"), "w") as f:
+            json.dump(self.info, f, indent=1, default=str)
+        report.write_summary(self.report, demo_report.summary_blocks(self), f"atr demo: {self.scenario_name()}")
+
+    def run(self) -> str:
+        from atr_ros.sim.scenario import load_scenario
+        try:
+            self._scenario = load_scenario(self.args.scenario)
+        except ValueError as e:
+            raise DemoError(f"{' '.join(str(e).split())}") from None
+        self.steps.say(f"atr demo: scenario {self._scenario.name}, ROS_DOMAIN_ID {self.info['ros_domain_id']}, "
+                       f"playback x{self.args.rate:g}; work folder {self.work}")
+        with ProcessGroup(os.path.join(self.report, "logs"), env=self.env) as procs:
+            self.procs = procs
+            self.simulate()
+            # this process' node must see the same DDS graph as the children
+            for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOG_DIR"):
+                os.environ.setdefault(k, self.env[k])
+            try:
+                watch = GraphWatch()
+            except Exception as e:   # rclpy refuses e.g. an out-of-range ROS_DOMAIN_ID
+                raise DemoError(f"cannot start the demo's own ROS node: {type(e).__name__}: "
+                                f"{str(e).splitlines()[0] if str(e) else ''}") from None
+            try:
+                self.start_nodes(watch)
+                self.play(watch)
+                self.drain(watch)
+                self.stop_nodes()
+            finally:
+                watch.close()
+            self.score()
+        self.figures()
+        self.write_summary()
+        return self.report
+
+    def finish(self, ok: bool) -> str | None:
+        """Success: move the report (and with --keep-bags the bags) into place; always remove the
+        work folder, except a failed run's with --keep-bags. Returns the report folder."""
+        from atr_ros.tools.report import publish_dir
+        try:
+            if ok:
+                if self.args.keep_bags:
+                    os.makedirs(os.path.join(self.report, "bags"))
+                    for b in (self.sim_bag, self.rec_bag):
+                        shutil.move(b, os.path.join(self.report, "bags", os.path.basename(b)))
+                publish_dir(self.report, self.output)
+                return self.output
+            if self.args.keep_bags:
+                print(f"atr demo: the failed run's work folder is kept: {self.work}", file=sys.stderr)
+                return None
+        finally:
+            if ok or not self.args.keep_bags:
+                shutil.rmtree(self.work, ignore_errors=True)
+        return None
+
+
+def _handled(status: dict) -> int:
+    """Images a detector is done with: processed, dropped or skipped."""
+    return (int(status.get("frames_processed", 0)) + int(status.get("frames_dropped", 0))
+            + sum(int(v) for k, v in status.items() if k.startswith("skipped.")))
+
+
+def _float(v) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+class InterruptGuard:
+    """Ctrl-C and SIGTERM raise Interrupted once (later ones are ignored while the processes are
+    being stopped); inside `deferred()` the first one waits until the block has finished."""
+
+    def __init__(self):
+        self.fired = False
+        self._depth = 0
+        self._pending = False
+        self._old: dict = {}
+
+    def _handler(self, signum, frame):
+        if self.fired:
+            return
+        if self._depth:
+            self._pending = True
+            return
+        self.fired = True
+        raise Interrupted()
+
+    @contextlib.contextmanager
+    def deferred(self):
+        self._depth += 1
+        try:
+            yield
+        finally:
+            self._depth -= 1
+            if not self._depth and self._pending and not self.fired:
+                self._pending, self.fired = False, True
+                raise Interrupted()
+
+    def install(self) -> None:
+        self.fired = self._pending = False
+        if threading.current_thread() is threading.main_thread():
+            self._old = {s: signal.signal(s, self._handler) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore(self) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        self._old = {}
+
+
+INTERRUPTS = InterruptGuard()
+
+
+def main(argv: list[str]) -> int:
+    args = parse_args(argv)
+    steps = Steps()
+    INTERRUPTS.install()
+    demo, path = None, None
+    try:
+        demo = Demo(args, steps)
+        try:
+            demo.run()
+            ok = True
+        except BaseException:
+            ok = False
+            raise
+        finally:
+            path = demo.finish(ok)
+    except (Interrupted, KeyboardInterrupt):
+        print("atr demo: interrupted; every process it started was stopped", file=sys.stderr)
+        return 130
+    except DemoError as e:
+        print(f"atr demo: {e}", file=sys.stderr)
+        return 1
+    except (ValueError, OSError) as e:
+        print(f"atr demo: {e}", file=sys.stderr)
+        return 1
+    finally:
+        INTERRUPTS.restore()
+    steps.say(f"report: {os.path.join(path, 'summary.html')}")
+    print(path, flush=True)
+    return 0
