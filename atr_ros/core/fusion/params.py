@@ -1,0 +1,221 @@
+"""The fusion's parameters: one table that the node declares (with descriptors and ranges), the
+offline tool reads from the same ROS params file (`atr_ros.nodes.params.load_params_file`), and
+the core validates (`FusionParams`), so a value the node refuses is refused offline too.
+
+ROS names use dots for groups (``evidence.p_detect``; in a params file a nested mapping
+``evidence: {p_detect: 0.7}``); the Python attribute replaces the dot with an underscore
+(``params.evidence_p_detect``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+METHODS = ("evidence", "geometric", "relative")
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: ROS name, default (its type is the parameter's type), meaning, range."""
+
+    name: str
+    default: Any
+    description: str
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple | None = None
+    read_only: bool = False
+    node_only: bool = False      # meaningless offline (subscriptions, DDS QoS, staleness)
+
+    @property
+    def attr(self) -> str:
+        return self.name.replace(".", "_")
+
+    def check(self, value: Any) -> Any:
+        """The value coerced to this parameter's type; ValueError naming the parameter otherwise."""
+        d = self.default
+        if isinstance(d, bool):
+            if not isinstance(value, bool):
+                raise ValueError(f"parameter '{self.name}' must be true or false, got {value!r}")
+            return value
+        if isinstance(d, int):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"parameter '{self.name}' must be an integer, got {value!r}")
+        elif isinstance(d, float):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"parameter '{self.name}' must be a number, got {value!r}")
+            value = float(value)
+            if not math.isfinite(value):
+                raise ValueError(f"parameter '{self.name}' must be finite, got {value!r}")
+        elif isinstance(d, str):
+            if not isinstance(value, str):
+                raise ValueError(f"parameter '{self.name}' must be a string, got {value!r}")
+        elif isinstance(d, list):
+            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+                raise ValueError(f"parameter '{self.name}' must be a list of strings, got {value!r}")
+            value = list(value)
+        if self.lo is not None and value < self.lo or self.hi is not None and value > self.hi:
+            raise ValueError(f"parameter '{self.name}' must be in [{self.lo}, {self.hi}], got {value!r}")
+        if self.choices is not None and value not in self.choices:
+            raise ValueError(f"parameter '{self.name}' must be one of {', '.join(self.choices)}, got {value!r}")
+        return value
+
+
+P = ParamSpec
+#: Every parameter of the fusion, in the order the node declares them.
+PARAMETERS: tuple[ParamSpec, ...] = (
+    P("method", "evidence", "fusion method: evidence (log-odds, default), geometric (thesis method 1 "
+      "with pose), relative (thesis method 2, one UAV flying straight)", choices=METHODS, read_only=True),
+    P("input_topics", [], "detection topics to fuse; empty: discover every PointCloud2 topic ending in "
+      "/atr/detections as UAVs join", read_only=True, node_only=True),
+    P("publish_rate", 2.0, "rate (Hz) of atr/fused and atr/fused_markers (offline: in bag time)", 0.1, 100.0),
+    P("world_frame", "map", "frame_id of the fused output (the detections' world frame)", read_only=True),
+    P("ground_height", 0.0, "height (m) of the ground plane z = ground_height", -10000.0, 10000.0),
+    P("targets_file", "", "targets file giving class names, sizes and symmetries; empty: the "
+      "package's config/targets.yaml", read_only=True),
+    P("input_deadline", 0.0, "DDS deadline (s) requested on the detection subscriptions; 0: none. "
+      "A publisher must offer a deadline at most this long or DDS will not match it", 0.0, 3600.0,
+      read_only=True, node_only=True),
+    P("stale_timeout", 2.0, "a UAV with no detection message for this long (s, wall time) is stale",
+      0.05, 3600.0, node_only=True),
+    P("max_pose_age", 0.2, "largest stamp gap (s) between a detection frame and the pose used for its "
+      "field of view", 0.0, 60.0),
+    P("reorder_window", 0.5, "frames are held this long (s, stamp time) and fused in stamp order; "
+      "later arrivals are fused out of order (late), or dropped when older than their UAV's last", 0.0, 60.0),
+    P("max_age", 120.0, "a target not detected for this long (s, stamp time) is pruned", 0.1, 1.0e6),
+    P("max_tracks", 500, "cap on live targets; beyond it the weakest are pruned", 1, 100000),
+    P("max_range", 500.0, "slant range (m) beyond which a frame is not taken to have looked "
+      "(match the detector's max_range)", 1.0, 1.0e6),
+    P("edge_margin_px", 2.0, "a target must be this many pixels plus half its image size inside the "
+      "image border for a frame to count as having seen it", 0.0, 1000.0),
+    P("publish_tentative", True, "publish targets not (yet) declared, with declared = 0 and their "
+      "soft score (for ROC sweeps); false: declared targets only"),
+    P("suppress_overlaps", True, "when targets of different classes overlap, publish only the "
+      "higher-scoring one (one object, one class)"),
+    P("pixel_sigma", 1.5, "position noise (pixels) of a detection's footprint centre", 0.01, 100.0),
+    P("attitude_sigma_deg", 0.3, "camera attitude noise (degrees) of the poses", 0.0, 45.0),
+    P("min_position_sigma", 0.5, "isotropic floor (m) on a detection's position noise", 0.01, 100.0),
+    P("default_position_sigma", 2.0, "position noise (m) of a detection whose frame has no known view",
+      0.01, 1000.0),
+    P("gate_sigma", 3.0, "association gate in standard deviations (Mahalanobis distance)", 0.5, 20.0),
+    P("max_gate_distance", 6.0, "association gate cap (m), whatever the uncertainty", 0.1, 1000.0),
+    # -- geometric: thesis method 1 generalised with pose
+    P("geometric.t1", 0.80, "threshold on the averaged first metric z1 (normalised)", 0.0, 1.0),
+    P("geometric.t2", 0.70, "threshold on the averaged second metric z2 (normalised)", 0.0, 1.0),
+    P("geometric.miss_z1", 0.6, "z1 counted for a frame whose view covered the target but had no "
+      "candidate there (the detector's T1 rejected it, so its z1 was lower)", 0.0, 1.0),
+    P("geometric.miss_z2", 0.5, "z2 counted for such a frame", 0.0, 1.0),
+    P("geometric.min_frames", 2, "a target is dropped for failing the averaged pair only after this "
+      "many frames", 1, 1000),
+    # -- relative: thesis method 2
+    P("relative.t1", 0.80, "threshold on the averaged z1 of a label", 0.0, 1.0),
+    P("relative.t2", 0.70, "threshold on the averaged z2 of a label", 0.0, 1.0),
+    P("relative.miss_z1", 0.6, "z1 counted for a frame in which a label should be in the image but "
+      "has no match", 0.0, 1.0),
+    P("relative.miss_z2", 0.5, "z2 counted for such a frame", 0.0, 1.0),
+    P("relative.min_frames", 2, "a label is dropped for failing the averaged pair only after this "
+      "many frames", 1, 1000),
+    P("relative.match_axis", "v", "the image coordinate the flight does not change (v: row, the "
+      "thesis' x, for a UAV flying left to right)", choices=("u", "v")),
+    P("relative.tolerance_px", 6.0, "largest change (pixels) of the matching coordinate between frames",
+      0.1, 10000.0),
+    P("relative.shift_tolerance_px", 20.0, "largest deviation (pixels) of an object's shift along the "
+      "flight from the frame's common shift", 0.1, 10000.0),
+    # -- evidence: log-odds existence (beyond the thesis)
+    P("evidence.score_offset", 0.80, "dual score s0 at which a candidate is as likely a target as not "
+      "(its log-likelihood ratio is slope * (score - s0))", 0.0, 1.0),
+    P("evidence.score_slope", 20.0, "log-likelihood ratio per unit of score", 0.0, 1000.0),
+    P("evidence.max_llr", 4.0, "clip of one frame's log-likelihood ratio (hit or miss)", 0.01, 100.0),
+    P("evidence.p_detect", 0.7, "probability that a frame whose view covers a target yields a "
+      "candidate on it (a miss adds log(1 - p_detect))", 0.0, 0.999),
+    P("evidence.source_correlation", 0.25, "correlation of one UAV's frames: n frames count as "
+      "n / (1 + (n - 1) * rho) independent ones (0: all independent, 1: one UAV counts once)", 0.0, 1.0),
+    P("evidence.prior_log_odds", 0.0, "log-odds of existence before the first detection", -20.0, 20.0),
+    P("evidence.confirm_log_odds", 2.2, "declare a target at this log-odds (2.2: p = 0.9)", -20.0, 50.0),
+    P("evidence.drop_log_odds", -2.2, "prune a target at this log-odds (must be below confirm)", -50.0, 20.0),
+)
+del P
+
+SPECS: dict[str, ParamSpec] = {s.name: s for s in PARAMETERS}
+
+
+@dataclass(frozen=True)
+class FusionParams:
+    """Validated values of every parameter in `PARAMETERS` (attribute = name with '.' -> '_')."""
+
+    method: str = "evidence"
+    input_topics: tuple = ()
+    publish_rate: float = 2.0
+    world_frame: str = "map"
+    ground_height: float = 0.0
+    targets_file: str = ""
+    input_deadline: float = 0.0
+    stale_timeout: float = 2.0
+    max_pose_age: float = 0.2
+    reorder_window: float = 0.5
+    max_age: float = 120.0
+    max_tracks: int = 500
+    max_range: float = 500.0
+    edge_margin_px: float = 2.0
+    publish_tentative: bool = True
+    suppress_overlaps: bool = True
+    pixel_sigma: float = 1.5
+    attitude_sigma_deg: float = 0.3
+    min_position_sigma: float = 0.5
+    default_position_sigma: float = 2.0
+    gate_sigma: float = 3.0
+    max_gate_distance: float = 6.0
+    geometric_t1: float = 0.80
+    geometric_t2: float = 0.70
+    geometric_miss_z1: float = 0.6
+    geometric_miss_z2: float = 0.5
+    geometric_min_frames: int = 2
+    relative_t1: float = 0.80
+    relative_t2: float = 0.70
+    relative_miss_z1: float = 0.6
+    relative_miss_z2: float = 0.5
+    relative_min_frames: int = 2
+    relative_match_axis: str = "v"
+    relative_tolerance_px: float = 6.0
+    relative_shift_tolerance_px: float = 20.0
+    evidence_score_offset: float = 0.80
+    evidence_score_slope: float = 20.0
+    evidence_max_llr: float = 4.0
+    evidence_p_detect: float = 0.7
+    evidence_source_correlation: float = 0.25
+    evidence_prior_log_odds: float = 0.0
+    evidence_confirm_log_odds: float = 2.2
+    evidence_drop_log_odds: float = -2.2
+
+    def __post_init__(self):
+        for spec in PARAMETERS:
+            v = getattr(self, spec.attr)
+            if isinstance(spec.default, list):
+                v = list(v)
+            v = spec.check(v)
+            object.__setattr__(self, spec.attr, tuple(v) if isinstance(v, list) else v)
+        if self.evidence_drop_log_odds >= self.evidence_confirm_log_odds:
+            raise ValueError(f"parameter 'evidence.drop_log_odds' ({self.evidence_drop_log_odds}) must be "
+                             f"below 'evidence.confirm_log_odds' ({self.evidence_confirm_log_odds})")
+
+    @classmethod
+    def from_ros(cls, values: dict[str, Any]) -> "FusionParams":
+        """From {ROS name: value}; unknown names are refused with their name."""
+        unknown = sorted(set(values) - set(SPECS))
+        if unknown:
+            raise ValueError(f"unknown fusion parameter(s): {', '.join(unknown)}")
+        return cls(**{SPECS[k].attr: v for k, v in values.items()})
+
+    def with_ros(self, values: dict[str, Any]) -> "FusionParams":
+        """A copy with some parameters changed (ROS names), validated as a whole."""
+        merged = self.to_ros()
+        merged.update(values)
+        return FusionParams.from_ros(merged)
+
+    def to_ros(self) -> dict[str, Any]:
+        out = {}
+        for spec in PARAMETERS:
+            v = getattr(self, spec.attr)
+            out[spec.name] = list(v) if isinstance(spec.default, list) else v
+        return out

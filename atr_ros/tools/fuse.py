@@ -1,0 +1,210 @@
+"""`atr fuse BAG ... -o OUT.mcap [--params FILE] [--method M]`
+
+The fusion node's pipeline run offline over detection bags (from `atr detect`, or recorded from
+the detectors): every `NS/atr/detections` topic is a UAV; its `NS/pose` and
+`NS/camera/camera_info` copies give each frame's field of view. Frames go through the same fuser
+the node runs (`atr_ros.core.fusion`), in stamp order; `/atr/fused` (and `/atr/fused_markers`)
+are written at `publish_rate` in bag time, plus one final state after the last frame, to a
+rosbag2-compatible MCAP. The params file is the one the node reads (config/fusion.yaml).
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import sys
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from atr_ros.bag import BagError
+from atr_ros.bag.reader import BagReader
+from atr_ros.bag.writer import BagWriter
+from atr_ros.core.footprint import FrameView
+from atr_ros.core.fusion import FusionParams, make_fuser
+from atr_ros.nodes.convert import make_header
+from atr_ros.nodes.fusion import (DETECTIONS_SUFFIX, POINTCLOUD2, UavView, detections_from_message,
+                                  fused_markers, fused_message, load_classes, namespace_of)
+from atr_ros.nodes.params import STANDARD_PARAMETERS, load_params_file
+
+NODE_NAME = "fusion"
+FUSED_TOPIC = "/atr/fused"
+MARKERS_TOPIC = "/atr/fused_markers"
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="atr fuse", description=__doc__.split("\n\n")[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("bags", nargs="+", metavar="BAG", help="detection bags (rosbag2 MCAP) with NS/atr/detections")
+    p.add_argument("-o", "--output", required=True, help="output bag (MCAP); written only if the run succeeds")
+    p.add_argument("--params", help="the fusion node's params file (e.g. config/fusion.yaml)")
+    p.add_argument("--method", choices=("evidence", "geometric", "relative"),
+                   help="override the params file's method")
+    p.add_argument("--no-markers", action="store_true", help="do not write /atr/fused_markers")
+    p.add_argument("--quiet", action="store_true", help="no summary")
+    return p.parse_args(argv)
+
+
+def params_from_file(path: str | None, method: str | None = None) -> FusionParams:
+    """FusionParams from a params file (the node's), validated as the node validates them."""
+    values = {}
+    if path:
+        values = {k: v for k, v in load_params_file(path, NODE_NAME).items() if k not in STANDARD_PARAMETERS}
+    if method:
+        values["method"] = method
+    try:
+        return FusionParams.from_ros(values)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}" if path else str(e)) from None
+
+
+@dataclass(order=True)
+class DetectionFrame:
+    """One detection message of a bag, with the field of view of its stamp (None: unknown)."""
+
+    stamp_ns: int
+    log_time_ns: int
+    order: int
+    ns: str = field(compare=False, default="")
+    records: np.ndarray = field(compare=False, default=None)
+    view: FrameView | None = field(compare=False, default=None)
+    no_view_reason: str = field(compare=False, default="")
+
+
+def _detection_topics(readers: list[BagReader], params: FusionParams) -> set[str]:
+    found = {t for r in readers for t, ty in r.topics.items() if t.endswith(DETECTIONS_SUFFIX) and ty == POINTCLOUD2}
+    if params.input_topics:
+        wanted = {"/" + t.lstrip("/") for t in params.input_topics}
+        missing = sorted(wanted - found)
+        if missing:
+            raise ValueError(f"{', '.join(str(r.path) for r in readers)}: no topic {', '.join(missing)} "
+                             f"(input_topics); the bags have: {', '.join(sorted(found)) or 'none'}")
+        found = wanted
+    if not found:
+        raise ValueError(f"{', '.join(str(r.path) for r in readers)}: no '<ns>{DETECTIONS_SUFFIX}' topic "
+                         f"of type {POINTCLOUD2}")
+    return found
+
+
+def _load_views(readers: list[BagReader], namespaces: set[str], params: FusionParams,
+                rejected: dict[str, int]) -> dict[str, UavView]:
+    """Every pose and camera_info of the UAVs, read before any detection: a frame's view is then
+    known whatever the order in which the bag logged the detection and its pose."""
+    views = {}
+    for ns in namespaces:
+        n = sum(r.message_count(f"{ns}/pose") for r in readers if f"{ns}/pose" in r.topics)
+        if any(f"{ns}/pose" in r.topics or f"{ns}/camera/camera_info" in r.topics for r in readers):
+            views[ns] = UavView(params.world_frame, pose_capacity=max(2, n))
+    for r in readers:
+        for ns, view in views.items():
+            topics = [t for t in (f"{ns}/pose", f"{ns}/camera/camera_info") if t in r.topics]
+            if not topics:
+                continue
+            for topic, msg, _ in r.decoded(topics=topics):
+                try:
+                    if topic.endswith("/pose"):
+                        view.add_pose(msg)
+                    else:
+                        view.add_camera_info(msg)
+                except ValueError:
+                    key = f"{ns} {topic.rsplit('/', 1)[-1]}"
+                    rejected[key] = rejected.get(key, 0) + 1
+    return views
+
+
+def load_detection_frames(bags: list[str], params: FusionParams,
+                          rejected: dict[str, int] | None = None) -> list[DetectionFrame]:
+    """Every detection frame of the bags (the UAVs of `params.input_topics`, or all), in stamp
+    order, each with its FrameView. BagError / ValueError naming the bag and the problem."""
+    rejected = {} if rejected is None else rejected
+    with contextlib.ExitStack() as stack:
+        readers = [stack.enter_context(BagReader(b)) for b in bags]
+        topics = _detection_topics(readers, params)
+        views = _load_views(readers, {namespace_of(t) for t in topics}, params, rejected)
+        frames = []
+        for r in readers:
+            mine = sorted(topics & set(r.topics))
+            if not mine:
+                continue
+            for topic, msg, log_time in r.decoded(topics=mine):
+                try:
+                    stamp, recs = detections_from_message(msg, params.world_frame)
+                except ValueError as e:
+                    raise BagError(f"{r.path}: {topic} at log time {log_time}: {e}") from None
+                ns = namespace_of(topic)
+                view, why = views[ns].view_at(stamp, params) if ns in views else (None, "no_pose_or_camera_info_topic")
+                frames.append(DetectionFrame(stamp, log_time, len(frames), ns, recs, view, why))
+    if not frames:
+        raise ValueError(f"{', '.join(bags)}: the detection topics hold no messages")
+    frames.sort()
+    return frames
+
+
+class FuseRun:
+    def __init__(self, args: argparse.Namespace):
+        self.args = args
+        out = os.path.abspath(args.output)
+        for b in args.bags:
+            if os.path.abspath(b) == out:
+                raise ValueError(f"{args.output}: the output bag must not be an input bag")
+        self.params = params_from_file(args.params, args.method)
+        self.classes, self.class_names, self.sizes = load_classes(self.params)
+        self.fuser = make_fuser(self.params.method, self.params, self.classes)
+        self.rejected: dict[str, int] = {}
+        self.no_view: dict[str, int] = {}
+        self.written = 0
+        self.final = None
+
+    def _write(self, writer: BagWriter, stamp_ns: int) -> None:
+        recs = self.fuser.fused(stamp_ns)
+        writer.write(FUSED_TOPIC, fused_message(recs, stamp_ns, self.params.world_frame), stamp_ns)
+        if not self.args.no_markers:
+            header = make_header(stamp_ns, self.params.world_frame)
+            writer.write(MARKERS_TOPIC, fused_markers(recs, header, self.class_names, self.sizes), stamp_ns)
+        self.written += 1
+        self.final = recs
+
+    def run(self) -> int:
+        frames = load_detection_frames(self.args.bags, self.params, self.rejected)
+        period = int(round(1e9 / self.params.publish_rate))
+        tick = frames[0].stamp_ns
+        with BagWriter(self.args.output) as writer:
+            for f in frames:
+                while tick < f.stamp_ns:
+                    self._write(writer, tick)
+                    tick += period
+                if f.view is None:
+                    self.no_view[f.no_view_reason] = self.no_view.get(f.no_view_reason, 0) + 1
+                self.fuser.add_frame(f.ns, f.stamp_ns, f.records, f.view)
+            self.fuser.flush()
+            self._write(writer, max(tick, frames[-1].stamp_ns))
+        self._summary()
+        return 0
+
+    def _summary(self) -> None:
+        if self.args.quiet:
+            return
+        st = self.fuser.stats()
+        for ns, s in sorted(self.fuser.sources.items()):
+            print(f"atr fuse: {ns}: {s.frames} frames, {s.detections} candidates, {s.no_view} without a view, "
+                  f"{s.duplicates} duplicates, {s.late} late, {s.dropped_late} dropped late", file=sys.stderr)
+        extra = "".join(f", {n} without view ({k})" for k, n in sorted(self.no_view.items()))
+        extra += "".join(f", rejected {n} {k}" for k, n in sorted(self.rejected.items()))
+        print(f"atr fuse: method {self.params.method}: {st['tracks']} targets, {st['declared']} declared"
+              f"{extra}", file=sys.stderr)
+        for r in self.final:
+            if r["declared"]:
+                name = self.class_names[int(r["class_id"])] if int(r["class_id"]) < len(self.class_names) else "?"
+                print(f"  #{int(r['track_id'])} {name} at ({float(r['x']):.2f}, {float(r['y']):.2f}) "
+                      f"score {float(r['score']):.3f}, {int(r['n_obs'])} detections, {int(r['n_uavs'])} UAVs",
+                      file=sys.stderr)
+        print(f"atr fuse: wrote {self.written} fused messages to {self.args.output}", file=sys.stderr)
+
+
+def main(argv: list[str]) -> int:
+    args = parse_args(argv)
+    try:
+        return FuseRun(args).run()
+    except (BagError, ValueError) as e:
+        print(f"atr fuse: {e}".replace("\n", " "), file=sys.stderr)
+        return 1

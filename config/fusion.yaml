@@ -1,0 +1,54 @@
+# Parameters of the fusion node (ROS 2 params-file layout). Run it with
+#   fusion --ros-args --params-file config/fusion.yaml
+# and use the same file offline: atr fuse BAG ... -o OUT.mcap --params config/fusion.yaml
+# Every parameter is declared with a description and range (ros2 param describe /fusion NAME;
+# docs/fusion.md explains each); all but the read-only ones (method, input_topics, world_frame,
+# targets_file, input_deadline) can be changed on a running node, a bad value is refused with the reason.
+/**:
+  ros__parameters:
+    method: evidence            # evidence (log-odds, default) | geometric (thesis 5.1) | relative (thesis 5.2)
+    # input_topics: [/uav1/atr/detections, /uav2/atr/detections]   # absent or empty: discover */atr/detections
+    publish_rate: 2.0           # Hz of atr/fused and atr/fused_markers (offline: in bag time)
+    world_frame: map
+    ground_height: 0.0          # the ground plane z = ground_height
+    targets_file: ""            # empty: the installed config/targets.yaml (class names, sizes, symmetries)
+    input_deadline: 0.0         # s; > 0 requests a DDS deadline (publishers must offer one at least as short)
+    stale_timeout: 2.0          # s without detections before a UAV is marked stale in /diagnostics
+    max_pose_age: 0.2           # s between a detection frame's stamp and the pose giving its view
+    reorder_window: 0.5         # s of stamp time frames wait to be fused in stamp order
+    max_age: 120.0              # s (stamp time) a target may go undetected before it is pruned
+    max_tracks: 500             # cap on live targets (the weakest are pruned)
+    max_range: 500.0            # m of slant range a frame is taken to have searched (the detector's max_range)
+    edge_margin_px: 2.0         # px inside the image border (plus half the target) to count as seen
+    publish_tentative: true     # also publish targets not (yet) declared, with declared = 0
+    suppress_overlaps: true     # overlapping targets of different classes: publish the stronger only
+    pixel_sigma: 1.5            # px, noise of a detection's footprint-centre pixel
+    attitude_sigma_deg: 0.3     # deg, attitude noise of the poses
+    min_position_sigma: 0.5     # m, floor on a detection's position noise
+    default_position_sigma: 2.0 # m, position noise of a detection without a known view
+    gate_sigma: 3.0             # association gate, standard deviations
+    max_gate_distance: 6.0      # m, association gate cap
+    geometric:                  # thesis method 1 with pose
+      t1: 0.80                  # threshold on the averaged z1
+      t2: 0.70                  # threshold on the averaged z2
+      miss_z1: 0.6              # z1 counted when the view covered the target but no candidate came
+      miss_z2: 0.5
+      min_frames: 2             # frames averaged before a failing target is dropped
+    relative:                   # thesis method 2 (one UAV, straight flight)
+      t1: 0.80
+      t2: 0.70
+      miss_z1: 0.6
+      miss_z2: 0.5
+      min_frames: 2
+      match_axis: v             # image coordinate the flight leaves unchanged (v: row, thesis x)
+      tolerance_px: 6.0
+      shift_tolerance_px: 20.0
+    evidence:                   # log-odds existence (default)
+      score_offset: 0.80        # dual score with likelihood ratio 1
+      score_slope: 20.0         # LLR per unit of score
+      max_llr: 4.0              # clip of one frame's LLR
+      p_detect: 0.7             # a miss in view adds log(1 - p_detect)
+      source_correlation: 0.25  # rho: n frames of one UAV count n / (1 + (n-1) rho)
+      prior_log_odds: 0.0
+      confirm_log_odds: 2.2     # declared at p >= 0.9
+      drop_log_odds: -2.2       # pruned at p <= 0.1
