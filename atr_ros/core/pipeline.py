@@ -1,0 +1,347 @@
+"""DetectorPipeline: one grayscale frame and its view in, geo-registered detections out.
+
+The thesis' detector (chapter 3) assumes one known elevation angle and range per image. The
+pipeline makes that true piecewise: it splits the image into range bands (rows whose templates
+agree in scale) and those into search tiles (whose rays agree in direction, so the templates'
+perspective fits: `atr_ros.core.bands`), gets each tile's templates T(Omega) from the
+TemplateBank at the tile's representative ground point (cached by quantised view geometry, so
+rebuilt only when the view changes enough), runs the dual-metric detector
+(`atr_ros.core.detect.detect`, eqs. 3.2-3.3 per class, section 3.2) on the tile plus an overlap
+of a template half-size, removes the duplicates of a target seen by two overlapping tiles, and
+geo-registers every candidate: the ray through its footprint-centre pixel meets the ground plane
+z = ground_height.
+
+Templates get a surround (`template_margin`, the detector's DetectorConfig.margin): a ring of
+background around the silhouette in the second metric's window, so Z(X-bar, T') sees whether the
+bright region continues beyond the target (a runway stripe, a building larger than the target),
+which is how the thesis' second threshold removes such false alarms (section 3.1.2).
+
+Pure: numpy and the core only; the detector node and `atr detect` both call `process`.
+"""
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from atr_ros.core.bands import SearchTile, search_tiles
+from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
+from atr_ros.core.detect import DetectorConfig, detect
+from atr_ros.core.models import TargetModel
+from atr_ros.core.records import DETECTION_DTYPE, empty
+from atr_ros.core.templates import TemplateBank
+from atr_ros.core.types import CANDIDATE_DTYPE, ClassTemplates, Template
+
+POLARITIES = ("bright", "dark", "both")
+#: view keys the template bank keeps (a frame uses one per search tile; several frames' worth)
+BANK_CACHE_SIZE = 256
+SEARCH_MODES = ("fast", "exhaustive")
+
+
+def _unit(name: str, v: float) -> float:
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= float(v) <= 1.0:
+        raise ValueError(f"{name} must be a number in [0, 1], got {v!r}")
+    return float(v)
+
+
+def _positive(name: str, v: float, allow_inf: bool = False) -> float:
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not float(v) > 0 or \
+            (not allow_inf and not math.isfinite(v)) or math.isnan(v):
+        raise ValueError(f"{name} must be a positive number, got {v!r}")
+    return float(v)
+
+
+@dataclass(frozen=True)
+class DetectorParams:
+    """Everything the pipeline needs besides the models (the node's parameters, less the ROS
+    plumbing). Thresholds are on the normalised metrics z1, z2 in [0, 1]; `thresholds` maps a
+    class name to (t1, t2) and wins over the targets file's, which win over default_t1/t2."""
+
+    a: float = 0.5                       # weight of the first metric in the dual statistic (eq. 2.4)
+    binarize_threshold: float = 0.5      # T of the thresholding X-bar(T) in the second metric
+    polarity: str = "bright"             # bright targets on dark ground, dark on bright, or both
+    search_mode: str = "fast"            # fast (section 3.3 ROI pre-screen) or exhaustive
+    azimuth_step_deg: float = 10.0
+    default_t1: float = 0.8
+    default_t2: float = 0.7
+    thresholds: dict = field(default_factory=dict)
+    max_range: float = 500.0             # metres of slant range; farther ground is not searched
+    ground_height: float = 0.0
+    band_tolerance: float = 0.1          # template scale spread allowed inside one range band
+    min_band_rows: int = 8
+    view_tolerance_deg: float = 15.0     # ray direction spread allowed inside one search tile
+    min_tile_px: int = 32
+    #: without a pose, search as if seen from nadir at this height (0: refuse frames with no pose)
+    nominal_altitude: float = 0.0
+    #: the second metric's ring of background, as a fraction of the silhouette's mean side
+    template_margin: float = 0.2
+
+    def __post_init__(self):
+        _unit("a", self.a)
+        _unit("binarize_threshold", self.binarize_threshold)
+        if self.polarity not in POLARITIES:
+            raise ValueError(f"polarity must be one of {', '.join(POLARITIES)}, got {self.polarity!r}")
+        if self.search_mode not in SEARCH_MODES:
+            raise ValueError(f"search_mode must be one of {', '.join(SEARCH_MODES)}, got {self.search_mode!r}")
+        step = _positive("azimuth_step_deg", self.azimuth_step_deg)
+        if step > 360:
+            raise ValueError(f"azimuth_step_deg must be at most 360, got {step}")
+        _unit("default_t1", self.default_t1)
+        _unit("default_t2", self.default_t2)
+        if not isinstance(self.thresholds, dict):
+            raise ValueError("thresholds must map class names to (t1, t2)")
+        for name, pair in self.thresholds.items():
+            if not isinstance(pair, (tuple, list)) or len(pair) != 2:
+                raise ValueError(f"thresholds[{name!r}] must be (t1, t2), got {pair!r}")
+            _unit(f"thresholds.{name}.t1", pair[0])
+            _unit(f"thresholds.{name}.t2", pair[1])
+        _positive("max_range", self.max_range, allow_inf=True)
+        if not isinstance(self.ground_height, (int, float)) or not math.isfinite(self.ground_height):
+            raise ValueError(f"ground_height must be a finite number, got {self.ground_height!r}")
+        _positive("band_tolerance", self.band_tolerance)
+        _positive("view_tolerance_deg", self.view_tolerance_deg)
+        if not isinstance(self.min_tile_px, int) or self.min_tile_px < 1:
+            raise ValueError(f"min_tile_px must be a positive integer, got {self.min_tile_px!r}")
+        if not isinstance(self.template_margin, (int, float)) or not 0.0 <= self.template_margin <= 1.0:
+            raise ValueError(f"template_margin must be in [0, 1], got {self.template_margin!r}")
+        if not isinstance(self.min_band_rows, int) or self.min_band_rows < 1:
+            raise ValueError(f"min_band_rows must be a positive integer, got {self.min_band_rows!r}")
+        if not isinstance(self.nominal_altitude, (int, float)) or not self.nominal_altitude >= 0 \
+                or not math.isfinite(self.nominal_altitude):
+            raise ValueError(f"nominal_altitude must be >= 0, got {self.nominal_altitude!r}")
+
+    def detector_config(self) -> DetectorConfig:
+        return DetectorConfig(a=self.a, binarize_threshold=self.binarize_threshold,
+                              polarity=self.polarity, mode=self.search_mode, margin=self.template_margin)
+
+
+@dataclass
+class FrameReport:
+    """What the last `process` call did (for diagnostics and tests)."""
+
+    tiles: list[SearchTile]
+    bands: int                 # range bands the tiles came from
+    searched_pixels: int       # pixels of all tile crops (overlaps counted twice)
+    candidates: int            # before the cross-tile dedupe
+    duplicates: int            # removed by the dedupe
+
+
+class DetectorPipeline:
+    """Range bands, template bank, detect, geo-registration (see the module docstring)."""
+
+    def __init__(self, models: list[TargetModel], params: DetectorParams | None = None):
+        if not models:
+            raise ValueError("DetectorPipeline needs at least one target model")
+        self.models = list(models)
+        self.class_names = [m.name for m in self.models]
+        params = params or DetectorParams()
+        unknown = set(params.thresholds) - set(self.class_names)
+        if unknown:
+            raise ValueError(f"thresholds given for unknown classes {sorted(unknown)} "
+                             f"(classes: {', '.join(self.class_names)})")
+        self._params = params
+        self._lock = threading.Lock()
+        self.bank = TemplateBank(self.models, azimuth_step_deg=params.azimuth_step_deg,
+                                 default_t1=params.default_t1, default_t2=params.default_t2,
+                                 cache_size=BANK_CACHE_SIZE)
+        self.last_report: FrameReport | None = None
+
+    # --- parameters (thread-safe: a frame in progress keeps the params it started with) -------
+
+    @property
+    def params(self) -> DetectorParams:
+        return self._params
+
+    def update(self, **changes) -> DetectorParams:
+        """New params with `changes` (validated; a bad value raises ValueError and changes
+        nothing). Every field can change except the template bank's settings, fixed at
+        construction (azimuth_step_deg, default_t1, default_t2)."""
+        fixed = {"azimuth_step_deg", "default_t1", "default_t2"} & set(changes)
+        if fixed:
+            raise ValueError(f"{', '.join(sorted(fixed))} cannot change after start (the template bank uses them)")
+        if "thresholds" in changes:
+            unknown = set(changes["thresholds"]) - set(self.class_names)
+            if unknown:
+                raise ValueError(f"thresholds given for unknown classes {sorted(unknown)}")
+            changes["thresholds"] = {**self._params.thresholds, **changes["thresholds"]}
+        with self._lock:
+            self._params = replace(self._params, **changes)
+            return self._params
+
+    def class_thresholds(self, params: DetectorParams | None = None) -> list[tuple[float, float]]:
+        """(t1, t2) per class_id: the params' override, else the targets file's, else default."""
+        p = params or self._params
+        out = []
+        for m in self.models:
+            file_th = m.thresholds or {}
+            t1 = file_th.get("t1", p.default_t1)
+            t2 = file_th.get("t2", p.default_t2)
+            if m.name in p.thresholds:
+                t1, t2 = p.thresholds[m.name]
+            out.append((float(t1), float(t2)))
+        return out
+
+    # --- one frame ---------------------------------------------------------------------------
+
+    def process(self, gray: np.ndarray, camera: PinholeCamera, pose: CameraPose | None) -> np.ndarray:
+        """Detections (DETECTION_DTYPE) in one frame, best score first.
+
+        `gray`: float32 H x W in [0, 1] (the thesis' X), H x W = the camera's image size.
+        With `pose` None (no pose known) the frame is searched as seen from nadir at
+        params.nominal_altitude and the detections carry no world position (x, y, z NaN; u, v
+        the template window centre); with nominal_altitude 0 that is refused (ValueError).
+        Raises NoGroundInView (a ValueError) when no row of the image can be searched.
+        """
+        params = self._params
+        self._check_image(gray, camera)
+        geo = pose is not None
+        if pose is None:
+            if params.nominal_altitude <= 0:
+                raise ValueError("no camera pose for this frame (and nominal_altitude is 0)")
+            pose = CameraPose.looking_down([0.0, 0.0, params.ground_height + params.nominal_altitude], 90.0)
+        tiles = search_tiles(camera, pose, params.ground_height, params.max_range, params.band_tolerance,
+                             params.view_tolerance_deg, params.min_band_rows, params.min_tile_px)
+        config = params.detector_config()
+        thresholds = self.class_thresholds(params)
+        found, gates, searched = [], [], 0
+        for tile in tiles:
+            classes = self._tile_classes(camera, pose, tile, thresholds, params)
+            cands, gate, pixels = self._search_tile(gray, tile, classes, config)
+            searched += pixels
+            found.append(cands)
+            gates.append(gate)
+        cands = np.concatenate(found) if found else np.zeros(0, CANDIDATE_DTYPE)
+        gate = np.concatenate(gates) if gates else np.zeros(0)
+        tile_of = np.concatenate([np.full(len(c), i) for i, c in enumerate(found)]) if found else np.zeros(0, int)
+        keep = dedupe_across_tiles(cands, gate, tile_of)
+        self.last_report = FrameReport(tiles=tiles, bands=len({t.band for t in tiles}), searched_pixels=searched,
+                                       candidates=len(cands), duplicates=int(len(cands) - keep.sum()))
+        return self._register(cands[keep], camera, pose if geo else None, params.ground_height)
+
+    @staticmethod
+    def _check_image(gray: np.ndarray, camera: PinholeCamera) -> None:
+        if not isinstance(gray, np.ndarray) or gray.dtype != np.float32 or gray.ndim != 2:
+            raise ValueError(f"image must be a 2-D float32 array, got "
+                             f"{getattr(gray, 'dtype', type(gray))} {getattr(gray, 'shape', '')}")
+        if gray.size == 0:
+            raise ValueError("image is empty")
+        if gray.shape != (camera.height, camera.width):
+            raise ValueError(f"image is {gray.shape[1]}x{gray.shape[0]} but the camera_info says "
+                             f"{camera.width}x{camera.height}")
+        if not np.all(np.isfinite(gray)):
+            raise ValueError("image contains NaN or inf")
+
+    def _tile_classes(self, camera, pose, tile: SearchTile, thresholds, params) -> list[ClassTemplates]:
+        """The bank's templates for the tile's ground point with the current thresholds (the
+        bank's objects are cached and shared: copied, never edited). The detector caches its
+        per-class preparation by the bank's mask arrays, so a cached view costs no new work."""
+        classes = self.bank.for_view(camera, pose, tile.ground_point)
+        return [replace(c, t1=thresholds[c.class_id][0], t2=thresholds[c.class_id][1]) for c in classes]
+
+    @staticmethod
+    def _search_tile(gray, tile: SearchTile, classes: list[ClassTemplates], config):
+        """Candidates whose footprint centre lies in the tile.
+
+        The detector sees the tile widened by a template half-size plus the largest
+        window-to-footprint offset and the surround ring, so every window whose footprint falls in the tile lies
+        inside the searched crop (or meets the real image border, where the detector pads with
+        the image mean as the thesis' windowing does). A target on a tile boundary can thus be
+        found by both neighbours; `dedupe_across_tiles` keeps one. Returns the candidates in
+        full-image pixels, each one's dedupe gate (J + K of its template, the thesis' cluster
+        distance) and the number of pixels searched.
+        """
+        H, W = gray.shape
+        reach_r = reach_c = 0
+        for c in classes:
+            for t in c.templates:
+                ring = surround_px(t.mask.shape, config.margin)
+                reach_r = max(reach_r, math.ceil(t.mask.shape[0] / 2) + math.ceil(abs(t.offset[0])) + ring)
+                reach_c = max(reach_c, math.ceil(t.mask.shape[1] / 2) + math.ceil(abs(t.offset[1])) + ring)
+        top, bottom = max(0, tile.row0 - reach_r), min(H, tile.row1 + reach_r)
+        left, right = max(0, tile.col0 - reach_c), min(W, tile.col1 + reach_c)
+        crop = gray[top:bottom, left:right]
+        # templates taller or wider than the crop cannot be searched here (the image is smaller
+        # than the target): leave them out rather than fail the frame
+        search, originals = [], {}
+        for c in classes:
+            idx = [i for i, t in enumerate(c.templates)
+                   if t.mask.shape[0] <= crop.shape[0] and t.mask.shape[1] <= crop.shape[1]]
+            if idx:
+                search.append(c if len(idx) == len(c.templates) else
+                              replace(c, templates=[c.templates[i] for i in idx]))
+                originals[c.class_id] = (c, idx)
+        if not search:
+            return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0), 0
+        cands = np.array(detect(np.ascontiguousarray(crop), search, config), dtype=CANDIDATE_DTYPE, copy=True)
+        cands["row"] += top
+        cands["wrow"] += top
+        cands["col"] += left
+        cands["wcol"] += left
+        gate = np.zeros(len(cands))
+        for k in range(len(cands)):
+            c, idx = originals[int(cands["class_id"][k])]
+            t = idx[int(cands["template"][k])]       # back to the bank's template index
+            cands["template"][k] = t
+            gate[k] = sum(c.templates[t].mask.shape)
+        own = (cands["row"] >= tile.row0 - 0.5) & (cands["row"] < tile.row1 - 0.5) & \
+              (cands["col"] >= tile.col0 - 0.5) & (cands["col"] < tile.col1 - 0.5)
+        return cands[own], gate[own], crop.size
+
+    @staticmethod
+    def _register(cands: np.ndarray, camera, pose, ground_height) -> np.ndarray:
+        """Detection records: world footprint centre on the ground, best score first."""
+        order = np.lexsort((cands["col"], cands["row"], cands["class_id"], -cands["score"]))
+        cands = cands[order]
+        out = empty(DETECTION_DTYPE, len(cands))
+        for name in ("score", "z1", "z2", "azimuth", "class_id", "declared"):
+            out[name] = cands[name]
+        if len(cands) == 0:
+            return out
+        if pose is None:
+            out["u"], out["v"] = cands["wcol"], cands["wrow"]
+            return out
+        uv = np.stack([cands["col"], cands["row"]], axis=1).astype(float)
+        pts, ok = ground_points(camera, pose, uv, ground_height)
+        out["u"], out["v"] = uv[:, 0], uv[:, 1]
+        out["x"], out["y"], out["z"] = pts[:, 0], pts[:, 1], pts[:, 2]   # NaN where no ground
+        return out
+
+
+def surround_px(shape: tuple[int, int], margin: float) -> int:
+    """Width in pixels of the second metric's ring of background around a J x K silhouette box
+    for `template_margin` = margin (DetectorConfig.margin's rule: ceil(margin * (J + K) / 2))."""
+    return int(math.ceil(margin * (shape[0] + shape[1]) / 2.0 - 1e-9)) if margin > 0 else 0
+
+
+def with_surround(t: Template, margin: float) -> Template:
+    """`t` with the ring of background the pipeline's second metric uses around it (zeros,
+    `surround_px` wide), as one plain template: for tools that correlate templates themselves
+    (the baselines) and want the windows the detector sees."""
+    m = surround_px(t.mask.shape, margin)
+    if m == 0:
+        return t
+    return Template(mask=np.pad(t.mask, m), azimuth=t.azimuth, offset=t.offset)
+
+
+def dedupe_across_tiles(cands: np.ndarray, gate: np.ndarray, tile_of: np.ndarray) -> np.ndarray:
+    """Mask of the candidates to keep: of two same-class candidates from different tiles that
+    are closer (footprint pixels) than the smaller of their gates, only the better-scored one
+    stays. Within one tile the detector's own clustering (section 3.1.2) already decided."""
+    n = len(cands)
+    keep = np.ones(n, bool)
+    if n < 2 or len(np.unique(tile_of)) < 2:
+        return keep
+    order = np.argsort(-cands["score"], kind="stable")
+    kept: list[int] = []
+    for i in order:
+        for j in kept:
+            if tile_of[j] != tile_of[i] and cands["class_id"][j] == cands["class_id"][i] and \
+                    math.hypot(cands["row"][j] - cands["row"][i], cands["col"][j] - cands["col"][i]) \
+                    < min(gate[i], gate[j]):
+                keep[i] = False
+                break
+        if keep[i]:
+            kept.append(int(i))
+    return keep

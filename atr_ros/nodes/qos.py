@@ -1,0 +1,27 @@
+"""QoS profiles of the package's topics (REP-2003).
+
+Inputs are sensor data: best effort, volatile, shallow. A best-effort volatile reader matches
+both reliable and best-effort writers (a camera driver, `atr play` with a bag's offered QoS), and
+a depth of 1 on images means a slow detector never queues stale frames. Outputs are reliable so
+a recorder or the fusion node gets every detection message.
+"""
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+
+def sensor_data_qos(depth: int = 1) -> QoSProfile:
+    """Best effort, volatile, keep last `depth` (the image input uses depth 1)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth),
+                      reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+
+
+def reliable_qos(depth: int = 10) -> QoSProfile:
+    """Reliable, volatile, keep last `depth`: detections, markers, annotated images."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth),
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def diagnostics_qos() -> QoSProfile:
+    """What diagnostic_aggregator and ros2 topic echo expect on /diagnostics."""
+    return reliable_qos(depth=10)

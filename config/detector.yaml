@@ -1,0 +1,32 @@
+# Parameters of the detector node (ROS 2 params-file layout). Run it with
+#   detector --ros-args -r __ns:=/uav1 --params-file config/detector.yaml
+# and use the same file offline: atr detect BAG -o OUT.mcap --params config/detector.yaml
+# Every parameter is declared with a description and range (see docs/detector.md); the ones
+# marked "run time" can be changed on a running node, a bad value is refused with the reason.
+/**:
+  ros__parameters:
+    targets_file: ""            # empty: the installed config/targets.yaml (list order = class_id)
+    a: 0.5                      # run time; weight of z1 in the dual statistic a*z1 + (1-a)*z2 (eq. 2.4)
+    azimuth_step_deg: 10.0      # template bank azimuth step, degrees
+    polarity: bright            # run time; bright (targets on dark ground), dark, or both
+    search_mode: fast           # run time; fast (ROI pre-screen, thesis 3.3) or exhaustive
+    binarize_threshold: 0.5     # run time; T of the thresholding X-bar(T) in the second metric
+    max_range: 500.0            # run time; metres of slant range, farther ground is not searched
+    ground_height: 0.0          # run time; the ground plane z = ground_height (world frame)
+    max_pose_age: 0.1           # run time; seconds between an image's stamp and a usable pose
+    pose_wait: 0.1              # run time; seconds a frame waits for the pose of its stamp
+    publish_annotated: false    # run time; publish atr/annotated
+    world_frame: map
+    camera_mount: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # body->optical [x, y, z, roll, pitch, yaw]; zeros: pose is the optical frame
+    band_tolerance: 0.1         # run time; template scale spread within one range band
+    min_band_rows: 8            # run time
+    view_tolerance_deg: 15.0    # run time; ray direction spread within one search tile (template perspective)
+    min_tile_px: 32             # run time; smallest search tile side, pixels
+    template_margin: 0.2        # run time; background ring of the second metric's window, fraction of the mean side
+    default_t1: 0.8             # T1 on z1 for classes the targets file gives no thresholds
+    default_t2: 0.7             # T2 on z2 for those classes
+    nominal_altitude: 0.0       # run time; without a pose, search as from nadir at this height (0: skip such frames)
+    diagnostics_period: 1.0     # seconds between /diagnostics messages
+    # per-class overrides (run time), e.g.
+    # thresholds:
+    #   box: {t1: 0.85, t2: 0.7}
