@@ -189,12 +189,13 @@ def search_tiles(camera: PinholeCamera, pose: CameraPose, ground_height: float =
     across their columns and across their rows, so one view's templates fit the perspective of
     the whole tile (a tall target leans with the ray: at 25 degrees off the optical axis a
     1 m box shows 0.47 m of its side, while a 10-degree tile keeps the lean within ~5 degrees
-    of its centre's, about 0.09 m). Tiles smaller than `min_tile_px` are not made (they would
-    cost more in overlap than they gain). A tile none of whose corners or centre sees ground
+    of its centre's, about 0.09 m). Neither bands nor tiles are cut below `min_tile_px` (a small
+    tile costs as much overlap as a large one and gains less). A tile none of whose corners or centre sees ground
     within max_range is left out. Raises like `range_bands`."""
     if not np.isfinite(view_tolerance_deg) or view_tolerance_deg <= 0:
         raise ValueError(f"view tolerance must be a positive angle, got {view_tolerance_deg}")
-    bands = range_bands(camera, pose, ground_height, max_range, tolerance, min_rows)
+    # bands are never cut below a tile's minimum either: a tile's overlap costs as much as a tall one's
+    bands = range_bands(camera, pose, ground_height, max_range, tolerance, max(min_rows, min_tile_px))
     step = math.radians(view_tolerance_deg)
     cols = _angle_splits(0, camera.width, camera.cx, camera.fx, step, min_tile_px)
     tiles: list[SearchTile] = []

@@ -247,8 +247,9 @@ class DetectorPipeline:
         The detector sees the tile widened by a template half-size plus the largest
         window-to-footprint offset and the surround ring, so every window whose footprint falls in the tile lies
         inside the searched crop (or meets the real image border, where the detector pads with
-        the image mean as the thesis' windowing does). A target on a tile boundary can thus be
-        found by both neighbours; `dedupe_across_tiles` keeps one. Returns the candidates in
+        the image mean as the thesis' windowing does). Tiles overlap: each keeps candidates up to
+        a quarter template beyond its edges, so a target on a boundary is found by both
+        neighbours and `dedupe_across_tiles` keeps one. Returns the candidates in
         full-image pixels, each one's dedupe gate (J + K of its template, the thesis' cluster
         distance) and the number of pixels searched.
         """
@@ -256,9 +257,10 @@ class DetectorPipeline:
         reach_r = reach_c = 0
         for c in classes:
             for t in c.templates:
+                J, K = t.mask.shape
                 ring = surround_px(t.mask.shape, config.margin)
-                reach_r = max(reach_r, math.ceil(t.mask.shape[0] / 2) + math.ceil(abs(t.offset[0])) + ring)
-                reach_c = max(reach_c, math.ceil(t.mask.shape[1] / 2) + math.ceil(abs(t.offset[1])) + ring)
+                reach_r = max(reach_r, math.ceil(J / 2) + math.ceil(abs(t.offset[0])) + ring + _slack(J))
+                reach_c = max(reach_c, math.ceil(K / 2) + math.ceil(abs(t.offset[1])) + ring + _slack(K))
         top, bottom = max(0, tile.row0 - reach_r), min(H, tile.row1 + reach_r)
         left, right = max(0, tile.col0 - reach_c), min(W, tile.col1 + reach_c)
         crop = gray[top:bottom, left:right]
@@ -285,8 +287,13 @@ class DetectorPipeline:
             t = idx[int(cands["template"][k])]       # back to the bank's template index
             cands["template"][k] = t
             gate[k] = sum(c.templates[t].mask.shape)
-        own = (cands["row"] >= tile.row0 - 0.5) & (cands["row"] < tile.row1 - 0.5) & \
-              (cands["col"] >= tile.col0 - 0.5) & (cands["col"] < tile.col1 - 0.5)
+        # a target on a tile boundary is placed a pixel or two apart by the two tiles' templates:
+        # each tile keeps what falls within a quarter template of its edges, the dedupe keeps one
+        shapes = np.array([originals[int(c)][0].templates[int(t)].mask.shape
+                           for c, t in zip(cands["class_id"], cands["template"])]).reshape(-1, 2)
+        sr, sc = _slack(shapes[:, 0]), _slack(shapes[:, 1])
+        own = (cands["row"] >= tile.row0 - 0.5 - sr) & (cands["row"] < tile.row1 - 0.5 + sr) & \
+              (cands["col"] >= tile.col0 - 0.5 - sc) & (cands["col"] < tile.col1 - 0.5 + sc)
         return cands[own], gate[own], crop.size
 
     @staticmethod
@@ -307,6 +314,11 @@ class DetectorPipeline:
         out["u"], out["v"] = uv[:, 0], uv[:, 1]
         out["x"], out["y"], out["z"] = pts[:, 0], pts[:, 1], pts[:, 2]   # NaN where no ground
         return out
+
+
+def _slack(side):
+    """How far (pixels) beyond its edges a tile keeps candidates: a quarter of the template side."""
+    return np.ceil(np.asarray(side) / 4.0).astype(int) if np.ndim(side) else int(math.ceil(side / 4.0))
 
 
 def surround_px(shape: tuple[int, int], margin: float) -> int:
