@@ -209,3 +209,30 @@ def test_bad_input_gives_one_clear_line(tmp_path):
     res = subprocess.run(ATR + ["record", "-o", str(good), "/chatter"], capture_output=True, text=True, timeout=30)
     _one_line(res, "good.mcap", "already exists")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fake.mcap", "good.mcap", "junk.mcap", "qos.yaml"]
+
+
+def test_simulated_bag_plays_into_record_every_message_byte_identical(tmp_path):
+    """The issue's case: a bag written by `atr simulate` (the kept sample bags/ci_small.mcap),
+    played over DDS into `atr record`, comes back complete, in order per topic, byte-identical."""
+    bag = Path(__file__).resolve().parents[1] / "bags" / "ci_small.mcap"
+    with BagReader(bag) as r:
+        topics = sorted(t for t in r.topics if t.startswith("/uav"))
+    recorded, log = tmp_path / "rec.mcap", tmp_path / "record.log"
+    with background(ATR + ["record", "-o", str(recorded), *topics], log) as rec:
+        wait_for_text(log, "recording to")
+        res = play(bag, "--wait-for-subscribers", 20, "--qos-overrides", _reliable_overrides(tmp_path, topics))
+        assert res.returncode == 0, res.stderr
+        assert stop(rec, signal.SIGINT) == 0, log.read_text()
+    original, got = by_topic(bag), by_topic(recorded)
+    assert set(got) == set(topics)
+    for topic in topics:
+        assert [m.data for m in got[topic]] == [m.data for m in original[topic]], topic
+
+
+def _reliable_overrides(tmp_path: Path, topics: list[str]) -> Path:
+    """Images are offered best effort in simulated bags (sensor data); for a lossless check every
+    topic is played reliable with a deep queue (rosbag2's --qos-profile-overrides-path form)."""
+    path = tmp_path / "qos.yaml"
+    path.write_text("".join(f"{t}:\n  history: keep_last\n  depth: 100\n  reliability: reliable\n"
+                            f"  durability: volatile\n" for t in topics))
+    return path
