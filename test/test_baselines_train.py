@@ -9,6 +9,7 @@ import os
 import cv2
 import numpy as np
 import pytest
+import yaml
 
 from atr_ros.baselines.cascade import HaarBaseline
 from atr_ros.baselines.frames import TruthBag
@@ -103,12 +104,20 @@ TWO_CLASSES = """targets:
 
 def test_evaluate_compares_every_method_on_the_same_frames(model, bags):
     _perfect_detections(bags / "test.mcap", bags / "det.mcap")
-    # the scene's two classes (class ids 0 and 1 as in config/targets.yaml) keep the comparisons quick
+    # the scene's two classes (class ids 0 and 1 as in config/targets.yaml) keep the comparisons quick;
+    # the detector's params file, with per-class thresholds for those two only
     (bags / "targets.yaml").write_text(TWO_CLASSES)
+    with open(config_path("detector.yaml")) as f:
+        params = yaml.safe_load(f)
+    for section in params.values():
+        th = section["ros__parameters"].get("thresholds")
+        if isinstance(th, dict):
+            section["ros__parameters"]["thresholds"] = {k: v for k, v in th.items() if k in ("box", "sphere")}
+    (bags / "detector.yaml").write_text(yaml.safe_dump(params))
     out = bags / "report"
     rc = evaluate_main(["--truth", str(bags / "test.mcap"), "--detections", str(bags / "det.mcap"),
-                        "--targets", str(bags / "targets.yaml"), "-o", str(out), "--haar-model", str(model),
-                        "--quiet"])
+                        "--targets", str(bags / "targets.yaml"), "--params", str(bags / "detector.yaml"),
+                        "-o", str(out), "--haar-model", str(model), "--quiet"])
     assert rc == 0
     s = json.loads((out / "summary.json").read_text())
     m = s["methods"]

@@ -5,8 +5,9 @@ The model folder holds one OpenCV cascade XML per class and `model.json` (classe
 crop margin, training time, sizes). For the ROC sweep each cascade is loaded a second time with
 its last stage opened (`HaarCascade.to_xml(sweep=True)`): every window that passes the other
 stages is reported with the last stage's sum, and the score of a detection is that sum minus
-the trained last-stage threshold, so score >= 0 is exactly the trained cascade's decision
-(declared). The scale search is limited to the sizes the frame's geometry allows for the class
+the trained last-stage threshold, divided by the last stage's total vote (the sum of its stumps'
+weights, so that the classes' scores are comparable where they compete): score >= 0 is exactly
+the trained cascade's decision (declared). The scale search is limited to the sizes the frame's geometry allows for the class
 (longer side * f / depth over the ground in view, times the crop margin), and each window's
 size must agree with the size expected at its own pixel within `size_tolerance`. Windows are
 taken raw (no OpenCV grouping: with the last stage open its neighbour counts would no longer be
@@ -45,6 +46,7 @@ class ClassCascade:
     last_threshold: float       # trained threshold of the last stage
     offset: float               # what the sweep XML adds to the last stage's sums
     window: int
+    vote: float                 # the last stage's total vote (sum of its stumps' |alpha|)
 
 
 def load_model(model_dir: str, models: list[TargetModel]) -> tuple[list[ClassCascade], dict]:
@@ -73,8 +75,9 @@ def load_model(model_dir: str, models: list[TargetModel]) -> tuple[list[ClassCas
             clf = cv2.CascadeClassifier(sweep)
             if clf.empty():
                 raise ValueError(f"{xml}: OpenCV cannot load this cascade")
-            out.append(ClassCascade(names[name], name, clf, cascade.stages[-1].threshold, offset,
-                                    cascade.width))
+            last = cascade.stages[-1]
+            vote = sum(max(abs(st.left), abs(st.right)) for st in last.stumps) or 1.0
+            out.append(ClassCascade(names[name], name, clf, last.threshold, offset, cascade.width, vote))
     if not out:
         raise ValueError(f"{model_dir}: the model has no cascade for any class of the targets file "
                          f"(model: {', '.join(meta['classes'])}; targets: {', '.join(names)})")
@@ -125,7 +128,7 @@ class HaarBaseline:
             if len(rects) == 0:
                 continue
             rects = np.asarray(rects, float).reshape(-1, 4)
-            score = np.asarray(weights, float).ravel() - cc.offset - cc.last_threshold
+            score = (np.asarray(weights, float).ravel() - cc.offset - cc.last_threshold) / cc.vote
             best = np.argsort(-score, kind="stable")[:MAX_WINDOWS]
             rects, score = rects[best], score[best]
             u = rects[:, 0] + (rects[:, 2] - 1) / 2.0
