@@ -7,8 +7,8 @@ perspective fits: `atr_ros.core.bands`), gets each tile's templates T(Omega) fro
 TemplateBank at the tile's representative ground point (cached by quantised view geometry, so
 rebuilt only when the view changes enough), runs the dual-metric detector
 (`atr_ros.core.detect.detect`, eqs. 3.2-3.3 per class, section 3.2) on the tile plus an overlap
-of a template half-size, removes the duplicates of a target seen by two overlapping tiles (and
-lets classes compete across tiles as the detector lets them inside one), and geo-registers every candidate: the ray through its footprint-centre pixel meets the ground plane
+of a template half-size, removes the duplicates of a target seen by two overlapping tiles, and
+geo-registers every candidate: the ray through its footprint-centre pixel meets the ground plane
 z = ground_height.
 
 Templates get a surround (`template_margin`, the detector's DetectorConfig.margin): a ring of
@@ -28,7 +28,7 @@ import numpy as np
 
 from atr_ros.core.bands import SearchTile, search_tiles
 from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
-from atr_ros.core.detect import DetectorConfig, compete, detect
+from atr_ros.core.detect import DetectorConfig, detect
 from atr_ros.core.models import TargetModel
 from atr_ros.core.records import DETECTION_DTYPE, empty
 from atr_ros.core.templates import TemplateBank
@@ -77,8 +77,6 @@ class DetectorParams:
     nominal_altitude: float = 0.0
     #: the second metric's ring of background, as a fraction of the silhouette's mean side
     template_margin: float = 0.2
-    #: candidates of one class closer than cluster_factor * (J + K) are one cluster (thesis 3.1.2: 1)
-    cluster_factor: float = 0.5
 
     def __post_init__(self):
         _unit("a", self.a)
@@ -108,7 +106,6 @@ class DetectorParams:
             raise ValueError(f"min_tile_px must be a positive integer, got {self.min_tile_px!r}")
         if not isinstance(self.template_margin, (int, float)) or not 0.0 <= self.template_margin <= 1.0:
             raise ValueError(f"template_margin must be in [0, 1], got {self.template_margin!r}")
-        _positive("cluster_factor", self.cluster_factor)
         if not isinstance(self.min_band_rows, int) or self.min_band_rows < 1:
             raise ValueError(f"min_band_rows must be a positive integer, got {self.min_band_rows!r}")
         if not isinstance(self.nominal_altitude, (int, float)) or not self.nominal_altitude >= 0 \
@@ -117,8 +114,7 @@ class DetectorParams:
 
     def detector_config(self) -> DetectorConfig:
         return DetectorConfig(a=self.a, binarize_threshold=self.binarize_threshold,
-                              polarity=self.polarity, mode=self.search_mode, margin=self.template_margin,
-                              cluster_factor=self.cluster_factor)
+                              polarity=self.polarity, mode=self.search_mode, margin=self.template_margin)
 
 
 @dataclass
@@ -219,10 +215,7 @@ class DetectorPipeline:
         cands = np.concatenate(found) if found else np.zeros(0, CANDIDATE_DTYPE)
         gate = np.concatenate(gates) if gates else np.zeros(0)
         tile_of = np.concatenate([np.full(len(c), i) for i, c in enumerate(found)]) if found else np.zeros(0, int)
-        keep = dedupe_across_tiles(cands, gate * config.cluster_factor, tile_of)
-        # classes compete across tile boundaries as they do inside a tile (detect's own rule)
-        kept = np.flatnonzero(keep)
-        keep[kept[~compete(cands[kept], gate[kept], config.class_overlap)]] = False
+        keep = dedupe_across_tiles(cands, gate, tile_of)
         self.last_report = FrameReport(tiles=tiles, bands=len({t.band for t in tiles}), searched_pixels=searched,
                                        candidates=len(cands), duplicates=int(len(cands) - keep.sum()))
         return self._register(cands[keep], camera, pose if geo else None, params.ground_height)

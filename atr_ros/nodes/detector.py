@@ -48,10 +48,6 @@ class DetectorNode(Node):
         th_values = declare(self, threshold_specs)
         self.pipeline = self.step.pipeline
         self.pipeline.update(thresholds=thresholds_from_values(th_values, self.pipeline.class_names))
-        declared_names = {s.name for s in threshold_specs}
-        for name in sorted(n for n in self._parameter_overrides if n.startswith("thresholds.")):
-            if name not in declared_names:   # rclpy would drop it silently
-                self.get_logger().warning(f"ignoring parameter {name}: no such class in the targets file")
         self._pose_wait = values["pose_wait"]
         self._publish_annotated = values["publish_annotated"]
         self._guard.active = True
@@ -105,7 +101,6 @@ class DetectorNode(Node):
 
     def _on_image(self, msg: Image) -> None:
         self.health.note_received()
-        self.get_logger().debug(f"image {stamp_to_ns(msg.header.stamp)} received")
         with self._mailbox_lock:
             if self._mailbox is not None:
                 self.health.note_dropped()     # the older frame was never processed
@@ -167,8 +162,6 @@ class DetectorNode(Node):
         self.health.set_value("last_detections", len(result.detections))
         self.health.set_value("last_declared", int(result.detections["declared"].sum()))
         self.health.note_processed(result.frame_time_s, time.monotonic() - received)
-        self.get_logger().debug(f"frame {stamp}: {len(result.detections)} candidates, "
-                                f"{int(result.detections['declared'].sum())} declared, {result.frame_time_s * 1e3:.0f} ms")
 
     def _publish_diagnostics(self) -> None:
         self.pub_diagnostics.publish(self.health.array(Header(stamp=self.get_clock().now().to_msg())))

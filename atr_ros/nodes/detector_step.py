@@ -320,13 +320,10 @@ def build_step(values: dict, where: str = "parameters") -> tuple[DetectorFrameSt
     return step, specs
 
 
-def step_from_params_file_values(given: dict, where: str, targets_file: str | None = None,
-                                 warn=None) -> DetectorFrameStep:
+def step_from_params_file_values(given: dict, where: str, targets_file: str | None = None) -> DetectorFrameStep:
     """What `atr detect` runs: the values of a params file (see params.load_params_file) checked
     against the same specs the node declares (per-class thresholds included), with an optional
-    targets file that overrides the params file's. Thresholds of classes the targets file does
-    not have are ignored (as the node does) and reported through `warn(text)`.
-    ValueError('<where>: reason') on bad input."""
+    targets file that overrides the params file's. ValueError('<where>: reason') on bad input."""
     base_names = {s.name for s in DETECTOR_PARAMS}
     base = {k: v for k, v in given.items() if not k.startswith("thresholds.")}
     if targets_file is not None:
@@ -334,13 +331,6 @@ def step_from_params_file_values(given: dict, where: str, targets_file: str | No
     values = resolve_values(DETECTOR_PARAMS, base, where)
     step, specs = build_step(values, where)
     per_class = {k: v for k, v in given.items() if k.startswith("thresholds.") and k not in base_names}
-    known = {s.name for s in specs}
-    for name in sorted(set(per_class) - known):
-        if warn is not None and len(name.split(".")) == 3 and name.split(".")[2] in ("t1", "t2"):
-            warn(f"{where}: ignoring {name}: no class '{name.split('.')[1]}' in the targets file")
-        else:   # not even shaped like a threshold: a typo must not pass silently
-            raise ValueError(f"{where}: unknown parameter {name}")
-        per_class.pop(name)
     th = resolve_values(specs, per_class, where)
     step.pipeline.update(thresholds=thresholds_from_values(th, step.pipeline.class_names))
     return step
