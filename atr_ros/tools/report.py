@@ -43,13 +43,15 @@ def roc_figure(path: str, curves: dict[str, Sequence[SweepPoint]], normalised: b
     best Pd reachable within a false-alarm budget (the staircase the ROC area integrates), its
     swept points as dots, and the operating points of the configured thresholds as stars."""
     fig, ax = plt.subplots(figsize=(6.4, 4.6), dpi=110)
-    for label, pts in curves.items():
+    styles = ("-", "--", "-.", ":")          # curves that coincide stay distinguishable
+    for i, (label, pts) in enumerate(curves.items()):
         fa = [p.fa_rate if normalised else p.fa_per_frame for p in pts]
         pd = [p.pd for p in pts]
         xs = sorted({0.0, x_max, *[f for f in fa if f == f and f <= x_max]})
         ys = best_pd_at(fa, pd, xs)
         name = label if not aucs or label not in aucs else f"{label} (AUC {aucs[label]:.3f})"
-        ax.step(xs, ys, where="post", color=_colour(label), label=name, lw=1.8)
+        ax.step(xs, ys, where="post", color=_colour(label), label=name, lw=2.6 - 0.4 * (i % 4),
+                ls=styles[i % len(styles)])
         ax.plot([f for f in fa if f <= x_max], [p for f, p in zip(fa, pd) if f <= x_max], ".",
                 color=_colour(label), ms=3, alpha=0.5)
     for label, op in (operating or {}).items():
