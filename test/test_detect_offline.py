@@ -81,10 +81,11 @@ def test_only_the_named_namespaces_and_the_params_file_applies(bag):
     tmp, path, targets, stamps = bag
     params = tmp / "strict.yaml"
     params.write_text(f"/**:\n  ros__parameters:\n    targets_file: {targets}\n"
-                      "    thresholds:\n      box: {t1: 0.999, t2: 0.7}\n")
+                      "    thresholds:\n      box: {t1: 0.999, t2: 0.7}\n      zeppelin: {t1: 0.5, t2: 0.5}\n")
     out = tmp / "uav1.mcap"
     res = atr_detect(path, "-o", out, "--params", params, "--ns", "uav1")
     assert res.returncode == 0, res.stderr
+    assert "warning: " in res.stderr and "ignoring thresholds.zeppelin.t1: no class 'zeppelin'" in res.stderr
     dets = read_detections(out)
     assert list(dets) == ["/uav1/atr/detections"]
     for _, rec in dets["/uav1/atr/detections"].values():

@@ -99,8 +99,11 @@ def report(tmp_path_factory):
     d = tmp_path_factory.mktemp("eval")
     write_truth(str(d / "truth.mcap"))
     write_detections(str(d / "det.mcap"))
+    # the known answers below are for T1 = 0.8, T2 = 0.7 in every class (not the shipped tuning)
+    (d / "params.yaml").write_text("/**:\n  ros__parameters:\n    thresholds:\n" + "".join(
+        f"      {c}: {{t1: 0.8, t2: 0.7}}\n" for c in ("box", "sphere", "truck", "tank", "tractor")))
     rc = evaluate_main(["--truth", str(d / "truth.mcap"), "--detections", str(d / "det.mcap"),
-                        "-o", str(d / "report"), "--compare", "--quiet"])
+                        "--params", str(d / "params.yaml"), "-o", str(d / "report"), "--compare", "--quiet"])
     assert rc == 0
     return d / "report"
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from atr_ros.core.bands import NoGroundInView
-from atr_ros.core.camera import CameraPose, PinholeCamera, project_world
+from atr_ros.core.camera import CameraPose, PinholeCamera, euler_to_matrix, project_world
 from atr_ros.core.models import build_model, load_targets
 from atr_ros.core.pipeline import DetectorParams, DetectorPipeline, dedupe_across_tiles
 from atr_ros.core.records import DETECTION_DTYPE
@@ -124,6 +124,26 @@ def test_templates_are_reused_while_the_view_does_not_change(models):
     higher = CameraPose(pose.R, pose.t * np.array([1, 1, 1.2]))
     pipe.process(gray, CAM, higher)
     assert pipe.bank.stats.misses > misses
+
+
+def test_noisy_poses_keep_their_templates(models):
+    # pose noise (0.3 deg, 0.3 m) flips views across the bank's 1-degree / 2 % bins; the tiling
+    # and the tiles' templates are held while the view stays close, so nothing is rendered again
+    rng = np.random.default_rng(11)
+    base = CameraPose.looking_down([0.0, 0.0, 40.0], 50.0)
+    truth = [(0, 2.0, 30.0, 0.3), (1, -5.0, 40.0, 0.0)]
+    pipe = DetectorPipeline(models[:2], DetectorParams())
+    for k in range(5):
+        noise = euler_to_matrix(*np.radians(rng.normal(0, 0.3, 3)))
+        pose = CameraPose(base.R @ noise, base.t + np.array([1.5 * k, 0.0, 0.0]) + rng.normal(0, 0.3, 3))
+        truth_k = [(c, x, y, yaw) for c, x, y, yaw in truth]
+        gray = synthetic_frame(models[:2], CAM, pose, truth_k, seed=20 + k)
+        dets = pipe.process(gray, CAM, pose)
+        assert match(dets, [(c, x, y) for c, x, y, _ in truth_k], 1.0) == (2, 0), k
+        if k == 0:
+            misses = pipe.bank.stats.misses
+    assert pipe.bank.stats.misses == misses
+    assert pipe.held_views == 4 * len(pipe.last_report.tiles)
 
 
 def test_thresholds_and_weight_change_at_run_time(models):

@@ -227,3 +227,16 @@ def _make_tile(camera, pose, ground_height, max_range, r0, r1, c0, c1, band) -> 
     phi, r = elevation_range(pose, pts[i:i + 1])
     return SearchTile(int(r0), int(r1), int(c0), int(c1), (float(samples[i, 0]), float(samples[i, 1])),
                       pts[i], float(phi[0]), float(r[0]), band)
+
+
+def tiles_at(camera: PinholeCamera, pose: CameraPose, tiles: list[SearchTile], ground_height: float = 0.0,
+             max_range: float = float("inf")) -> list[SearchTile]:
+    """The same image rectangles as `tiles` (from another, nearby pose) with their ground points,
+    elevation and range seen from `pose`; rectangles that see no ground within max_range now are
+    left out. Raises NoGroundInView when none is left."""
+    out = [t for t in (_make_tile(camera, pose, ground_height, max_range, t.row0, t.row1, t.col0, t.col1, t.band)
+                       for t in tiles) if t is not None]
+    if not out:
+        raise NoGroundInView("beyond_max_range", "no part of the image sees ground within "
+                             f"max_range = {max_range:g} m")
+    return out

@@ -7,9 +7,9 @@ perspective fits: `atr_ros.core.bands`), gets each tile's templates T(Omega) fro
 TemplateBank at the tile's representative ground point (cached by quantised view geometry, so
 rebuilt only when the view changes enough), runs the dual-metric detector
 (`atr_ros.core.detect.detect`, eqs. 3.2-3.3 per class, section 3.2) on the tile plus an overlap
-of a template half-size, removes the duplicates of a target seen by two overlapping tiles, and
-geo-registers every candidate: the ray through its footprint-centre pixel meets the ground plane
-z = ground_height.
+of a template half-size, removes the duplicates of a target seen by two overlapping tiles (and
+lets classes compete across tiles as the detector lets them inside one), and geo-registers every
+candidate: the ray through its footprint-centre pixel meets the ground plane z = ground_height.
 
 Templates get a surround (`template_margin`, the detector's DetectorConfig.margin): a ring of
 background around the silhouette in the second metric's window, so Z(X-bar, T') sees whether the
@@ -22,16 +22,17 @@ from __future__ import annotations
 
 import math
 import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from atr_ros.core.bands import SearchTile, search_tiles
+from atr_ros.core.bands import SearchTile, search_tiles, tiles_at
 from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
-from atr_ros.core.detect import DetectorConfig, detect
+from atr_ros.core.detect import DetectorConfig, compete, detect
 from atr_ros.core.models import TargetModel
 from atr_ros.core.records import DETECTION_DTYPE, empty
-from atr_ros.core.templates import TemplateBank
+from atr_ros.core.templates import TemplateBank, ViewGeometry, view_geometry
 from atr_ros.core.types import CANDIDATE_DTYPE, ClassTemplates, Template
 
 POLARITIES = ("bright", "dark", "both")
@@ -77,6 +78,8 @@ class DetectorParams:
     nominal_altitude: float = 0.0
     #: the second metric's ring of background, as a fraction of the silhouette's mean side
     template_margin: float = 0.2
+    #: candidates of one class closer than cluster_factor * (J + K) are one cluster (thesis 3.1.2: 1)
+    cluster_factor: float = 0.5
 
     def __post_init__(self):
         _unit("a", self.a)
@@ -106,6 +109,7 @@ class DetectorParams:
             raise ValueError(f"min_tile_px must be a positive integer, got {self.min_tile_px!r}")
         if not isinstance(self.template_margin, (int, float)) or not 0.0 <= self.template_margin <= 1.0:
             raise ValueError(f"template_margin must be in [0, 1], got {self.template_margin!r}")
+        _positive("cluster_factor", self.cluster_factor)
         if not isinstance(self.min_band_rows, int) or self.min_band_rows < 1:
             raise ValueError(f"min_band_rows must be a positive integer, got {self.min_band_rows!r}")
         if not isinstance(self.nominal_altitude, (int, float)) or not self.nominal_altitude >= 0 \
@@ -114,7 +118,8 @@ class DetectorParams:
 
     def detector_config(self) -> DetectorConfig:
         return DetectorConfig(a=self.a, binarize_threshold=self.binarize_threshold,
-                              polarity=self.polarity, mode=self.search_mode, margin=self.template_margin)
+                              polarity=self.polarity, mode=self.search_mode, margin=self.template_margin,
+                              cluster_factor=self.cluster_factor)
 
 
 @dataclass
@@ -147,6 +152,9 @@ class DetectorPipeline:
                                  default_t1=params.default_t1, default_t2=params.default_t2,
                                  cache_size=BANK_CACHE_SIZE)
         self.last_report: FrameReport | None = None
+        self._tile_views: OrderedDict[tuple, _HeldView] = OrderedDict()
+        self._layout = None        # (camera, params, up, height, tiles) of the last tiling
+        self.held_views = 0        # tile lookups served by a held view (see _tile_classes)
 
     # --- parameters (thread-safe: a frame in progress keeps the params it started with) -------
 
@@ -201,8 +209,7 @@ class DetectorPipeline:
             if params.nominal_altitude <= 0:
                 raise ValueError("no camera pose for this frame (and nominal_altitude is 0)")
             pose = CameraPose.looking_down([0.0, 0.0, params.ground_height + params.nominal_altitude], 90.0)
-        tiles = search_tiles(camera, pose, params.ground_height, params.max_range, params.band_tolerance,
-                             params.view_tolerance_deg, params.min_band_rows, params.min_tile_px)
+        tiles = self._tiles(camera, pose, params)
         config = params.detector_config()
         thresholds = self.class_thresholds(params)
         found, gates, searched = [], [], 0
@@ -215,7 +222,10 @@ class DetectorPipeline:
         cands = np.concatenate(found) if found else np.zeros(0, CANDIDATE_DTYPE)
         gate = np.concatenate(gates) if gates else np.zeros(0)
         tile_of = np.concatenate([np.full(len(c), i) for i, c in enumerate(found)]) if found else np.zeros(0, int)
-        keep = dedupe_across_tiles(cands, gate, tile_of)
+        keep = dedupe_across_tiles(cands, gate * config.cluster_factor, tile_of)
+        # classes compete across tile boundaries as they do inside a tile (detect's own rule)
+        kept = np.flatnonzero(keep)
+        keep[kept[~compete(cands[kept], gate[kept], config.class_overlap)]] = False
         self.last_report = FrameReport(tiles=tiles, bands=len({t.band for t in tiles}), searched_pixels=searched,
                                        candidates=len(cands), duplicates=int(len(cands) - keep.sum()))
         return self._register(cands[keep], camera, pose if geo else None, params.ground_height)
@@ -233,12 +243,55 @@ class DetectorPipeline:
         if not np.all(np.isfinite(gray)):
             raise ValueError("image contains NaN or inf")
 
+    def _tiles(self, camera, pose, params) -> list[SearchTile]:
+        """The search tiles of this view. The tiling depends only on the camera's tilt and roll
+        (the world's up direction in the camera frame), its height and the params; noisy poses
+        would move the cuts by a few rows every frame (and with them every tile's templates), so
+        the last tiling is kept while up turned less than a quarter of the view tolerance and
+        the height changed less than half the band tolerance since it was made; only the
+        tiles' ground points follow the pose."""
+        up = pose.R.T @ np.array([0.0, 0.0, 1.0])
+        height = pose.t[2] - params.ground_height
+        held = self._layout
+        if (held is not None and held[0] == camera and held[1] == params and height > 0 and
+                math.acos(min(1.0, float(up @ held[2]))) <= math.radians(params.view_tolerance_deg) / 4 and
+                abs(math.log(height / held[3])) <= math.log1p(params.band_tolerance / 2)):
+            return tiles_at(camera, pose, held[4], params.ground_height, params.max_range)
+        tiles = search_tiles(camera, pose, params.ground_height, params.max_range, params.band_tolerance,
+                             params.view_tolerance_deg, params.min_band_rows, params.min_tile_px)
+        self._layout = (camera, params, up, height, tiles)
+        return tiles
+
     def _tile_classes(self, camera, pose, tile: SearchTile, thresholds, params) -> list[ClassTemplates]:
-        """The bank's templates for the tile's ground point with the current thresholds (the
-        bank's objects are cached and shared: copied, never edited). The detector caches its
-        per-class preparation by the bank's mask arrays, so a cached view costs no new work."""
-        classes = self.bank.for_view(camera, pose, tile.ground_point)
+        """The templates for the tile's ground point, with the current thresholds.
+
+        The bank caches templates by quantised view geometry (1 degree, 2 % bins); noisy poses
+        flip views across bin edges and would re-render every tile frame after frame. So each
+        tile holds the view it last got templates for and keeps them while the view stays close
+        (`_close`: well inside the spread a tile's templates already cover), relabelling only
+        the azimuths when the image's "up" direction turned (exact, as the bank does). The
+        bank's objects are shared: copied, never edited.
+        """
+        geo = view_geometry(camera, pose, tile.ground_point)
+        key = (tile.row0, tile.row1, tile.col0, tile.col1)
+        held = self._tile_views.get(key)
+        if held is not None and held.camera == camera and _close(held.geo, geo, params):
+            self._tile_views.move_to_end(key)
+            classes = held.classes
+            turn = geo.beta - held.geo.beta
+            if turn:
+                classes = [replace(c, templates=[Template(mask=t.mask, offset=t.offset,
+                                                          azimuth=_wrap(t.azimuth + turn, self.models[c.class_id].symmetry))
+                                                 for t in c.templates]) for c in classes]
+            self.held_views += 1
+        else:
+            classes = self.bank.for_view(camera, pose, tile.ground_point)
+            self._tile_views[key] = _HeldView(camera, geo, classes)
+            self._tile_views.move_to_end(key)
+            while len(self._tile_views) > BANK_CACHE_SIZE:
+                self._tile_views.popitem(last=False)
         return [replace(c, t1=thresholds[c.class_id][0], t2=thresholds[c.class_id][1]) for c in classes]
+
 
     @staticmethod
     def _search_tile(gray, tile: SearchTile, classes: list[ClassTemplates], config):
@@ -316,6 +369,31 @@ class DetectorPipeline:
         return out
 
 
+@dataclass
+class _HeldView:
+    """The view a tile last got templates for (see DetectorPipeline._tile_classes)."""
+
+    camera: PinholeCamera
+    geo: ViewGeometry
+    classes: list[ClassTemplates]
+
+
+def _wrap(angle: float, period: float) -> float:
+    """An azimuth modulo the model's symmetry period (0: any yaw, reported as 0), as the bank does."""
+    return float(angle % period) if period > 0 else 0.0
+
+
+def _close(a: ViewGeometry, b: ViewGeometry, params: DetectorParams) -> bool:
+    """Whether view b is near enough to view a to keep a's templates: elevation and line of
+    sight within a quarter of the tile's view tolerance, range within half its band tolerance,
+    the same pixel within 8 px (a tile's own views already spread twice as far)."""
+    step = math.radians(params.view_tolerance_deg) / 4
+    bearing = math.remainder(a.bearing - b.bearing, 2 * math.pi) * math.cos(min(a.phi, b.phi))
+    return (abs(a.phi - b.phi) <= step and abs(bearing) <= step
+            and abs(math.log(a.r / b.r)) <= math.log1p(params.band_tolerance / 2)
+            and abs(a.u - b.u) <= 8.0 and abs(a.v - b.v) <= 8.0)
+
+
 def _slack(side):
     """How far (pixels) beyond its edges a tile keeps candidates: a quarter of the template side."""
     return np.ceil(np.asarray(side) / 4.0).astype(int) if np.ndim(side) else int(math.ceil(side / 4.0))
@@ -339,13 +417,14 @@ def with_surround(t: Template, margin: float) -> Template:
 
 def dedupe_across_tiles(cands: np.ndarray, gate: np.ndarray, tile_of: np.ndarray) -> np.ndarray:
     """Mask of the candidates to keep: of two same-class candidates from different tiles that
-    are closer (footprint pixels) than the smaller of their gates, only the better-scored one
-    stays. Within one tile the detector's own clustering (section 3.1.2) already decided."""
+    are closer (footprint pixels) than the smaller of their gates, only the better one stays
+    (declared before undeclared, then the higher score). Within one tile the detector's own clustering (section 3.1.2) already decided."""
     n = len(cands)
     keep = np.ones(n, bool)
     if n < 2 or len(np.unique(tile_of)) < 2:
         return keep
-    order = np.argsort(-cands["score"], kind="stable")
+    # declared first, then by score (the detector's class competition visits them so too)
+    order = np.lexsort((-cands["score"].astype(np.float64), -cands["declared"].astype(np.int64)))
     kept: list[int] = []
     for i in order:
         for j in kept:

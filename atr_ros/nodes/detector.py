@@ -48,6 +48,11 @@ class DetectorNode(Node):
         th_values = declare(self, threshold_specs)
         self.pipeline = self.step.pipeline
         self.pipeline.update(thresholds=thresholds_from_values(th_values, self.pipeline.class_names))
+        declared_names = {s.name for s in threshold_specs}
+        overrides = getattr(self, "_parameter_overrides", {})     # rclpy keeps no public list of them
+        for name in sorted(n for n in overrides if n.startswith("thresholds.")):
+            if name not in declared_names:   # rclpy would drop it silently
+                self.get_logger().warning(f"ignoring parameter {name}: no such class in the targets file")
         self._pose_wait = values["pose_wait"]
         self._publish_annotated = values["publish_annotated"]
         self._guard.active = True
@@ -162,6 +167,8 @@ class DetectorNode(Node):
         self.health.set_value("last_detections", len(result.detections))
         self.health.set_value("last_declared", int(result.detections["declared"].sum()))
         self.health.note_processed(result.frame_time_s, time.monotonic() - received)
+        self.get_logger().debug(f"frame {stamp}: {len(result.detections)} candidates, "
+                                f"{int(result.detections['declared'].sum())} declared, {result.frame_time_s * 1e3:.0f} ms")
 
     def _publish_diagnostics(self) -> None:
         self.pub_diagnostics.publish(self.health.array(Header(stamp=self.get_clock().now().to_msg())))

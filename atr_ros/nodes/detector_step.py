@@ -77,6 +77,9 @@ DETECTOR_PARAMS = [
     ParamSpec("template_margin", 0.2, "ring of background around every silhouette in the second "
               "metric's window, as a fraction of its mean side: z2 then sees the target's surround",
               range=(0.0, 1.0)),
+    ParamSpec("cluster_factor", 0.5, "candidates of one class closer than cluster_factor * (J + K) "
+              "are one target (thesis 3.1.2 uses 1: it also merges targets a body length apart)",
+              range=(0.05, 2.0)),
     ParamSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages",
               range=(0.1, 60.0), read_only=True),
 ]
@@ -84,7 +87,7 @@ DETECTOR_PARAMS = [
 #: parameters whose new value is applied to a running pipeline (the others are read_only)
 RUNTIME_PIPELINE_FIELDS = ("a", "polarity", "search_mode", "binarize_threshold", "max_range",
                            "ground_height", "band_tolerance", "min_band_rows", "nominal_altitude",
-                           "template_margin", "view_tolerance_deg", "min_tile_px")
+                           "template_margin", "view_tolerance_deg", "min_tile_px", "cluster_factor")
 
 
 def resolve_targets_file(values: dict) -> str:
@@ -123,7 +126,7 @@ def pipeline_params(values: dict, class_names: list[str]) -> DetectorParams:
         ground_height=values["ground_height"], band_tolerance=values["band_tolerance"],
         min_band_rows=int(values["min_band_rows"]), nominal_altitude=values["nominal_altitude"],
         template_margin=values["template_margin"], view_tolerance_deg=values["view_tolerance_deg"],
-        min_tile_px=int(values["min_tile_px"]))
+        min_tile_px=int(values["min_tile_px"]), cluster_factor=values["cluster_factor"])
 
 
 def mount_transform(mount) -> tuple[np.ndarray, np.ndarray] | None:
@@ -320,10 +323,13 @@ def build_step(values: dict, where: str = "parameters") -> tuple[DetectorFrameSt
     return step, specs
 
 
-def step_from_params_file_values(given: dict, where: str, targets_file: str | None = None) -> DetectorFrameStep:
+def step_from_params_file_values(given: dict, where: str, targets_file: str | None = None,
+                                 warn=None) -> DetectorFrameStep:
     """What `atr detect` runs: the values of a params file (see params.load_params_file) checked
     against the same specs the node declares (per-class thresholds included), with an optional
-    targets file that overrides the params file's. ValueError('<where>: reason') on bad input."""
+    targets file that overrides the params file's. Thresholds of classes the targets file does
+    not have are ignored (as the node does) and reported through `warn(text)`.
+    ValueError('<where>: reason') on bad input."""
     base_names = {s.name for s in DETECTOR_PARAMS}
     base = {k: v for k, v in given.items() if not k.startswith("thresholds.")}
     if targets_file is not None:
@@ -331,6 +337,13 @@ def step_from_params_file_values(given: dict, where: str, targets_file: str | No
     values = resolve_values(DETECTOR_PARAMS, base, where)
     step, specs = build_step(values, where)
     per_class = {k: v for k, v in given.items() if k.startswith("thresholds.") and k not in base_names}
+    known = {s.name for s in specs}
+    for name in sorted(set(per_class) - known):
+        if warn is not None and len(name.split(".")) == 3 and name.split(".")[2] in ("t1", "t2"):
+            warn(f"{where}: ignoring {name}: no class '{name.split('.')[1]}' in the targets file")
+        else:   # not even shaped like a threshold: a typo must not pass silently
+            raise ValueError(f"{where}: unknown parameter {name}")
+        per_class.pop(name)
     th = resolve_values(specs, per_class, where)
     step.pipeline.update(thresholds=thresholds_from_values(th, step.pipeline.class_names))
     return step

@@ -77,7 +77,13 @@ class DetectRun:
             raise ValueError(f"{args.output}: the output bag must not be the input bag")
         self.runs: dict[str, NamespaceRun] = {}
         self._last_progress = 0.0
+        self._warned: set[str] = set()
         self._started = time.monotonic()
+
+    def _warn_once(self, text: str) -> None:
+        if text not in self._warned:
+            self._warned.add(text)
+            print(f"atr detect: warning: {text}", file=sys.stderr)
 
     def _make_runs(self, bag_topics: dict[str, str]) -> None:
         available = namespaces_of(bag_topics)
@@ -93,7 +99,7 @@ class DetectRun:
         for ns in wanted:
             given = load_params_file(self.args.params, NODE_NAME, ns) if self.args.params else {}
             where = self.args.params or "parameters"
-            step = step_from_params_file_values(given, where, self.args.targets)
+            step = step_from_params_file_values(given, where, self.args.targets, warn=self._warn_once)
             pose_wait = given.get("pose_wait", 0.1)
             self.runs[ns] = NamespaceRun(ns, step, int(float(pose_wait) * 1e9))
 
