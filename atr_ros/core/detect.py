@@ -19,7 +19,8 @@ targets of several classes (eqs. 3.2-3.3, section 3.2), with soft scores for eve
 
 Several classes (section 3.2) each use their own thresholds. Classes compete where their
 candidates overlap: over all classes (and both polarities), candidates are visited declared
-first, then by decreasing score (ties: lower class_id, bright before dark); one is dropped when a
+first, then by decreasing score (or raw Z_d = a Z1 + (1 - a) Z2 with competition='raw'; ties:
+lower class_id, bright before dark); one is dropped when a
 kept candidate of another class or polarity lies closer than `class_overlap` times the smaller of
 their two J + K (i.e. about half the smaller target's size by default). Same-class candidates
 were already clustered and never compete here.
@@ -44,6 +45,8 @@ from atr_ros.core.types import CANDIDATE_DTYPE, ClassTemplates
 
 POLARITIES = ("bright", "dark", "both")
 MODES = ("fast", "exhaustive")
+#: how the class competition ranks overlapping candidates (after declared before undeclared)
+COMPETITION_RULES = ("raw", "score")
 
 
 def _unit(name, v, closed_top=True):
@@ -80,6 +83,17 @@ class DetectorConfig:
                         Fig. 3.4 shows. z1 does not change (zero pixels add nothing to C(X, T));
                         z2, Z2 and the window size J x K of the raw Z use the widened window;
                         the cluster distance uses the silhouette's own J + K.
+    competition         how overlapping candidates of different classes are ranked, after
+                        declared before undeclared: 'score' (default) by the normalised
+                        a z1 + (1 - a) z2, which favours a small template that is all bright
+                        inside; 'raw' by the raw dual statistic
+                        Z_d = a Z(X', T) + (1 - a) Z(X-bar, T') of eqs. 2.5 / 3.1, the thesis'
+                        own decision statistic, which grows with the window: of two declared
+                        explanations of one bright object the larger template that still
+                        passes both thresholds wins (a small box inside a tank's bright body
+                        passes too, but explains only part of it). 'raw' is not the default
+                        yet: on swarm3 it only pays with a lower tank t1, which was not
+                        re-validated in time (see docs/detector.md).
     """
 
     a: float = 0.5
@@ -91,6 +105,7 @@ class DetectorConfig:
     cluster_factor: float = 1.0
     class_overlap: float = 0.5
     margin: float = 0.2
+    competition: str = "score"
 
     def __post_init__(self):
         check_weight(self.a)
@@ -107,6 +122,8 @@ class DetectorConfig:
         if isinstance(f, bool) or not isinstance(f, (int, float)) or not math.isfinite(f) or f <= 0:
             raise ValueError(f"cluster_factor must be a positive number, got {f!r}")
         _unit("class_overlap", self.class_overlap)
+        if self.competition not in COMPETITION_RULES:
+            raise ValueError(f"competition must be one of {', '.join(COMPETITION_RULES)}, got {self.competition!r}")
         m = self.margin
         if isinstance(m, bool) or not isinstance(m, (int, float)) or not math.isfinite(m) or m < 0:
             raise ValueError(f"margin must be a number >= 0, got {m!r}")
@@ -209,13 +226,26 @@ def cluster_maxima(rows, cols, values, radius, order_key=None) -> np.ndarray:
     return np.array(kept, np.int64)
 
 
-def compete(cands: np.ndarray, gates: np.ndarray, overlap: float) -> np.ndarray:
-    """Mask of candidates kept by the class competition (module docstring)."""
+def competition_rank(cands: np.ndarray, a: float, rule: str = "score") -> np.ndarray:
+    """The value the class competition ranks candidates by (larger wins; DetectorConfig's
+    `competition`): 'raw' the raw dual statistic a Z1 + (1 - a) Z2 (eq. 3.1), 'score' the
+    normalised score a z1 + (1 - a) z2."""
+    if rule == "raw":
+        return a * cands["Z1"].astype(np.float64) + (1 - a) * cands["Z2"].astype(np.float64)
+    if rule == "score":
+        return cands["score"].astype(np.float64)
+    raise ValueError(f"competition must be one of {', '.join(COMPETITION_RULES)}, got {rule!r}")
+
+
+def compete(cands: np.ndarray, gates: np.ndarray, overlap: float, rank: np.ndarray | None = None) -> np.ndarray:
+    """Mask of candidates kept by the class competition (module docstring): visited declared
+    first, then by decreasing `rank` (default: the normalised score; `competition_rank`)."""
     n = len(cands)
     keep = np.ones(n, bool)
     if n < 2 or overlap <= 0:
         return keep
-    order = np.lexsort((cands["polarity"], cands["class_id"], -cands["score"].astype(np.float64),
+    rank = cands["score"].astype(np.float64) if rank is None else np.asarray(rank, np.float64)
+    order = np.lexsort((cands["polarity"], cands["class_id"], -rank,
                         -cands["declared"].astype(np.int64)))
     group = cands["class_id"].astype(np.int64) * 2 + cands["polarity"]
     kept: list[int] = []
@@ -303,7 +333,8 @@ def detect(image, classes: Sequence[ClassTemplates], config: DetectorConfig | No
             gates.append(gate)
     cands = np.concatenate(found)
     gate = np.concatenate(gates)
-    cands = cands[compete(cands, gate, config.class_overlap)]
+    cands = cands[compete(cands, gate, config.class_overlap,
+                          competition_rank(cands, config.a, config.competition))]
     order = np.lexsort((cands["col"], cands["row"], cands["class_id"], -cands["score"].astype(np.float64)))
     return cands[order]
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from atr_ros.core.bands import SearchTile, search_tiles, tiles_at
 from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
-from atr_ros.core.detect import DetectorConfig, compete, detect
+from atr_ros.core.detect import COMPETITION_RULES, DetectorConfig, compete, competition_rank, detect
 from atr_ros.core.models import TargetModel
 from atr_ros.core.records import DETECTION_DTYPE, empty
 from atr_ros.core.templates import TemplateBank, ViewGeometry, view_geometry
@@ -80,6 +80,8 @@ class DetectorParams:
     template_margin: float = 0.2
     #: candidates of one class closer than cluster_factor * (J + K) are one cluster (thesis 3.1.2: 1)
     cluster_factor: float = 0.5
+    #: how overlapping candidates of different classes are ranked (DetectorConfig.competition)
+    competition: str = "score"
 
     def __post_init__(self):
         _unit("a", self.a)
@@ -110,6 +112,8 @@ class DetectorParams:
         if not isinstance(self.template_margin, (int, float)) or not 0.0 <= self.template_margin <= 1.0:
             raise ValueError(f"template_margin must be in [0, 1], got {self.template_margin!r}")
         _positive("cluster_factor", self.cluster_factor)
+        if self.competition not in COMPETITION_RULES:
+            raise ValueError(f"competition must be one of {', '.join(COMPETITION_RULES)}, got {self.competition!r}")
         if not isinstance(self.min_band_rows, int) or self.min_band_rows < 1:
             raise ValueError(f"min_band_rows must be a positive integer, got {self.min_band_rows!r}")
         if not isinstance(self.nominal_altitude, (int, float)) or not self.nominal_altitude >= 0 \
@@ -119,7 +123,7 @@ class DetectorParams:
     def detector_config(self) -> DetectorConfig:
         return DetectorConfig(a=self.a, binarize_threshold=self.binarize_threshold,
                               polarity=self.polarity, mode=self.search_mode, margin=self.template_margin,
-                              cluster_factor=self.cluster_factor)
+                              cluster_factor=self.cluster_factor, competition=self.competition)
 
 
 @dataclass
@@ -225,7 +229,8 @@ class DetectorPipeline:
         keep = dedupe_across_tiles(cands, gate * config.cluster_factor, tile_of)
         # classes compete across tile boundaries as they do inside a tile (detect's own rule)
         kept = np.flatnonzero(keep)
-        keep[kept[~compete(cands[kept], gate[kept], config.class_overlap)]] = False
+        keep[kept[~compete(cands[kept], gate[kept], config.class_overlap,
+                           competition_rank(cands[kept], config.a, config.competition))]] = False
         self.last_report = FrameReport(tiles=tiles, bands=len({t.band for t in tiles}), searched_pixels=searched,
                                        candidates=len(cands), duplicates=int(len(cands) - keep.sum()))
         return self._register(cands[keep], camera, pose if geo else None, params.ground_height)
