@@ -34,7 +34,7 @@ setup(
     # rclpy and the message packages come from the ROS distribution in a workspace, and from
     # the ros-jazzy-* wheels in the venv (requirements.txt pins every version).
     install_requires=["setuptools", "numpy", "scipy", "trimesh", "mcap", "mcap-ros2-support",
-                      "PyYAML", "matplotlib"],
+                      "PyYAML", "matplotlib", "threadpoolctl"],
     zip_safe=False,
     maintainer="atr_ros maintainers",
     maintainer_email="atr-ros@example.com",

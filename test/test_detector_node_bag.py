@@ -2,11 +2,14 @@
 one `detector` per UAV namespace detects, `atr record` subscribes to the detections. The
 recorded detections find the simulator's ground truth, and they equal, byte for byte, what
 `atr detect` computes offline from the same bag with the same params file.
+
+The bag is played one frame at a time (the next when every detector has published the last), so
+every frame is processed live whatever the machine's load; latest-frame dropping under overload
+is tested in test_detector_node.py.
 """
 from __future__ import annotations
 
 import dataclasses
-import subprocess
 import threading
 import time
 
@@ -28,6 +31,8 @@ from test_detector_support import ros_env
 #: each becomes one UAV namespace
 SCENARIOS = ("single_box", "boxes_stripe", "spheres_truck")
 FRAMES = 3
+#: plays of one frame before the test gives up on it (an image is lost now and then, see below)
+PLAY_ATTEMPTS = 5
 PARAMS = config_path("detector.yaml")          # the shipped params file
 #: the classes these scenarios hold (fewer classes: fewer templates to render on the first frame)
 TARGETS = """targets:
@@ -93,21 +98,27 @@ def score_frame(dets, truth, models, min_visible=0.5):
     return targets, found, int((~used).sum())
 
 
-class StampListener:
-    """Header stamps seen on some PointCloud2 topics (to know when the detectors are done)."""
+class DetectorListener:
+    """Header stamps seen on the detectors' `atr/detections` and their latest /diagnostics
+    counters, per namespace (to know when a frame has been received and processed)."""
 
-    def __init__(self, topics):
+    def __init__(self, namespaces):
         import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import PointCloud2
 
-        from atr_ros.nodes.qos import reliable_qos
+        from atr_ros.nodes.qos import diagnostics_qos, reliable_qos
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node("detector_bag_test_listener", context=self.context)
-        self.seen: dict[str, int] = {}
-        for t in topics:
-            self.node.create_subscription(PointCloud2, t, lambda m, t=t: self._on(t, m), reliable_qos(50))
+        self.lock = threading.Lock()
+        self.seen: dict[str, set[int]] = {n: set() for n in namespaces}
+        self.counters: dict[str, dict[str, str]] = {n: {} for n in namespaces}
+        for n in namespaces:
+            self.node.create_subscription(PointCloud2, f"/{n}/atr/detections",
+                                          lambda m, n=n: self._on_detections(n, m), reliable_qos(50))
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, diagnostics_qos())
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._run = True
@@ -118,19 +129,35 @@ class StampListener:
         while self._run and self.context.ok():
             self.executor.spin_once(timeout_sec=0.05)
 
-    def _on(self, topic, msg):
-        self.seen[topic] = max(self.seen.get(topic, 0), stamp_to_ns(msg.header.stamp))
-        self.last_arrival = time.monotonic()
+    def _on_detections(self, ns, msg):
+        with self.lock:
+            self.seen[ns].add(stamp_to_ns(msg.header.stamp))
 
-    def wait_for(self, last: dict[str, int], timeout: float, quiet_s: float) -> None:
-        """Until every topic has shown its `last` stamp, or nothing arrived for `quiet_s`
-        (a best-effort image can be lost on a loaded machine), or `timeout`."""
+    def _on_diagnostics(self, msg):
+        from atr_ros.nodes.diagnostics import status_values
+        for st in msg.status:
+            ns = st.hardware_id.strip("/")
+            if ns in self.counters and st.name.endswith("/detector"):
+                with self.lock:
+                    self.counters[ns] = status_values(st)
+
+    def counter(self, ns: str, key: str) -> int:
+        with self.lock:
+            return int(self.counters[ns].get(key, 0))
+
+    def skipped(self, ns: str) -> int:
+        """Frames the detector skipped so far, all reasons (caller holds the lock)."""
+        return sum(int(v) for k, v in self.counters[ns].items() if k.startswith("skipped."))
+
+    def wait(self, done, timeout: float) -> bool:
         end = time.monotonic() + timeout
-        self.last_arrival = time.monotonic()
-        while time.monotonic() < end and time.monotonic() - self.last_arrival < quiet_s:
-            if all(self.seen.get(t, -1) >= s for t, s in last.items()):
-                return
-            time.sleep(0.1)
+        while time.monotonic() < end:
+            with self.lock:
+                if done():
+                    return True
+            time.sleep(0.05)
+        with self.lock:
+            return done()
 
     def __enter__(self):
         return self
@@ -143,6 +170,18 @@ class StampListener:
         self.context.try_shutdown()
 
 
+def frame_offsets(bag) -> list[tuple[int, float]]:
+    """(stamp, seconds after the bag's first message) of every image, the same in every
+    namespace (the scenarios share their clock)."""
+    with BagReader(bag) as r:
+        per_ns = {n: sorted(stamp_to_ns(m.header.stamp) for _, m, _ in r.decoded(topics=[f"/{n}/camera/image_raw"]))
+                  for n in SCENARIOS}
+        start = r.start_ns
+    stamps = per_ns[SCENARIOS[0]]
+    assert all(v == stamps for v in per_ns.values()), per_ns
+    return [(s, (s - start) / 1e9) for s in stamps]
+
+
 @pytest.fixture(scope="module")
 def live_and_offline(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("detector_bag")
@@ -151,35 +190,74 @@ def live_and_offline(tmp_path_factory):
     targets.write_text(TARGETS)
     recorded, offline = tmp / "recorded.mcap", tmp / "offline.mcap"
     topics = [f"/{n}/atr/detections" for n in SCENARIOS]
-    with ProcessGroup(tmp / "logs", env=ros_env(tmp)) as procs, StampListener(topics) as listener:
+    frames = frame_offsets(bag)
+    replays: list[str] = []
+    # `atr play` exits right after its last message; with Fast DDS' default asynchronous
+    # publication a message still queued then is never sent (a fresh player lost its image and
+    # camera_info in 4 of 28 one-frame plays here, none of 12 with synchronous publication)
+    play_env = {**ros_env(tmp), "RMW_FASTRTPS_PUBLICATION_MODE": "SYNCHRONOUS"}
+    with ProcessGroup(tmp / "logs", env=ros_env(tmp)) as procs, ProcessGroup(tmp / "logs", env=play_env) as players, \
+            DetectorListener(SCENARIOS) as listener:
+        # the offline run needs no DDS: it works through the same bag meanwhile
+        procs.start("offline", [venv_bin("atr"), "detect", str(bag), "-o", str(offline), "--params", PARAMS,
+                                "--targets", str(targets), "--quiet"])
         procs.start("record", [venv_bin("atr"), "record", "-o", str(recorded), *topics])
         for n in SCENARIOS:
             procs.start(n, [venv_bin("detector"), "--ros-args", "-r", f"__ns:=/{n}", "--params-file", PARAMS,
-                            "-p", f"targets_file:={targets}"])
+                            "-p", f"targets_file:={targets}", "-p", "diagnostics_period:=0.2",
+                            # a new player's reliable pose/camera_info can reach a detector well
+                            # after its image: sent before the reader knew the writer, they come
+                            # again with a later heartbeat; wait the longest pose_wait allows
+                            "-p", "pose_wait:=2.0"])
         for n in SCENARIOS:
             assert procs.wait_for_log(n, "detector ready", 60), procs.procs[n].tail()
         assert procs.wait_for_log("record", "recording to", 30), procs.procs["record"].tail()
-        # half speed: a detector's first frame renders every template (seconds on a busy
-        # machine); frames that arrive meanwhile are dropped, as latest-frame processing does
-        inputs = [f"/{n}/{t}" for n in SCENARIOS for t in ("camera/image_raw", "camera/camera_info", "pose")]
-        play = procs.start("play", [venv_bin("atr"), "play", str(bag), "--rate", "0.5", "--topics", *inputs,
-                                    "--wait-for-subscribers", "30", "--no-progress"])
-        play.popen.wait(timeout=120)
-        assert play.popen.returncode == 0, play.tail()
-        # the last frames may still be in the detectors: wait until each namespace's last stamp
-        # has been published (the newest frame is never dropped), then give the recorder a moment
-        with BagReader(bag) as r:
-            last = {f"/{n}/atr/detections": max(stamp_to_ns(m.header.stamp) for _, m, _ in
-                                               r.decoded(topics=[f"/{n}/camera/image_raw"])) for n in SCENARIOS}
-        listener.wait_for(last, timeout=90, quiet_s=8)
-        time.sleep(1.0)
+        # One frame at a time, the next when every detector has published the last: each frame
+        # is then processed live, as offline, whatever the machine's load (a fixed play rate
+        # drops frames on a busy machine, and a detector's results may depend on the frames it
+        # saw before (held templates), or wastes time on an idle one). A best-effort image can
+        # still be lost on the way, and a frame whose pose or camera_info came too late is
+        # skipped: when the detector's frames_received does not move, or its skipped frames do,
+        # the frame is played again. Each frame after the first is played with a second of lead
+        # time (half speed from half a second before it), so the new player's writers are
+        # discovered by the detectors' readers before its image is sent (DDS drops a sample from
+        # a writer its reader does not know yet).
+        for k, (stamp, offset) in enumerate(frames):
+            pending = list(SCENARIOS)
+            for attempt in range(PLAY_ATTEMPTS):
+                before = {n: listener.counter(n, "frames_received") for n in pending}
+                with listener.lock:
+                    skipped = {n: listener.skipped(n) for n in pending}
+                inputs = [f"/{n}/{t}" for n in pending for t in ("camera/image_raw", "camera/camera_info", "pose")]
+                play = players.start(f"play{k}.{attempt}", [
+                    venv_bin("atr"), "play", str(bag), "--start", f"{max(0.0, offset - 0.5):.3f}",
+                    "--duration", "0.51", "--rate", "0.5", "--topics", *inputs, "--wait-for-subscribers", "30",
+                    "--ack-timeout", "5", "--no-progress"])
+                play.popen.wait(timeout=60)
+                assert play.popen.returncode == 0, play.tail()
+                listener.wait(lambda: all(listener.counters[n] and int(listener.counters[n]["frames_received"])
+                                          > before[n] or stamp in listener.seen[n] for n in pending), 3.0)
+                received = [n for n in pending if listener.counter(n, "frames_received") > before[n]]
+                assert listener.wait(lambda: all(stamp in listener.seen[n] or listener.skipped(n) > skipped[n]
+                                                 for n in received), 90), \
+                    f"frame {k}: no detections from {[n for n in received if stamp not in listener.seen[n]]}"
+                pending = [n for n in pending if stamp not in listener.seen[n]]
+                if not pending:
+                    break
+                replays.extend(f"{n} frame {k}" for n in pending)
+            assert not pending, f"frame {k} never reached {pending}"
         for n in SCENARIOS:
             assert procs.procs[n].alive(), procs.procs[n].tail(40)
+        listener.wait(lambda: all(int(listener.counters[n].get("frames_processed", 0)) >= len(frames)
+                                  for n in SCENARIOS), 3.0)
+        keys = ("frames_received", "frames_processed", "frames_dropped", "frame_time_ms_mean", "frame_time_ms_max")
+        with listener.lock:
+            counters = {n: {k: listener.counters[n].get(k) for k in keys} for n in SCENARIOS}
+        time.sleep(0.5)        # the recorder has the last messages (reliable) by now; let it write
         assert procs.stop("record") == 0, procs.procs["record"].tail()
-    res = subprocess.run([venv_bin("atr"), "detect", str(bag), "-o", str(offline), "--params", PARAMS,
-                          "--targets", str(targets), "--quiet"],
-                         capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr
+        offline_rc = procs.procs["offline"].popen.wait(timeout=300)
+        assert offline_rc == 0, procs.procs["offline"].tail()
+    print(f"\nlive detectors: {counters}; images played again: {replays or 'none'}")
     return targets, detections_by_frame(recorded), detections_by_frame(offline), truth_by_frame(bag)
 
 
@@ -199,10 +277,9 @@ def test_live_detections_find_the_ground_truth_targets(live_and_offline):
     assert false / frames <= 0.2, f"{false} false alarms in {frames} frames"
 
 
-
 def test_live_and_offline_detections_are_identical(live_and_offline):
     targets_file, live, offline, truth = live_and_offline
     assert len(offline) == len(SCENARIOS) * FRAMES          # offline processes every frame
-    assert live and set(live) <= set(offline)
+    assert set(live) == set(offline)                        # and so did the live detectors
     for key, dets in live.items():
         assert dets.tobytes() == offline[key].tobytes(), key

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from threadpoolctl import threadpool_limits
 from visualization_msgs.msg import MarkerArray
 
 from atr_ros.core.bands import NoGroundInView
@@ -83,6 +84,9 @@ DETECTOR_PARAMS = [
     ParamSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages",
               range=(0.1, 60.0), read_only=True),
 ]
+
+#: BLAS threads while a frame is processed (see DetectorFrameStep.process_image)
+BLAS_THREADS = 1
 
 #: parameters whose new value is applied to a running pipeline (the others are read_only)
 RUNTIME_PIPELINE_FIELDS = ("a", "polarity", "search_mode", "binarize_threshold", "max_range",
@@ -227,12 +231,13 @@ class DetectorFrameStep:
 
     def wait_inputs(self, stamp_ns: int, timeout_s: float, need_camera_info: bool = False) -> bool:
         """Wait (up to `timeout_s`) until a pose (good or bad) at or after `stamp_ns` has
-        arrived, and with `need_camera_info` a camera_info too, so an image that overtook its
-        own pose is matched with it. True when they are there."""
+        arrived, and a camera_info at or after it with `need_camera_info` or when none has come
+        yet (the first image of a stream is published with its camera_info and may overtake
+        it), so an image that overtook its own pose is matched with it. True when they are there."""
         def ready():
             latest = self.poses.latest_ns
             pose_ok = (latest is not None and latest >= stamp_ns) or stamp_ns in self._bad_pose_stamps
-            cam_ok = not need_camera_info or (self._cameras and max(self._cameras) >= stamp_ns)
+            cam_ok = bool(self._cameras) and (not need_camera_info or max(self._cameras) >= stamp_ns)
             return bool(pose_ok and cam_ok)
         with self._lock:
             return self._lock.wait_for(ready, timeout=max(0.0, timeout_s))
@@ -283,7 +288,11 @@ class DetectorFrameStep:
         pose = self._pose_for(stamp)
         t0 = time.perf_counter()
         try:
-            detections = self.pipeline.process(gray, camera, pose)
+            # one BLAS thread: the search's small matrix products gain nothing from OpenBLAS'
+            # threads, whose busy-waiting on a shared CPU (several detectors, a recorder, other
+            # nodes) cost up to 4x the CPU time and made first frames take 10-30 s instead of 2
+            with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
+                detections = self.pipeline.process(gray, camera, pose)
         except NoGroundInView as e:
             raise SkipFrame(e.reason, str(e)) from None
         return FrameResult(stamp, detections, gray, camera, pose, time.perf_counter() - t0)
