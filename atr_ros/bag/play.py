@@ -40,6 +40,10 @@ class PlayOptions:
     qos_overrides: dict = field(default_factory=dict)
     wait_for_subscribers_s: float = 0.0
     ack_timeout_s: float = 5.0
+    #: seconds the node stays up after the last message: Fast DDS sends asynchronously, and a
+    #: best-effort sample (images, sensor-data QoS) still queued when the participant is destroyed
+    #: is lost without a trace (measured: the last image lost in 4 of 28 one-frame plays)
+    linger_s: float = 0.5
     progress: bool = True
 
 
@@ -291,6 +295,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "subscriber (default 0)")
     p.add_argument("--ack-timeout", type=float, default=5.0, metavar="SEC",
                    help="at the end, wait up to SEC s for reliable subscribers to acknowledge")
+    p.add_argument("--linger", type=float, default=0.5, metavar="SEC",
+                   help="then stay up SEC s more so queued best-effort messages go out (default 0.5)")
     p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     p.add_argument("--stats", metavar="FILE", help="write the pacing figures as JSON to FILE")
     return p
@@ -304,7 +310,8 @@ def main(argv: list[str] | None = None) -> int:
                            duration_s=args.duration, topics=args.topics,
                            remap=parse_remaps(args.remap), clock_hz=args.clock,
                            wait_for_subscribers_s=max(0.0, args.wait_for_subscribers),
-                           ack_timeout_s=max(0.0, args.ack_timeout), progress=not args.no_progress)
+                           ack_timeout_s=max(0.0, args.ack_timeout), linger_s=max(0.0, args.linger),
+                           progress=not args.no_progress)
         if args.qos_overrides:
             opts.qos_overrides = load_qos_overrides(args.qos_overrides)
         if not opts.rate > 0:
@@ -331,6 +338,8 @@ def main(argv: list[str] | None = None) -> int:
                 if pending:
                     eprint(f"[atr play] warning: not acknowledged within {opts.ack_timeout_s:g} s: "
                            f"{', '.join(pending)}")
+                if not stop.is_set():
+                    stop.wait(opts.linger_s)
         except (BagError, ValueError) as e:
             eprint(f"atr play: {e}")
             return 1
