@@ -24,6 +24,7 @@ from atr_ros.nodes.convert import pointcloud2_to_records, stamp_to_ns
 from atr_ros.paths import config_path
 from atr_ros.tools.procs import ProcessGroup, venv_bin
 
+from ros_peer import SpinningNode
 from test_detector_support import ros_env
 
 #: the thesis-like scenarios (config/scenarios): a single box (3.1.1), an unknown number of
@@ -98,20 +99,16 @@ def score_frame(dets, truth, models, min_visible=0.5):
     return targets, found, int((~used).sum())
 
 
-class DetectorListener:
+class DetectorListener(SpinningNode):
     """Header stamps seen on the detectors' `atr/detections` and their latest /diagnostics
     counters, per namespace (to know when a frame has been received and processed)."""
 
     def __init__(self, namespaces):
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import PointCloud2
 
         from atr_ros.nodes.qos import diagnostics_qos, reliable_qos
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("detector_bag_test_listener", context=self.context)
+        super().__init__("detector_bag_test_listener")
         self.lock = threading.Lock()
         self.seen: dict[str, set[int]] = {n: set() for n in namespaces}
         self.counters: dict[str, dict[str, str]] = {n: {} for n in namespaces}
@@ -119,15 +116,7 @@ class DetectorListener:
             self.node.create_subscription(PointCloud2, f"/{n}/atr/detections",
                                           lambda m, n=n: self._on_detections(n, m), reliable_qos(50))
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, diagnostics_qos())
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._run = True
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        while self._run and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
+        self.start()
 
     def _on_detections(self, ns, msg):
         with self.lock:
@@ -158,16 +147,6 @@ class DetectorListener:
             time.sleep(0.05)
         with self.lock:
             return done()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self._run = False
-        self._thread.join(timeout=2.0)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.context.try_shutdown()
 
 
 def frame_offsets(bag) -> list[tuple[int, float]]:

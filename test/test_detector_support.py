@@ -17,6 +17,7 @@ from atr_ros.core.records import DETECTION_DTYPE
 from atr_ros.core.templates import TemplateBank
 from atr_ros.core.types import Template
 from atr_ros.core.operators import window_centre
+from ros_peer import SpinningNode
 
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
@@ -103,23 +104,19 @@ def ros_env(tmp: Path) -> dict:
     return env
 
 
-class DetectorPeer:
+class DetectorPeer(SpinningNode):
     """A node in the test process: publishes a detector's inputs in namespace `ns` and collects
     its detections (by stamp), annotated images and diagnostics."""
 
     def __init__(self, ns: str, name: str = "detector_test_peer"):
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
-        from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import CameraInfo, Image, PointCloud2
         from visualization_msgs.msg import MarkerArray
 
         from atr_ros.nodes.qos import reliable_qos
 
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node(name, namespace=ns, context=self.context)
+        super().__init__(name, namespace=ns)
         self.ns = ns
         q = reliable_qos(depth=50)
         self.pub_info = self.node.create_publisher(CameraInfo, "camera/camera_info", q)
@@ -134,15 +131,7 @@ class DetectorPeer:
         self.node.create_subscription(MarkerArray, "atr/markers", self._on_markers, q)
         self.node.create_subscription(Image, "atr/annotated", self._on_annotated, q)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, q)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._running = True
-        self._thread.start()
-
-    def _spin(self):
-        while self._running and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
+        self.start()
 
     def _on_det(self, msg):
         from atr_ros.nodes.convert import pointcloud2_to_records, stamp_to_ns
@@ -210,13 +199,6 @@ class DetectorPeer:
                 return v
             time.sleep(0.05)
         return self.counter(key)
-
-    def close(self):
-        self._running = False
-        self._thread.join(timeout=2.0)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.context.try_shutdown()
 
 
 # --- bags ----------------------------------------------------------------------------------
