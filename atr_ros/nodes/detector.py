@@ -18,10 +18,8 @@ import sys
 import threading
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import Header
@@ -33,6 +31,7 @@ from atr_ros.nodes.convert import stamp_to_ns
 from atr_ros.nodes.diagnostics import PipelineHealth
 from atr_ros.nodes.params import ParameterGuard, declare
 from atr_ros.nodes.qos import diagnostics_qos, reliable_qos, sensor_data_qos
+from atr_ros.nodes.runner import run_node
 
 #: seconds between two warnings of the same kind
 WARN_THROTTLE_S = 5.0
@@ -181,26 +180,7 @@ class DetectorNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = sys.argv if argv is None else argv
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = DetectorNode()
-        except (ValueError, rclpy.exceptions.InvalidParameterValueException,
-                rclpy.exceptions.InvalidParameterTypeException) as e:
-            print(f"detector: {e}".splitlines()[0], file=sys.stderr)
-            return 2
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.stop()
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.try_shutdown()
-    return 0
+    return run_node("detector", DetectorNode, argv)
 
 
 if __name__ == "__main__":
