@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 from test_fusion_helpers import (ALTITUDE, BOX, CAMERA, CLASSES, OBJECTS, SPHERE, SPHERES,
-                                 make_detections, nearest, pose_at, thesis_ch5_frames)
+                                 hand_params, make_detections, nearest, pose_at, thesis_ch5_frames)
 
 from atr_ros.core.camera import CameraPose
 from atr_ros.core.footprint import FrameView
@@ -19,7 +19,7 @@ SEC = 1_000_000_000
 
 def run_ch5(method: str, params: FusionParams | None = None, frames=None):
     """Fuse the four frames one by one; returns (fuser, [fused after frame k])."""
-    f = make_fuser(method, params or FusionParams(), CLASSES)
+    f = make_fuser(method, params or hand_params(), CLASSES)
     after = []
     for stamp, dets, view in frames or thesis_ch5_frames():
         assert f.add_frame("/uav1", stamp, dets, view) == "queued"
@@ -63,7 +63,7 @@ def test_thesis_ch5_reproduces_figures_5_1_to_5_4(method):
 
 def test_thesis_ch5_relative_labels_in_thesis_order():
     """Labels are given by row (the thesis' x), then column: b, a, c, d top to bottom."""
-    f = make_fuser("relative", FusionParams(), CLASSES)
+    f = make_fuser("relative", hand_params(), CLASSES)
     stamp, dets, view = thesis_ch5_frames()[0]
     f.add_frame("/uav1", stamp, dets, view)
     f.flush()
@@ -117,7 +117,7 @@ def test_track_ids_stable(method):
 @pytest.mark.parametrize("method", ["geometric", "relative", "evidence"])
 def test_out_of_order_within_window_equals_in_order(method):
     frames = thesis_ch5_frames()
-    p = FusionParams(reorder_window=5.0)
+    p = hand_params(reorder_window=5.0)
     a = make_fuser(method, p, CLASSES)
     for s, d, v in frames:
         a.add_frame("/uav1", s, d, v)
@@ -133,7 +133,7 @@ def test_out_of_order_within_window_equals_in_order(method):
 
 
 def test_late_frames_fused_out_of_order_unless_older_than_their_uavs_last():
-    f = make_fuser("evidence", FusionParams(reorder_window=0.3), CLASSES)
+    f = make_fuser("evidence", hand_params(reorder_window=0.3), CLASSES)
     frames = thesis_ch5_frames()
     for s, d, v in frames[1:]:
         assert f.add_frame("/uav1", s, d, v) == "queued"
@@ -153,7 +153,7 @@ def test_late_frames_fused_out_of_order_unless_older_than_their_uavs_last():
 
 @pytest.mark.parametrize("method", ["geometric", "relative", "evidence"])
 def test_duplicate_frames_ignored(method):
-    f = make_fuser(method, FusionParams(), CLASSES)
+    f = make_fuser(method, hand_params(), CLASSES)
     s, d, v = thesis_ch5_frames()[0]
     assert f.add_frame("/uav1", s, d, v) == "queued"
     assert f.add_frame("/uav1", s, d, v) == "duplicate"           # still queued
@@ -167,7 +167,7 @@ def test_duplicate_frames_ignored(method):
 
 
 def test_nan_scores_dropped_and_counted():
-    f = make_fuser("evidence", FusionParams(), CLASSES)
+    f = make_fuser("evidence", hand_params(), CLASSES)
     s, d, v = thesis_ch5_frames()[0]
     d = d.copy()
     d["score"][0] = np.nan
@@ -178,7 +178,7 @@ def test_nan_scores_dropped_and_counted():
 
 
 def test_wrong_layout_refused():
-    f = make_fuser("evidence")
+    f = make_fuser("evidence", hand_params())
     with pytest.raises(ValueError, match="lack field"):
         f.add_frame("/uav1", 0, np.zeros(3, [("x", "<f4"), ("y", "<f4")]))
     with pytest.raises(ValueError, match="structured"):
@@ -190,8 +190,8 @@ def test_wrong_layout_refused():
 def test_no_view_gives_no_negative_evidence():
     """Without a field of view, a missing candidate is not evidence: the box keeps its score."""
     frames = thesis_ch5_frames()
-    with_view = make_fuser("evidence", FusionParams(), CLASSES)
-    without = make_fuser("evidence", FusionParams(), CLASSES)
+    with_view = make_fuser("evidence", hand_params(), CLASSES)
+    without = make_fuser("evidence", hand_params(), CLASSES)
     for s, d, v in frames[:3]:
         with_view.add_frame("/uav1", s, d, v)
         without.add_frame("/uav1", s, d, None)
@@ -201,7 +201,7 @@ def test_no_view_gives_no_negative_evidence():
     assert a["score"][ia] < b["score"][ib]
     assert without.counters["no_view"] == 3 and with_view.counters["no_view"] == 0
     # and the relative method without views cannot tell a failed label from one that left
-    r = make_fuser("relative", FusionParams(), CLASSES)
+    r = make_fuser("relative", hand_params(), CLASSES)
     for s, d, v in frames[:3]:
         r.add_frame("/uav1", s, d, None)
     out = r.fused(frames[2][0] + SEC)
@@ -223,7 +223,7 @@ def test_effective_count_and_llr_mapping():
 
 
 def test_frames_of_different_uavs_count_more_than_one_uavs_repeats():
-    p = FusionParams()
+    p = hand_params()
     rng = np.random.default_rng(1)
     item = [(5.0, 5.0, SPHERE, 0.86, 0.84)]              # dual score 0.85 -> LLR 1.0
     view = FrameView(CAMERA, CameraPose.looking_down((5.0, 5.0, ALTITUDE)), 0.0, 500.0)
@@ -243,7 +243,7 @@ def test_frames_of_different_uavs_count_more_than_one_uavs_repeats():
 
 def test_clutter_seen_by_one_uav_is_outvoted_by_others_that_looked():
     """One UAV keeps seeing a target-like tree; two others look at the same place and see nothing."""
-    p = FusionParams()
+    p = hand_params()
     rng = np.random.default_rng(2)
     item = [(0.0, 0.0, SPHERE, 0.95, 0.90)]
     views = [FrameView(CAMERA, CameraPose.looking_down((x, 0.0, ALTITUDE)), 0.0, 500.0) for x in (0.0, 3.0, -3.0)]
@@ -295,7 +295,7 @@ def test_frame_view_contains_matches_its_footprint_polygon():
 
 
 def test_association_keeps_close_targets_apart():
-    p = FusionParams()
+    p = hand_params()
     rng = np.random.default_rng(4)
     truth = [(0.0, 0.0), (2.5, 0.0), (0.0, 2.5)]
     f = make_fuser("evidence", p, CLASSES)
@@ -315,8 +315,8 @@ def test_overlapping_classes_publish_the_stronger_only():
     pose = pose_at(1)
     view = FrameView(CAMERA, pose, 0.0, 500.0)
     items = [(15.0, 0.0, BOX, 0.95, 0.9), (15.3, 0.1, SPHERE, 0.85, 0.8)]
-    on = make_fuser("evidence", FusionParams(), CLASSES)
-    off = make_fuser("evidence", FusionParams(suppress_overlaps=False), CLASSES)
+    on = make_fuser("evidence", hand_params(), CLASSES)
+    off = make_fuser("evidence", hand_params(suppress_overlaps=False), CLASSES)
     d = make_detections(items, pose, rng)
     for f in (on, off):
         f.add_frame("/uav1", SEC, d, view)
@@ -326,7 +326,7 @@ def test_overlapping_classes_publish_the_stronger_only():
 
 
 def test_publish_tentative_false_publishes_declared_only():
-    f, after = run_ch5("evidence", FusionParams(publish_tentative=False))
+    f, after = run_ch5("evidence", hand_params(publish_tentative=False))
     assert after[3]["declared"].all() and len(after[3]) == 3
     assert len(after[0]) == sum(after[0]["declared"])
 
@@ -335,7 +335,7 @@ def test_publish_tentative_false_publishes_declared_only():
 
 @pytest.mark.parametrize("method", ["geometric", "relative", "evidence"])
 def test_memory_bounded_by_cap_and_age(method):
-    p = FusionParams(max_tracks=50, max_age=5.0)
+    p = hand_params(max_tracks=50, max_age=5.0)
     f = make_fuser(method, p, CLASSES)
     rng = np.random.default_rng(6)
     for k in range(100):          # a flood of clutter: 20 fresh candidates per frame
@@ -361,12 +361,12 @@ def test_unknown_method_and_params_refused():
     with pytest.raises(ValueError, match="unknown fusion parameter"):
         FusionParams.from_ros({"evidence.pdetect": 0.5})
     with pytest.raises(ValueError, match="'method' must be one of"):
-        FusionParams(method="kalman")
+        hand_params(method="kalman")
     with pytest.raises(ValueError, match="finite"):
-        FusionParams(publish_rate=float("nan"))
-    f = make_fuser("evidence")
+        hand_params(publish_rate=float("nan"))
+    f = make_fuser("evidence", hand_params())
     with pytest.raises(ValueError, match="method cannot change"):
-        f.set_params(FusionParams(method="geometric"))
+        f.set_params(hand_params(method="geometric"))
 
 
 def test_fused_records_layout():
@@ -386,3 +386,18 @@ def test_score_calibration_recovers_a_known_logistic_model():
         fit_score_llr(s, np.ones(s.size))
     with pytest.raises(ValueError, match="not more often"):
         fit_score_llr(s, ~y)
+
+
+def test_fit_pair_llr_recovers_a_known_calibration():
+    from atr_ros.core.fusion.calibrate import fit_pair_llr
+    rng = np.random.default_rng(3)
+    z1, z2 = rng.uniform(0.4, 1.0, 20000), rng.uniform(0.5, 1.0, 20000)
+    w, s0, slope = 0.25, 0.85, 30.0
+    p = 1.0 / (1.0 + np.exp(-slope * (w * z1 + (1 - w) * z2 - s0)))
+    y = rng.uniform(size=z1.size) < p
+    fw, fs0, fslope = fit_pair_llr(z1, z2, y)
+    assert abs(fw - w) < 0.03 and abs(fs0 - s0) < 0.01 and abs(fslope - slope) < 3.0
+    with pytest.raises(ValueError, match="both"):
+        fit_pair_llr(z1, z2, np.ones(z1.size))
+    with pytest.raises(ValueError, match="finite"):
+        fit_pair_llr([np.nan, 0.5], [0.5, 0.5], [0, 1])

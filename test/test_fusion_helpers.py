@@ -18,6 +18,34 @@ BOX, SPHERE = 0, 1
 CLASSES = [ClassInfo("box", 2.0, np.pi / 2), ClassInfo("sphere", 1.6, 0.0)]
 T1, T2 = 0.80, 0.70
 
+
+def hand_params(**changes):
+    """FusionParams for the hand-made frames: their scores are on the thesis' scale (single-frame
+    pair T1, T2 = 0.8, 0.7), so the fusion's threshold pairs, miss pairs and score calibration are
+    pinned to it here, whatever the shipped defaults (chosen on the real detector's output)."""
+    from atr_ros.core.fusion import FusionParams
+    base = dict(geometric_t1=T1, geometric_t2=T2, geometric_miss_z1=0.6, geometric_miss_z2=0.5,
+                relative_t1=T1, relative_t2=T2, relative_miss_z1=0.6, relative_miss_z2=0.5,
+                evidence_z1_weight=0.5, evidence_score_offset=0.80, evidence_score_slope=20.0, evidence_max_llr=4.0,
+                evidence_p_detect=0.7, evidence_source_correlation=0.25)
+    base.update(changes)
+    return FusionParams(**base)
+
+
+def write_params_file(path, params=None) -> str:
+    """A ROS params file (the node's and `atr fuse --params` layout) holding `params`
+    (default: `hand_params()`), input_topics left out (the node declares it on its own)."""
+    import yaml
+    values: dict = {}
+    for name, v in (params or hand_params()).to_ros().items():
+        if name == "input_topics":
+            continue
+        group, _, key = name.rpartition(".")
+        (values.setdefault(group, {}) if group else values)[key] = v
+    with open(path, "w") as f:
+        yaml.safe_dump({"/**": {"ros__parameters": values}}, f)
+    return str(path)
+
 # 320 x 240 nadir camera at 40 m: 0.125 m per pixel, 40 m x 30 m on the ground.
 CAMERA = PinholeCamera(320.0, 320.0, 159.5, 119.5, 320, 240)
 ALTITUDE = 40.0
@@ -269,8 +297,9 @@ def single_vs_fused(frames, truth: dict, models, params, method: str | None = No
             r = res.setdefault(f.ns, {"single": [0, 0, 0, 0], "fused": [0, 0, 0, 0]})
             single = f.records[f.records["declared"] == 1]
             xy = np.column_stack([fused["x"], fused["y"]]).astype(float)
-            seen = f.view.contains(xy, f.view.pixel_extent(xy, half[fused["class_id"]]) + params.edge_margin_px) \
-                if len(fused) else np.zeros(0, bool)
+            # the fused targets whose centre projects into this image: the truth lists every target
+            # in the image (the partly visible as don't care), so this is the frame's own footing
+            seen = f.view.contains(xy, 0.0) if len(fused) else np.zeros(0, bool)
             cands = np.zeros(int(seen.sum()), DETECTION_DTYPE)
             for name in ("x", "y", "z", "score", "azimuth", "class_id", "declared"):
                 cands[name] = fused[name][seen]

@@ -11,7 +11,8 @@ import time
 
 import numpy as np
 import pytest
-from test_fusion_helpers import CAMERA, CLASSES, OBJECTS, SPHERES, FusionPeer, nearest, ros_env, thesis_ch5_frames
+from test_fusion_helpers import (CAMERA, CLASSES, OBJECTS, SPHERES, FusionPeer, hand_params, nearest, ros_env,
+                                 thesis_ch5_frames, write_params_file)
 
 from atr_ros.core.fusion import make_fuser
 from atr_ros.core.records import DETECTION_DTYPE, FUSED_DTYPE
@@ -24,7 +25,7 @@ STALE = 3
 def rig(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("fusion_node")
     with ProcessGroup(tmp / "logs", env=ros_env(tmp)) as procs:
-        procs.start("fusion", [venv_bin("fusion"), "--ros-args", "--params-file", "config/fusion.yaml",
+        procs.start("fusion", [venv_bin("fusion"), "--ros-args", "--params-file", write_params_file(tmp / "hand.yaml"),
                                "-p", "publish_rate:=5.0", "-p", "stale_timeout:=1.0",
                                "-p", "reorder_window:=0.2", "-p", "max_pose_age:=0.05"])
         assert procs.wait_for_log("fusion", "fusion ready", 30), procs.procs["fusion"].tail()
@@ -56,7 +57,7 @@ def test_discovers_uav_and_fuses_thesis_frames(rig):
     for n in SPHERES:
         assert nearest(dec, *OBJECTS[n][:2])[0] < 0.3
     # the node fused what the core fuses offline: same targets, same scores
-    f = make_fuser("evidence", None, CLASSES)
+    f = make_fuser("evidence", hand_params(), CLASSES)
     for s, d, v in thesis_ch5_frames():
         f.add_frame("/fn1", s, d, v)
     f.flush()

@@ -6,7 +6,7 @@ from __future__ import annotations
 import signal
 import time
 
-from test_fusion_helpers import OBJECTS, SPHERES, FusionPeer, nearest, ros_env, thesis_ch5_frames
+from test_fusion_helpers import OBJECTS, SPHERES, FusionPeer, nearest, ros_env, thesis_ch5_frames, write_params_file
 from test_fusion_offline import write_detection_bag
 
 from atr_ros.tools.procs import ProcessGroup, venv_bin
@@ -44,6 +44,7 @@ def test_killed_uav_process_goes_stale_and_fusion_goes_on(tmp_path):
     bags = [write_detection_bag(tmp_path / f"{ns.strip('/')}.mcap", ns, frames=passes) for ns in uavs]
     with ProcessGroup(tmp_path / "logs", env=ros_env(tmp_path)) as procs:
         procs.start("fusion", [venv_bin("fusion"), "--ros-args", "-r", "__node:=fusion_kill",
+                               "--params-file", write_params_file(tmp_path / "hand.yaml"),
                                "-p", "publish_rate:=5.0", "-p", "stale_timeout:=1.0"])
         assert procs.wait_for_log("fusion", "fusion ready", 30), procs.procs["fusion"].tail()
         peer = FusionPeer("fusion_kill_peer")

@@ -6,7 +6,7 @@ import os
 
 import numpy as np
 import pytest
-from test_fusion_helpers import CAMERA, OBJECTS, SPHERES, nearest, thesis_ch5_frames
+from test_fusion_helpers import CAMERA, OBJECTS, SPHERES, nearest, thesis_ch5_frames, write_params_file
 
 from atr_ros.bag.reader import BagReader
 from atr_ros.bag.writer import BagWriter
@@ -43,7 +43,8 @@ def read_fused(path):
 def test_fuse_bag_reproduces_thesis_ch5(tmp_path, method, capsys):
     bag = write_detection_bag(tmp_path / "det.mcap", detections_first=True)
     out = tmp_path / "fused.mcap"
-    assert fuse.main([bag, "-o", str(out), "--params", "config/fusion.yaml", "--method", method]) == 0
+    hand = write_params_file(tmp_path / "hand.yaml")      # the hand-made scores' thresholds
+    assert fuse.main([bag, "-o", str(out), "--params", hand, "--method", method]) == 0
     fused = read_fused(out)
     # 2 Hz in bag time over the 3 s from the first to the last frame (ticks 1.0 .. 3.5 s), plus the final state
     assert [t for t, _, _ in fused] == [SEC + k * SEC // 2 for k in range(6)] + [4 * SEC]
@@ -59,7 +60,8 @@ def test_fuse_two_bags_two_uavs(tmp_path):
     a = write_detection_bag(tmp_path / "a.mcap", "/uav1", frames=frames[:2])
     b = write_detection_bag(tmp_path / "b.mcap", "/uav2", frames=frames[2:])
     out = tmp_path / "fused.mcap"
-    assert fuse.main([a, b, "-o", str(out), "--method", "geometric", "--quiet"]) == 0
+    assert fuse.main([a, b, "-o", str(out), "--params", write_params_file(tmp_path / "hand.yaml"),
+                      "--method", "geometric", "--quiet"]) == 0
     final = read_fused(out)[-1][1]
     dec = final[final["declared"] == 1]
     assert len(dec) == 3 and set(dec["n_uavs"]) == {2} and set(dec["n_obs"]) == {4}
@@ -122,8 +124,47 @@ def test_atr_cli_dispatches_fuse(tmp_path):
     bag = write_detection_bag(tmp_path / "det.mcap")
     out = tmp_path / "f.mcap"
     r = subprocess.run([os.path.join(os.path.dirname(sys.executable), "atr"), "fuse", bag, "-o", str(out),
-                        "--method", "relative"], capture_output=True, text=True, timeout=60)
+                        "--params", write_params_file(tmp_path / "hand.yaml"), "--method", "relative"],
+                       capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     final = read_fused(out)[-1][1]
     assert int(final["declared"].sum()) == 3
     assert np.isfinite(final["x"]).all()
+
+
+def test_camera_mount_turns_body_poses_into_the_optical_views(tmp_path):
+    """With NS/pose the body pose, `camera_mount` (the detector's parameter and mount_transform)
+    gives the fusion the same views, so the same fused result, as the optical poses; without it
+    the views are wrong and the negative evidence differs."""
+    from atr_ros.core.camera import CameraPose
+    from atr_ros.core.footprint import FrameView
+    from atr_ros.nodes.detector_step import mount_transform
+    from test_fusion_helpers import hand_params
+    mount = [0.2, -0.1, 0.3, 0.05, -0.4, 1.2]
+    R_m, t_m = mount_transform(mount)
+    body_frames = []
+    for stamp, dets, view in thesis_ch5_frames():
+        R_b = view.pose.R @ R_m.T
+        body = CameraPose(R_b, view.pose.t - R_b @ t_m)
+        assert np.allclose(body.compose(R_m, t_m).R, view.pose.R) and np.allclose(body.compose(R_m, t_m).t, view.pose.t)
+        body_frames.append((stamp, dets, FrameView(CAMERA, body, 0.0, 500.0)))
+    optical = write_detection_bag(tmp_path / "optical.mcap")
+    body = write_detection_bag(tmp_path / "body.mcap", frames=body_frames)
+    p_plain = write_params_file(tmp_path / "plain.yaml")
+    p_mount = write_params_file(tmp_path / "mount.yaml", hand_params(camera_mount=tuple(mount)))
+    results = {}
+    for name, bag, params in (("optical", optical, p_plain), ("body+mount", body, p_mount), ("body", body, p_plain)):
+        out = tmp_path / f"fused_{name}.mcap"
+        assert fuse.main([bag, "-o", str(out), "--params", params, "--method", "evidence", "--quiet"]) == 0
+        results[name] = read_fused(out)[-1][1]
+    a, b, c = results["optical"], results["body+mount"], results["body"]
+    assert len(a) == len(b) == 4
+    for f in ("x", "y", "score", "declared", "n_obs"):
+        assert np.allclose(a[f], b[f], atol=1e-6), f
+    # without the mount the body poses' views do not see the box's missed frame: another score
+    assert len(c) != len(a) or not np.allclose(a["score"], c["score"], atol=1e-3)
+    # a bad mount is refused with the parameter's name
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    camera_mount: [0.0, 1.0]\n")
+    with pytest.raises(ValueError, match="camera_mount"):
+        fuse.params_from_file(str(bad))

@@ -116,7 +116,8 @@ def calibrate(frames, truth, models) -> FusionParams:
         hits += int((out == HIT).sum())
         present += fr.n_present
     s0, slope = fit_score_llr(scores, labels)
-    return FusionParams(evidence_score_offset=round(s0, 3), evidence_score_slope=round(slope, 1),
+    return FusionParams(evidence_z1_weight=0.5, evidence_score_offset=round(s0, 3),
+                        evidence_score_slope=round(slope, 1),
                         evidence_p_detect=round(detection_rate(hits, present), 2))
 
 

@@ -45,6 +45,7 @@ from atr_ros.core.pose_buffer import PoseBuffer
 from atr_ros.core.records import DETECTION_DTYPE
 from atr_ros.nodes.convert import (camera_info_to_camera, make_header, pointcloud2_to_records,
                                    pose_to_camera_pose, records_to_pointcloud2, stamp_to_ns)
+from atr_ros.nodes.detector_step import mount_transform
 from atr_ros.nodes.diagnostics import PipelineHealth
 from atr_ros.nodes.markers import target_markers
 from atr_ros.nodes.params import ParameterGuard, ParamSpec, declare
@@ -70,8 +71,9 @@ def node_param_specs() -> list[ParamSpec]:
         if s.name == "input_topics":
             continue
         rng = (s.lo, s.hi) if s.lo is not None else None
+        vector = isinstance(s.default, list) and bool(s.default) and isinstance(s.default[0], float)
         out.append(ParamSpec(s.name, s.default, s.description, range=rng, choices=s.choices,
-                             read_only=s.read_only))
+                             length=(len(s.default),) if vector else None, read_only=s.read_only))
     return out
 
 
@@ -125,10 +127,12 @@ def fused_markers(records: np.ndarray, header: Header, class_names: list[str],
 class UavView:
     """One UAV's poses (stamp-matched, interpolated) and camera, giving each frame's FrameView."""
 
-    def __init__(self, world_frame: str, pose_capacity: int = 256):
+    def __init__(self, world_frame: str, pose_capacity: int = 256, camera_mount=None):
         self.world_frame = world_frame
         self.poses = PoseBuffer(pose_capacity)
         self.camera: PinholeCamera | None = None
+        # NS/pose may be the body pose: the detector's own body->optical mount (same parameter)
+        self.mount = mount_transform(camera_mount) if camera_mount is not None else None
 
     def add_pose(self, msg: PoseStamped) -> None:
         """ValueError when the pose is unusable (another frame, NaN, not a rotation)."""
@@ -148,6 +152,8 @@ class UavView:
             pose = self.poses.lookup(stamp_ns, params.max_pose_age)
         except LookupError:
             return None, "no_pose"
+        if self.mount is not None:
+            pose = pose.compose(*self.mount)
         return FrameView(self.camera, pose, params.ground_height, params.max_range), ""
 
 
@@ -231,7 +237,8 @@ class FusionNode(Node):
         ns = namespace_of(topic)
         if ns in self.uavs:
             return
-        st = UavState(ns, topic, UavView(self.params.world_frame), time.monotonic())
+        st = UavState(ns, topic, UavView(self.params.world_frame, camera_mount=self.params.camera_mount),
+                      time.monotonic())
         self.uavs[ns] = st
         qos = sensor_data_qos(10)
         if self.params.input_deadline > 0:

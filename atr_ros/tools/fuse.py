@@ -6,6 +6,11 @@ the detectors): every `NS/atr/detections` topic is a UAV; its `NS/pose` and
 the node runs (`atr_ros.core.fusion`), in stamp order; `/atr/fused` (and `/atr/fused_markers`)
 are written at `publish_rate` in bag time, plus one final state after the last frame, to a
 rosbag2-compatible MCAP. The params file is the one the node reads (config/fusion.yaml).
+
+`atr fuse DET.mcap ... --fit-evidence --truth SIM.mcap ...` instead fits the evidence method's
+calibration (evidence.z1_weight, score_offset, score_slope, p_detect) on the candidates of detection bags
+labelled against the ground truth of the simulated bags they were detected from (in the same
+order), and prints them as params-file lines; it writes no bag.
 """
 from __future__ import annotations
 
@@ -22,10 +27,12 @@ from atr_ros.bag.reader import BagReader
 from atr_ros.bag.writer import BagWriter
 from atr_ros.core.footprint import FrameView
 from atr_ros.core.fusion import FusionParams, make_fuser
-from atr_ros.nodes.convert import make_header
+from atr_ros.core.records import GROUND_TRUTH_DTYPE
+from atr_ros.nodes.convert import make_header, pointcloud2_to_records, stamp_to_ns
 from atr_ros.nodes.fusion import (DETECTIONS_SUFFIX, POINTCLOUD2, UavView, detections_from_message,
                                   fused_markers, fused_message, load_classes, namespace_of)
 from atr_ros.nodes.params import STANDARD_PARAMETERS, load_params_file
+from atr_ros.paths import config_path
 
 NODE_NAME = "fusion"
 FUSED_TOPIC = "/atr/fused"
@@ -36,13 +43,23 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="atr fuse", description=__doc__.split("\n\n")[1],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bags", nargs="+", metavar="BAG", help="detection bags (rosbag2 MCAP) with NS/atr/detections")
-    p.add_argument("-o", "--output", required=True, help="output bag (MCAP); written only if the run succeeds")
+    p.add_argument("-o", "--output", help="output bag (MCAP); written only if the run succeeds (required "
+                   "unless --fit-evidence)")
     p.add_argument("--params", help="the fusion node's params file (e.g. config/fusion.yaml)")
     p.add_argument("--method", choices=("evidence", "geometric", "relative"),
                    help="override the params file's method")
     p.add_argument("--no-markers", action="store_true", help="do not write /atr/fused_markers")
     p.add_argument("--quiet", action="store_true", help="no summary")
-    return p.parse_args(argv)
+    p.add_argument("--fit-evidence", action="store_true",
+                   help="fit the evidence calibration on the bags' candidates against --truth; print it")
+    p.add_argument("--truth", nargs="+", metavar="SIM", default=[],
+                   help="with --fit-evidence: the simulated bags (NS/ground_truth) of the BAGs, in order")
+    args = p.parse_args(argv)
+    if not args.fit_evidence and not args.output:
+        p.error("the following arguments are required: -o/--output")
+    if args.fit_evidence and len(args.truth) != len(args.bags):
+        p.error(f"--fit-evidence needs one --truth bag per BAG ({len(args.bags)} BAGs, {len(args.truth)} truth bags)")
+    return args
 
 
 def params_from_file(path: str | None, method: str | None = None) -> FusionParams:
@@ -94,7 +111,7 @@ def _load_views(readers: list[BagReader], namespaces: set[str], params: FusionPa
     for ns in namespaces:
         n = sum(r.message_count(f"{ns}/pose") for r in readers if f"{ns}/pose" in r.topics)
         if any(f"{ns}/pose" in r.topics or f"{ns}/camera/camera_info" in r.topics for r in readers):
-            views[ns] = UavView(params.world_frame, pose_capacity=max(2, n))
+            views[ns] = UavView(params.world_frame, pose_capacity=max(2, n), camera_mount=params.camera_mount)
     for r in readers:
         for ns, view in views.items():
             topics = [t for t in (f"{ns}/pose", f"{ns}/camera/camera_info") if t in r.topics]
@@ -201,9 +218,48 @@ class FuseRun:
         print(f"atr fuse: wrote {self.written} fused messages to {self.args.output}", file=sys.stderr)
 
 
+def _truth_frames(path: str) -> dict:
+    """{(ns, stamp_ns): GROUND_TRUTH_DTYPE records} of a simulated bag's NS/ground_truth topics."""
+    truth = {}
+    with BagReader(path) as r:
+        topics = [t for t in r.topics if t.endswith("/ground_truth")]
+        if not topics:
+            raise ValueError(f"{path}: no NS/ground_truth topic (not a simulated bag)")
+        for topic, msg, _ in r.decoded(topics=topics):
+            truth[(topic[: -len("/ground_truth")], stamp_to_ns(msg.header.stamp))] = \
+                pointcloud2_to_records(msg, GROUND_TRUTH_DTYPE)
+    return truth
+
+
+def fit_evidence_main(args: argparse.Namespace) -> int:
+    """Print the evidence calibration fitted on the BAGs' candidates against their --truth."""
+    from atr_ros.core.fusion.calibrate import fit_evidence
+    from atr_ros.core.models import load_targets
+    params = params_from_file(args.params, args.method)
+    models = load_targets(params.targets_file or config_path("targets.yaml"))
+    samples = []
+    for det, sim in zip(args.bags, args.truth):
+        truth = _truth_frames(sim)
+        for f in load_detection_frames([det], params):
+            gt = truth.get((f.ns, f.stamp_ns))
+            if gt is not None and f.view is not None:
+                samples.append((gt, f.records, f.view.camera, f.view.pose))
+    if not samples:
+        raise ValueError("no detection frame matches a ground-truth frame (stamp and namespace) with a known view")
+    fit = fit_evidence(samples, models)
+    print(f"# fitted by atr fuse --fit-evidence on {len(samples)} frames: {fit['candidates']} candidates "
+          f"({fit['hits']} hits, {fit['false_alarms']} false alarms), {fit['present']} present targets")
+    print("    evidence:")
+    for k in ("evidence.z1_weight", "evidence.score_offset", "evidence.score_slope", "evidence.p_detect"):
+        print(f"      {k.split('.', 1)[1]}: {fit[k]}")
+    return 0
+
+
 def main(argv: list[str]) -> int:
     args = parse_args(argv)
     try:
+        if args.fit_evidence:
+            return fit_evidence_main(args)
         return FuseRun(args).run()
     except (BagError, ValueError) as e:
         print(f"atr fuse: {e}".replace("\n", " "), file=sys.stderr)

@@ -39,8 +39,81 @@ def fit_score_llr(scores, is_target, iterations: int = 50, ridge: float = 1e-6) 
     return -b / slope, slope
 
 
+def fit_pair_llr(z1, z2, is_target, iterations: int = 50, ridge: float = 1e-6) -> tuple[float, float, float]:
+    """(w, s0, slope) of P(target | z1, z2) = 1 / (1 + exp(-slope (w z1 + (1 - w) z2 - s0))): the
+    logistic regression b0 + b1 z1 + b2 z2 (Newton's method) rewritten with slope = b1 + b2,
+    w = b1 / slope, s0 = -b0 / slope. ValueError as `fit_score_llr`, and when w falls outside
+    [0, 1] (one metric counting against targets)."""
+    a, b = np.asarray(z1, float).ravel(), np.asarray(z2, float).ravel()
+    y = np.asarray(is_target, float).ravel()
+    if not (a.shape == b.shape == y.shape) or a.size == 0:
+        raise ValueError("z1, z2 and labels must be non-empty and of the same length")
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise ValueError("scores must be finite")
+    if y.min() == y.max():
+        raise ValueError("need both targets and false alarms to calibrate")
+    X = np.column_stack([np.ones_like(a), a, b])
+    coef = np.zeros(3)
+    for _ in range(iterations):
+        p = 1.0 / (1.0 + np.exp(-(X @ coef)))
+        grad = X.T @ (y - p) - ridge * coef
+        H = (X * (p * (1 - p))[:, None]).T @ X + ridge * np.eye(3)
+        step = np.linalg.solve(H, grad)
+        coef += step
+        if np.max(np.abs(step)) < 1e-10:
+            break
+    slope = float(coef[1] + coef[2])
+    if slope <= 0:
+        raise ValueError(f"higher scores are not more often targets here (fitted slope {slope:.3g})")
+    w = float(coef[1]) / slope
+    if not 0.0 <= w <= 1.0:
+        raise ValueError(f"the fitted z1 weight {w:.3g} is outside [0, 1]")
+    return w, -float(coef[0]) / slope, slope
+
+
 def detection_rate(hits: int, present: int) -> float:
     """Fraction of present targets that got a candidate (an estimate of p_detect)."""
     if present <= 0:
         raise ValueError("no present targets")
     return hits / present
+
+
+def label_candidates(truth: np.ndarray, candidates: np.ndarray, models, camera=None, pose=None
+                     ) -> tuple[np.ndarray, int, int]:
+    """(outcome per candidate, present targets, present targets hit) of one frame, with the
+    evaluation's matching (`atr_ros.core.evaluate`: class and gate, greedy by score; outcome
+    HIT, FALSE_ALARM or DONT_CARE) applied to *every* candidate, declared or not: what the fusion
+    receives is every candidate that passed T1."""
+    from atr_ros.core.evaluate import HIT, ground_gates, match, pixel_gates, prepare_frame
+    pg = pixel_gates(truth, models, camera, pose)
+    fr = prepare_frame("", 0, truth, candidates, ground_gates(truth["class_id"], models), pg)
+    out = match(fr)
+    return out, fr.n_present, int(np.sum(out == HIT))
+
+
+def fit_evidence(frames, models) -> dict:
+    """The evidence method's calibration from labelled detector output.
+
+    `frames`: iterable of (truth GROUND_TRUTH_DTYPE, candidates DETECTION_DTYPE, camera, pose)
+    per frame. Returns {'evidence.score_offset', 'evidence.score_slope', 'evidence.p_detect'}
+    (ROS names, rounded) and the sample sizes ('candidates', 'hits', 'false_alarms', 'present'):
+    (s0, slope) by `fit_score_llr` on the hits (1) and false alarms (0), don't-care candidates
+    left out; p_detect = `detection_rate` of the present targets."""
+    from atr_ros.core.evaluate import FALSE_ALARM, HIT
+    z1, z2, labels, present, hit = [], [], [], 0, 0
+    for truth, cands, camera, pose in frames:
+        out, n, h = label_candidates(truth, cands, models, camera, pose)
+        keep = (out == HIT) | (out == FALSE_ALARM)
+        z1.append(np.asarray(cands["z1"], float)[keep])
+        z2.append(np.asarray(cands["z2"], float)[keep])
+        labels.append((out[keep] == HIT).astype(float))
+        present += n
+        hit += h
+    cat = lambda v: np.concatenate(v) if v else np.zeros(0)
+    y = cat(labels)
+    w, s0, slope = fit_pair_llr(cat(z1), cat(z2), y)
+    p_detect = min(detection_rate(hit, present), 0.99)      # a miss must stay possible
+    return {"evidence.z1_weight": round(w, 3), "evidence.score_offset": round(s0, 3),
+            "evidence.score_slope": round(slope, 1), "evidence.p_detect": round(p_detect, 2),
+            "candidates": int(y.size), "hits": int(y.sum()), "false_alarms": int(y.size - y.sum()),
+            "present": int(present)}

@@ -6,10 +6,11 @@ stands here" against "it does not":
 - a *miss* (the frame's view covers the target, with room for its image size, but no candidate
   of its class is there) adds ``max(log(1 - p_detect), -max_llr)``; a frame without a known view,
   and a UAV that is silent, add nothing: absence of data is not evidence of absence;
-- a *hit* (a candidate associated to the target) adds ``slope * (score - s0)``, clipped to
-  [miss LLR, max_llr]: the detector's soft dual score (eq. 2.4, normalised) mapped to an LLR by a
-  logistic calibration, s0 being the score at which a candidate is as likely a target as clutter
-  (docs/fusion.md says how the defaults were fitted). The floor keeps the evidence monotone: a
+- a *hit* (a candidate associated to the target) adds ``slope * (s - s0)``, clipped to
+  [miss LLR, max_llr], with s = w z1 + (1 - w) z2 the dual statistic (eq. 2.4, normalised) with
+  the fusion's weight w (``z1_weight``): the pair mapped to an LLR by a logistic calibration, s0
+  being the score at which a candidate is as likely a target as clutter (config/fusion.yaml says
+  how the shipped values were fitted). The floor keeps the evidence monotone: a
   weak candidate (it passed T1) never counts against a target more than no candidate at all.
 
 Frames of one UAV are not independent (the same tree fools every frame of the same pass), so
@@ -40,6 +41,15 @@ def hit_llr(score: float, offset: float, slope: float, max_llr: float, floor: fl
     clipped to [floor (default -max_llr), max_llr]."""
     lo = -max_llr if floor is None else max(floor, -max_llr)
     return float(np.clip(slope * (score - offset), lo, max_llr))
+
+
+def calibrated_score(det, z1_weight: float) -> float:
+    """The dual statistic of eq. 2.4 with the fusion's own weight: w z1 + (1 - w) z2 (w = 0.5 is the
+    detector's default a). Fitted with the offset and slope (`calibrate.fit_pair_llr`): the pair
+    keeps apart what one sum mixes (a box the sphere templates fit has a high z1 and a failing z2).
+    Falls back to the published score when z1 or z2 is not finite."""
+    s = z1_weight * float(det["z1"]) + (1.0 - z1_weight) * float(det["z2"])
+    return s if math.isfinite(s) else float(det["score"])
 
 
 def miss_llr(p_detect: float, max_llr: float) -> float:
@@ -74,8 +84,8 @@ class EvidenceFuser(TrackerFuser):
 
     def _hit(self, det) -> float:
         p = self.params
-        return hit_llr(float(det["score"]), p.evidence_score_offset, p.evidence_score_slope, p.evidence_max_llr,
-                       floor=miss_llr(p.evidence_p_detect, p.evidence_max_llr))
+        return hit_llr(calibrated_score(det, p.evidence_z1_weight), p.evidence_score_offset, p.evidence_score_slope,
+                       p.evidence_max_llr, floor=miss_llr(p.evidence_p_detect, p.evidence_max_llr))
 
     # -- hooks ----------------------------------------------------------------------------------------
 

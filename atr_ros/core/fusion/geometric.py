@@ -10,8 +10,9 @@ comes from the detection's ground sampling distance (`FrameView.position_covaria
 
 What the detector cannot give us is the score of a target in a frame where it fell below T1:
 no candidate is published. When the frame's view covers the target, the frame still counts,
-with the stand-in pair (miss_z1, miss_z2) below the detector's T1; without a view the frame says
-nothing about the target. A target failing the averaged pair is dropped once it has been
+with the stand-in pair (miss_z1, miss_z2): z1 below the detector's T1, z2 by default at the
+threshold t2 (no candidate says nothing of z2); without a view the frame says nothing about the
+target. A target failing the averaged pair is dropped once it has been
 averaged over `min_frames` frames (the thesis drops the box after its third image), and stays
 dropped: as in the thesis, where later images are correlated only in their new region and at the
 kept objects, later candidates at a dropped target's place are absorbed by it (counted as

@@ -51,6 +51,12 @@ class ParamSpec:
         elif isinstance(d, str):
             if not isinstance(value, str):
                 raise ValueError(f"parameter '{self.name}' must be a string, got {value!r}")
+        elif isinstance(d, list) and d and isinstance(d[0], float):
+            # a fixed-length vector of numbers (camera_mount)
+            if not isinstance(value, (list, tuple)) or len(value) != len(d) or not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
+                raise ValueError(f"parameter '{self.name}' must be {len(d)} finite numbers, got {value!r}")
+            value = [float(v) for v in value]
         elif isinstance(d, list):
             if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
                 raise ValueError(f"parameter '{self.name}' must be a list of strings, got {value!r}")
@@ -71,6 +77,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
       "/atr/detections as UAVs join", read_only=True, node_only=True),
     P("publish_rate", 2.0, "rate (Hz) of atr/fused and atr/fused_markers (offline: in bag time)", 0.1, 100.0),
     P("world_frame", "map", "frame_id of the fused output (the detections' world frame)", read_only=True),
+    P("camera_mount", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0], "body->optical transform [x, y, z, roll, pitch, "
+      "yaw] (m, rad) when NS/pose is the body pose (as the detector's camera_mount); all zeros: NS/pose is "
+      "the optical frame", read_only=True),
     P("ground_height", 0.0, "height (m) of the ground plane z = ground_height", -10000.0, 10000.0),
     P("targets_file", "", "targets file giving class names, sizes and symmetries; empty: the "
       "package's config/targets.yaml", read_only=True),
@@ -101,19 +110,20 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     P("gate_sigma", 3.0, "association gate in standard deviations (Mahalanobis distance)", 0.5, 20.0),
     P("max_gate_distance", 6.0, "association gate cap (m), whatever the uncertainty", 0.1, 1000.0),
     # -- geometric: thesis method 1 generalised with pose
-    P("geometric.t1", 0.80, "threshold on the averaged first metric z1 (normalised)", 0.0, 1.0),
-    P("geometric.t2", 0.70, "threshold on the averaged second metric z2 (normalised)", 0.0, 1.0),
-    P("geometric.miss_z1", 0.6, "z1 counted for a frame whose view covered the target but had no "
+    P("geometric.t1", 0.40, "threshold on the averaged first metric z1 (normalised)", 0.0, 1.0),
+    P("geometric.t2", 0.80, "threshold on the averaged second metric z2 (normalised)", 0.0, 1.0),
+    P("geometric.miss_z1", 0.38, "z1 counted for a frame whose view covered the target but had no "
       "candidate there (the detector's T1 rejected it, so its z1 was lower)", 0.0, 1.0),
-    P("geometric.miss_z2", 0.5, "z2 counted for such a frame", 0.0, 1.0),
+    P("geometric.miss_z2", 0.80, "z2 counted for such a frame (a missing candidate says z1 < T1, "
+      "nothing of z2: the default, = t2, neither fails nor rescues a target's z2)", 0.0, 1.0),
     P("geometric.min_frames", 2, "a target is dropped for failing the averaged pair only after this "
       "many frames", 1, 1000),
     # -- relative: thesis method 2
-    P("relative.t1", 0.80, "threshold on the averaged z1 of a label", 0.0, 1.0),
-    P("relative.t2", 0.70, "threshold on the averaged z2 of a label", 0.0, 1.0),
-    P("relative.miss_z1", 0.6, "z1 counted for a frame in which a label should be in the image but "
+    P("relative.t1", 0.40, "threshold on the averaged z1 of a label", 0.0, 1.0),
+    P("relative.t2", 0.80, "threshold on the averaged z2 of a label", 0.0, 1.0),
+    P("relative.miss_z1", 0.38, "z1 counted for a frame in which a label should be in the image but "
       "has no match", 0.0, 1.0),
-    P("relative.miss_z2", 0.5, "z2 counted for such a frame", 0.0, 1.0),
+    P("relative.miss_z2", 0.80, "z2 counted for such a frame (see geometric.miss_z2)", 0.0, 1.0),
     P("relative.min_frames", 2, "a label is dropped for failing the averaged pair only after this "
       "many frames", 1, 1000),
     P("relative.match_axis", "v", "the image coordinate the flight does not change (v: row, the "
@@ -123,11 +133,13 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     P("relative.shift_tolerance_px", 20.0, "largest deviation (pixels) of an object's shift along the "
       "flight from the frame's common shift", 0.1, 10000.0),
     # -- evidence: log-odds existence (beyond the thesis)
-    P("evidence.score_offset", 0.80, "dual score s0 at which a candidate is as likely a target as not "
+    P("evidence.score_offset", 0.836, "dual score s0 at which a candidate is as likely a target as not "
       "(its log-likelihood ratio is slope * (score - s0))", 0.0, 1.0),
-    P("evidence.score_slope", 20.0, "log-likelihood ratio per unit of score", 0.0, 1000.0),
+    P("evidence.z1_weight", 0.239, "weight w of z1 in the calibrated score w * z1 + (1 - w) * z2 that a hit's "
+      "log-likelihood ratio is computed from (0.5: the detector's default dual score)", 0.0, 1.0),
+    P("evidence.score_slope", 29.3, "log-likelihood ratio per unit of score", 0.0, 1000.0),
     P("evidence.max_llr", 4.0, "clip of one frame's log-likelihood ratio (hit or miss)", 0.01, 100.0),
-    P("evidence.p_detect", 0.7, "probability that a frame whose view covers a target yields a "
+    P("evidence.p_detect", 0.75, "probability that a frame whose view covers a target yields a "
       "candidate on it (a miss adds log(1 - p_detect))", 0.0, 0.999),
     P("evidence.source_correlation", 0.25, "correlation of one UAV's frames: n frames count as "
       "n / (1 + (n - 1) * rho) independent ones (0: all independent, 1: one UAV counts once)", 0.0, 1.0),
@@ -148,6 +160,7 @@ class FusionParams:
     input_topics: tuple = ()
     publish_rate: float = 2.0
     world_frame: str = "map"
+    camera_mount: tuple = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     ground_height: float = 0.0
     targets_file: str = ""
     input_deadline: float = 0.0
@@ -166,23 +179,24 @@ class FusionParams:
     default_position_sigma: float = 2.0
     gate_sigma: float = 3.0
     max_gate_distance: float = 6.0
-    geometric_t1: float = 0.80
-    geometric_t2: float = 0.70
-    geometric_miss_z1: float = 0.6
-    geometric_miss_z2: float = 0.5
+    geometric_t1: float = 0.40
+    geometric_t2: float = 0.80
+    geometric_miss_z1: float = 0.38
+    geometric_miss_z2: float = 0.80
     geometric_min_frames: int = 2
-    relative_t1: float = 0.80
-    relative_t2: float = 0.70
-    relative_miss_z1: float = 0.6
-    relative_miss_z2: float = 0.5
+    relative_t1: float = 0.40
+    relative_t2: float = 0.80
+    relative_miss_z1: float = 0.38
+    relative_miss_z2: float = 0.80
     relative_min_frames: int = 2
     relative_match_axis: str = "v"
     relative_tolerance_px: float = 6.0
     relative_shift_tolerance_px: float = 20.0
-    evidence_score_offset: float = 0.80
-    evidence_score_slope: float = 20.0
+    evidence_score_offset: float = 0.836
+    evidence_z1_weight: float = 0.239
+    evidence_score_slope: float = 29.3
     evidence_max_llr: float = 4.0
-    evidence_p_detect: float = 0.7
+    evidence_p_detect: float = 0.75
     evidence_source_correlation: float = 0.25
     evidence_prior_log_odds: float = 0.0
     evidence_confirm_log_odds: float = 2.2
