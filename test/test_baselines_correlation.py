@@ -48,11 +48,13 @@ def test_planted_targets_are_the_best_detections(scene, method):
         mine = found[found["class_id"] == c]
         best = mine[0]
         assert math.hypot(best["x"] - x, best["y"] - y) < 0.6, (method, c, best)
-    # no two kept peaks of one class closer than the smallest J + K of that class's templates
+    # no two kept peaks of one class closer than the pipeline's cluster distance,
+    # cluster_factor x the smallest J + K of that class's templates (the detector's own rule)
     classes = pipe.bank.for_view(CAMERA, POSE, np.zeros(3))
+    assert pipe.params.cluster_factor == 0.5
     for c in classes:
         mine = found[found["class_id"] == c.class_id]
-        spacing = min(sum(t.mask.shape) for t in c.templates)
+        spacing = pipe.params.cluster_factor * min(sum(t.mask.shape) for t in c.templates)
         d = np.hypot(mine["u"][:, None] - mine["u"][None, :], mine["v"][:, None] - mine["v"][None, :])
         assert np.all(d[np.triu_indices(len(mine), 1)] >= spacing - 1)
     assert np.all(found["declared"] == 0) and np.all(np.isnan(found["z1"]))

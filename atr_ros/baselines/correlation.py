@@ -11,7 +11,8 @@ pipeline's surround margin) as the detector pipeline:
 
 Both pick peaks as the thesis' detector does (section 3.1.2): per class, the best template at
 every window centre, then local maxima visited by decreasing value, each kept unless a kept one
-lies closer than J + K (the core's `cluster_maxima`), and classes compete where their peaks
+lies closer than the pipeline's cluster distance cluster_factor * (J + K) (the core's
+`cluster_maxima`; the thesis: J + K), and classes compete where their peaks
 overlap as in the detector (`detect.compete`: of two classes' peaks closer than half the smaller
 J + K, the better one stays). The best `per_class` peaks per tile and class are kept, so a sweep
 over their score reaches far past one false alarm per frame.
@@ -91,7 +92,9 @@ class CorrelationBaseline:
             tile_of.append(np.full(len(cands), i))
         cands = np.concatenate(found) if found else np.zeros(0, CANDIDATE_DTYPE)
         gate = np.concatenate(gates) if gates else np.zeros(0)
-        keep = dedupe_across_tiles(cands, gate, np.concatenate(tile_of) if tile_of else np.zeros(0, int))
+        # the pipeline's clustering radius: cluster_factor * (J + K), within and across tiles
+        keep = dedupe_across_tiles(cands, gate * p.cluster_factor,
+                                   np.concatenate(tile_of) if tile_of else np.zeros(0, int))
         return _register(cands[keep], camera, pose, p.ground_height)
 
     def _tile(self, gray, tile, classes):
@@ -129,7 +132,8 @@ class CorrelationBaseline:
             off = np.array([c.templates[i].offset for i in k], dtype=float).reshape(-1, 2)
             size = np.array([sum(c.templates[i].mask.shape) for i in k], dtype=float)
             frow, fcol = rows + off[:, 0] + top, cols + off[:, 1] + left
-            kept = cluster_maxima(frow, fcol, vals, size, order_key=rows * crop.shape[1] + cols)[: self.per_class]
+            kept = cluster_maxima(frow, fcol, vals, size * self.pipeline.params.cluster_factor,
+                                  order_key=rows * crop.shape[1] + cols)[: self.per_class]
             rec = np.zeros(len(kept), CANDIDATE_DTYPE)
             rec["wrow"], rec["wcol"] = rows[kept] + top, cols[kept] + left
             rec["row"], rec["col"] = frow[kept], fcol[kept]

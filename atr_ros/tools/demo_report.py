@@ -66,6 +66,9 @@ def scoring_bags(sim_bag: str, rec_bag: str, truth_out: str, rec_out: str, proce
 TRUTH_BGR, HIDDEN_BGR = (255, 0, 255), (170, 170, 170)
 #: annotated frames are scaled up to at least this many rows, so labels stay legible
 MIN_ROWS = 480
+#: undeclared candidates drawn per annotated frame (the best by score): a bright building can
+#: hold dozens, whose labels would hide the frame
+MAX_UNDECLARED_DRAWN = 8
 
 
 def annotated_frame(gray: np.ndarray, detections: np.ndarray, truth: np.ndarray, camera, pose,
@@ -73,13 +76,16 @@ def annotated_frame(gray: np.ndarray, detections: np.ndarray, truth: np.ndarray,
     """The detector's annotated image (`atr_ros.nodes.markers.annotate_image`: declared
     candidates as green squares with class and score, the others as amber circles, each sized
     like its class's footprint at its range) with the ground truth added as crosses (magenta:
-    present, grey: partly hidden) and a caption strip; small frames are scaled up. BGR uint8."""
+    present, grey: partly hidden) and a caption strip; small frames are scaled up. Only the
+    MAX_UNDECLARED_DRAWN best undeclared candidates are drawn. BGR uint8."""
     import cv2
 
     from atr_ros.nodes.markers import annotate_image
 
     scale = max(1, MIN_ROWS // max(gray.shape[0], 1))
-    det = detections.copy()
+    undeclared = np.flatnonzero(detections["declared"] == 0)
+    drop = undeclared[np.argsort(-detections["score"][undeclared], kind="stable")][MAX_UNDECLARED_DRAWN:]
+    det = np.delete(detections, drop)
     radii = np.full(len(det), 10.0)
     if pose is not None and len(det):
         pts = np.stack([det["x"], det["y"], det["z"]], axis=1).astype(float)
@@ -130,8 +136,10 @@ def draw_annotated(truth, detections: dict, models, folder: str, per_uav: int) -
         det = detections[frame.key]
         t = (frame.stamp_ns - t0) / 1e9
         present = int((frame.truth["visible"] >= 0.5).sum())
-        caption = (f"{frame.source.lstrip('/')}  t = {t:.2f} s  {int(det['declared'].sum())} declared, "
-                   f"{len(det)} candidates  truth: {present} present (+)")
+        undeclared = len(det) - int(det["declared"].sum())
+        shown = f" ({MAX_UNDECLARED_DRAWN} best drawn)" if undeclared > MAX_UNDECLARED_DRAWN else ""
+        caption = (f"{frame.source.lstrip('/')}  t = {t:.2f} s: {int(det['declared'].sum())} declared, "
+                   f"{undeclared} others{shown}; {present} targets (+)")
         img = annotated_frame(gray, det, frame.truth, frame.camera, frame.pose, models, caption)
         name = f"{frame.source.strip('/').replace('/', '_')}_t{t:05.2f}.png"
         if not cv2.imwrite(os.path.join(folder, name), img):
@@ -171,7 +179,8 @@ def summary_blocks(demo) -> list[tuple]:
         fu = m["fused"]
         if fu.get("final_map"):
             fm = fu["final_map"]
-            rows.append(["fused, final map", _fmt(fm["pd"]), _fmt(fm["fa_per_frame"]), "1 map", ""])
+            rows.append(["fused, final map", _fmt(fm["pd"]), _fmt(fm["fa_per_frame"]), "1 map",
+                         _fmt((m.get("fused_final") or {}).get("auc"))])
         if fu.get("operating"):
             rows.append(["fused, every map", _fmt(fu["operating"]["pd"]), _fmt(fu["operating"]["fa_per_frame"]),
                          f"{fu['operating']['frames']} maps", _fmt(fu["auc"])])
@@ -182,7 +191,7 @@ def summary_blocks(demo) -> list[tuple]:
             rows.append([label, "", "", "", _fmt(m[name]["auc"])])
     blocks += [
         ("table", ["output", "Pd at the configured thresholds", "false alarms per frame (or map)", "frames",
-                   f"ROC area (≤ {ev['fa_max']:g} FA/frame)"], rows),
+                   f"ROC area (≤ {ev['fa_max']:g} FA per frame or map)"], rows),
         ("p", f"{ev['frames']} frames scored, {ev['present']} targets present in them (visible ≥ 0.5). "
               "Thresholds (t1, t2) per class: " + ", ".join(f"{c} ({t[0]:.2f}, {t[1]:.2f})"
                                                           for c, t in zip(ev["classes"], ev["thresholds"])) + "."),
@@ -221,7 +230,8 @@ def summary_blocks(demo) -> list[tuple]:
               "order; a frame later than that is fused out of order, one older than its own UAV's last "
               "fused frame is dropped."),
         ("h2", "Annotated frames"),
-        ("p", "Green squares: declared (class, score); amber circles: candidates below a threshold (score); "
+        ("p", "Green squares: declared (class, score); amber circles: candidates below a threshold (score; "
+              f"the {MAX_UNDECLARED_DRAWN} best per frame); "
               "magenta crosses: true targets present (visible ≥ 0.5), grey: partly hidden."),
     ]
     blocks += [("img", f, cap) for f, cap in demo.annotated]

@@ -108,7 +108,10 @@ def _pipeline(args):
     from atr_ros.nodes.params import load_params_file
 
     path = args.params or config_path("detector.yaml")
-    return step_from_params_file_values(load_params_file(path, "detector"), path, args.targets).pipeline
+    # thresholds of classes the targets file lacks are ignored with a warning, as atr detect does
+    warn = None if getattr(args, "quiet", False) else (lambda text: print(f"atr evaluate: warning: {text}", file=sys.stderr))
+    return step_from_params_file_values(load_params_file(path, "detector"), path, args.targets,
+                                        warn=warn or (lambda text: None)).pipeline
 
 
 def _score_frames(frames: list[Frame], records: dict, models, args) -> list[ev.ScoredFrame]:
@@ -333,7 +336,8 @@ def write_report(res: dict, folder: str) -> None:
             curves["fused (final map)"], ops["fused (final map)"] = fin.points, fin.operating
             aucs["fused (final map)"] = fin.auc
         report.roc_figure(os.path.join(folder, "roc_fused.png"), curves, False, res["fa_max"], ops,
-                          "Single frame against fused", aucs)
+                          "Single frame against fused", aucs,
+                          xlabel="false alarms per frame (fused: per fused map)")
     summary = {k: v for k, v in res.items() if k != "methods"}
     summary["methods"] = {n: {"auc": m.auc, "auc_normalised": m.auc_norm, "unit": m.unit,
                               "operating": _point_dict(m.operating),

@@ -38,7 +38,7 @@ def _colour(label: str):
 
 def roc_figure(path: str, curves: dict[str, Sequence[SweepPoint]], normalised: bool, x_max: float,
                operating: dict[str, SweepPoint] | None = None, title: str = "",
-               aucs: dict[str, float] | None = None) -> None:
+               aucs: dict[str, float] | None = None, xlabel: str | None = None) -> None:
     """Pd against false alarms per frame (or the normalised false-alarm rate): each curve as the
     best Pd reachable within a false-alarm budget (the staircase the ROC area integrates), its
     swept points as dots, and the operating points of the configured thresholds as stars."""
@@ -61,8 +61,8 @@ def roc_figure(path: str, curves: dict[str, Sequence[SweepPoint]], normalised: b
                     label=f"{label} at its thresholds (Pd {op.pd:.2f}, {f:.3g})")
     ax.set_xlim(0, x_max)
     ax.set_ylim(0, 1.02)
-    ax.set_xlabel("normalised false-alarm rate (false alarms / max possible)" if normalised
-                  else "false alarms per frame")
+    ax.set_xlabel(xlabel or ("normalised false-alarm rate (false alarms / max possible)" if normalised
+                             else "false alarms per frame"))
     ax.set_ylabel("probability of detection Pd")
     ax.grid(alpha=0.3)
     ax.set_title(title, fontsize=10)
