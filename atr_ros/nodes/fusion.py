@@ -23,13 +23,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
@@ -50,6 +48,7 @@ from atr_ros.nodes.diagnostics import PipelineHealth
 from atr_ros.nodes.markers import target_markers
 from atr_ros.nodes.params import ParameterGuard, ParamSpec, declare
 from atr_ros.nodes.qos import diagnostics_qos, reliable_qos, sensor_data_qos
+from atr_ros.nodes.runner import run_node
 from atr_ros.paths import config_path
 
 DETECTIONS_SUFFIX = "/atr/detections"
@@ -365,25 +364,7 @@ class FusionNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = sys.argv if argv is None else argv
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = FusionNode()
-        except (ValueError, rclpy.exceptions.InvalidParameterValueException,
-                rclpy.exceptions.InvalidParameterTypeException) as e:
-            print(f"fusion: {e}".splitlines()[0], file=sys.stderr)
-            return 2
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.try_shutdown()
-    return 0
+    return run_node("fusion", FusionNode, argv)
 
 
 if __name__ == "__main__":
