@@ -67,7 +67,15 @@
       score_offset: 0.836       #   pair keeps apart a box that sphere templates fit (z1 high, z2 low)
       score_slope: 29.3         # LLR per unit of calibrated score
       max_llr: 4.0              # clip of one frame's LLR
-      p_detect: 0.75            # a miss in view adds log(1 - p_detect)
+      p_detect: 0.75            # a miss in view adds log(1 - p_d), p_d = p_detect / (1 + (resolution_px / a)^resolution_slope)
+      # a = the target's apparent size (f * longer side / slant range, px). NOT fitted: on the 110
+      # calibration frames above the present targets span a = 9.9-85 px and their detection rate
+      # shows no size dependence (fit_detection_curve gains 0.0 log-likelihood over one rate; its
+      # a50 is unidentified below 9.9 px; misses go by class: tank, truck). 4 px / 4 is a prior
+      # consistent with that (p_d >= 0.73 above 9.9 px) that only takes the negative evidence
+      # away from targets a frame cannot resolve (2 px: p_d 0.04). 0 turns it off.
+      resolution_px: 4.0        # apparent size (px) at which p_d = p_detect / 2
+      resolution_slope: 4.0     # steepness of p_d in log apparent size
       source_correlation: 0.25  # rho: n frames of one UAV count n / (1 + (n-1) rho)
       prior_log_odds: 0.0
       confirm_log_odds: 2.2     # declared at p >= 0.9

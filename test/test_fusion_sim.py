@@ -148,9 +148,11 @@ def test_fit_evidence_on_the_swarm_bags(swarm, capsys):
     params = "config/fusion.yaml"
     assert fuse.main([det, "--fit-evidence", "--truth", sim, "--params", params]) == 0
     out = capsys.readouterr().out
-    fitted = {line.split(":")[0].strip(): float(line.split(":")[1]) for line in out.splitlines()[2:]}
+    fitted = {line.split(":")[0].strip(): float(line.split(":")[1]) for line in out.splitlines()[2:]
+              if not line.strip().startswith("#")}
     print(out)
-    assert set(fitted) == {"z1_weight", "score_offset", "score_slope", "p_detect"}
+    assert {"z1_weight", "score_offset", "score_slope", "p_detect"} <= set(fitted) <= \
+        {"z1_weight", "score_offset", "score_slope", "p_detect", "resolution_px", "resolution_slope"}
     # near the shipped constants, which were fitted on other scenarios and another seed
     assert abs(fitted["z1_weight"] - 0.239) < 0.25 and abs(fitted["score_offset"] - 0.836) < 0.08
     assert fitted["score_slope"] > 5 and 0.5 <= fitted["p_detect"] <= 0.99

@@ -126,8 +126,9 @@ def test_swarm_over_dds_survives_a_killed_detector(swarm_bag, tmp_path):
     # a false alarm: a declared target near no target of its class that any published frame showed
     shown = {(int(t["class_id"]), float(t["x"]), float(t["y"])) for k in received if k in truth for t in truth[k]}
     # the targets that the surviving detectors declared in CONFIRMED_FRAMES frames or more, and
-    # which of them the fusion lost (printed: a sphere far off /uav1's track that /uav3's distant
-    # orbit sees and misses can be outweighed by those misses, one p_detect for every range)
+    # which of them the fusion lost (printed: a sphere that buildings come to hide from /uav3's
+    # orbit, at 13 px across, well resolved, collects misses the fusion cannot tell from a false
+    # alarm's, as it knows no occluders: docs/fusion.md "Range, resolution and occlusion")
     declared_on = {}
     for key, recs in received.items():
         if key[0] == KILLED or key not in truth:

@@ -252,6 +252,16 @@ def fit_evidence_main(args: argparse.Namespace) -> int:
     print("    evidence:")
     for k in ("evidence.z1_weight", "evidence.score_offset", "evidence.score_slope", "evidence.p_detect"):
         print(f"      {k.split('.', 1)[1]}: {fit[k]}")
+    if "evidence.resolution_px" in fit:
+        # the size curve is only worth shipping where the data show one (2 nats over a constant rate)
+        gain, smallest = fit["resolution_gain"], fit["smallest_px"]
+        if gain >= 2.0:
+            print(f"      # detection rate against apparent size: {gain} nats better than a constant rate")
+            for k in ("evidence.resolution_px", "evidence.resolution_slope"):
+                print(f"      {k.split('.', 1)[1]}: {fit[k]}")
+        else:
+            print(f"      # no size dependence in these frames (gain {gain} nats, smallest target {smallest} px):"
+                  " keep resolution_px / resolution_slope as a prior below that size")
     return 0
 
 

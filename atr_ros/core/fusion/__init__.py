@@ -9,7 +9,7 @@ The node (`atr_ros.nodes.fusion`) and `atr fuse` (`atr_ros.tools.fuse`) both dri
 from __future__ import annotations
 
 from .common import ClassInfo, Frame, Fuser, SourceStats, class_infos
-from .evidence import EvidenceFuser, effective_count, hit_llr, miss_llr
+from .evidence import EvidenceFuser, detection_probability, effective_count, hit_llr, miss_llr
 from .geometric import GeometricFuser
 from .params import METHODS, PARAMETERS, SPECS, FusionParams, ParamSpec
 from .relative import RelativeFuser
@@ -32,4 +32,4 @@ def make_fuser(method: str | None = None, params: FusionParams | None = None,
 
 __all__ = ["ClassInfo", "EvidenceFuser", "FUSERS", "Frame", "Fuser", "FusionParams", "GeometricFuser",
            "METHODS", "PARAMETERS", "ParamSpec", "RelativeFuser", "SPECS", "SourceStats", "class_infos",
-           "effective_count", "hit_llr", "make_fuser", "miss_llr"]
+           "detection_probability", "effective_count", "hit_llr", "make_fuser", "miss_llr"]

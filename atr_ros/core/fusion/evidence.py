@@ -4,8 +4,15 @@ Each frame that bears on a target adds a log-likelihood ratio (LLR) of "a target
 stands here" against "it does not":
 
 - a *miss* (the frame's view covers the target, with room for its image size, but no candidate
-  of its class is there) adds ``max(log(1 - p_detect), -max_llr)``; a frame without a known view,
-  and a UAV that is silent, add nothing: absence of data is not evidence of absence;
+  of its class is there) adds ``max(log(1 - p_d(a)), -max_llr)``; a frame without a known view,
+  and a UAV that is silent, add nothing: absence of data is not evidence of absence. p_d(a) is
+  the probability that this frame yields a candidate on the target, given the target's apparent
+  size a = f * longer_side / slant range (pixels across, `FrameView.pixel_extent`; the thesis'
+  range r of Omega = {theta, phi, r}): ``p_detect / (1 + (resolution_px / a) ** resolution_slope)``,
+  a logistic in log a that is p_detect/2 at a = resolution_px and tends to p_detect for a target
+  well resolved. A frame that could not have resolved the target (a far below resolution_px)
+  saw nothing of it, so its miss weighs (almost) nothing; resolution_px = 0 gives one p_detect
+  at every range (`detection_probability`);
 - a *hit* (a candidate associated to the target) adds ``slope * (s - s0)``, clipped to
   [miss LLR, max_llr], with s = w z1 + (1 - w) z2 the dual statistic (eq. 2.4, normalised) with
   the fusion's weight w (``z1_weight``): the pair mapped to an LLR by a logistic calibration, s0
@@ -57,6 +64,22 @@ def miss_llr(p_detect: float, max_llr: float) -> float:
     return max(math.log1p(-p_detect), -max_llr)
 
 
+def detection_probability(apparent_px: float, p_detect: float, resolution_px: float,
+                          resolution_slope: float) -> float:
+    """P(a candidate | a target `apparent_px` pixels across in view):
+    p_detect / (1 + (resolution_px / a) ** resolution_slope), i.e. p_detect times a logistic in
+    log a (half of p_detect at a = resolution_px; log a because resolution is a ratio of sizes).
+    resolution_px = 0: p_detect at every size. A non-finite or non-positive size: 0 (the frame
+    cannot have seen it). Fitted by `calibrate.fit_detection_curve` (config/fusion.yaml says what
+    the shipped values rest on)."""
+    if resolution_px <= 0:
+        return p_detect
+    if not (math.isfinite(apparent_px) and apparent_px > 0):
+        return 0.0
+    ratio_log = resolution_slope * math.log(resolution_px / apparent_px)
+    return p_detect * logistic(-ratio_log)
+
+
 def logistic(x: float) -> float:
     return 1.0 / (1.0 + math.exp(-x)) if x >= 0 else math.exp(x) / (1.0 + math.exp(x))
 
@@ -82,15 +105,26 @@ class EvidenceFuser(TrackerFuser):
             total += effective_count(int(n), p.evidence_source_correlation) * (s / n)
         return total
 
-    def _hit(self, det) -> float:
+    def _miss(self, class_id: int, xy, view) -> float:
+        """The miss LLR of a target of `class_id` at ground point `xy` in `view` (None: the
+        size is unknown, p_detect as for a well-resolved target)."""
         p = self.params
+        pd = p.evidence_p_detect
+        if view is not None and p.evidence_resolution_px > 0:
+            a = float(view.pixel_extent(np.asarray(xy, float).reshape(1, 2), self.class_info(class_id).size)[0])
+            pd = detection_probability(a, pd, p.evidence_resolution_px, p.evidence_resolution_slope)
+        return miss_llr(pd, p.evidence_max_llr)
+
+    def _hit(self, det, frame: Frame) -> float:
+        p = self.params
+        floor = self._miss(int(det["class_id"]), (float(det["x"]), float(det["y"])), frame.view)
         return hit_llr(calibrated_score(det, p.evidence_z1_weight), p.evidence_score_offset, p.evidence_score_slope,
-                       p.evidence_max_llr, floor=miss_llr(p.evidence_p_detect, p.evidence_max_llr))
+                       p.evidence_max_llr, floor=floor)
 
     # -- hooks ----------------------------------------------------------------------------------------
 
     def _on_birth(self, det, frame: Frame) -> GeoTrack | None:
-        llr = self._hit(det)
+        llr = self._hit(det, frame)
         if self.params.evidence_prior_log_odds + llr <= self.params.evidence_drop_log_odds:
             return None      # a candidate that could only be pruned at once starts no target
         t = GeoTrack(self._new_id(), int(det["class_id"]), frame.stamp_ns)
@@ -98,10 +132,10 @@ class EvidenceFuser(TrackerFuser):
         return t
 
     def _on_hit(self, track: GeoTrack, det, frame: Frame) -> None:
-        self._add(track, frame.source, self._hit(det))
+        self._add(track, frame.source, self._hit(det, frame))
 
     def _on_miss(self, track: GeoTrack, frame: Frame) -> None:
-        self._add(track, frame.source, miss_llr(self.params.evidence_p_detect, self.params.evidence_max_llr))
+        self._add(track, frame.source, self._miss(track.class_id, track.xy, frame.view))
 
     def _settle(self, touched: list[GeoTrack], frame: Frame) -> None:
         for t in touched:

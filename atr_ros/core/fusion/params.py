@@ -140,7 +140,13 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     P("evidence.score_slope", 29.3, "log-likelihood ratio per unit of score", 0.0, 1000.0),
     P("evidence.max_llr", 4.0, "clip of one frame's log-likelihood ratio (hit or miss)", 0.01, 100.0),
     P("evidence.p_detect", 0.75, "probability that a frame whose view covers a target yields a "
-      "candidate on it (a miss adds log(1 - p_detect))", 0.0, 0.999),
+      "candidate on it when well resolved (a miss adds log(1 - p_d), p_d = p_detect / (1 + "
+      "(resolution_px / a) ** resolution_slope), a = the target's apparent size in pixels)", 0.0, 0.999),
+    P("evidence.resolution_px", 4.0, "apparent size (pixels across: f * longer side / slant range) at "
+      "which a target's detection probability is half p_detect: a frame that cannot resolve a target "
+      "gives (almost) no evidence against it; 0: p_detect at every size", 0.0, 1000.0),
+    P("evidence.resolution_slope", 4.0, "steepness of the detection probability in log apparent size "
+      "(the exponent of resolution_px / a)", 0.1, 100.0),
     P("evidence.source_correlation", 0.25, "correlation of one UAV's frames: n frames count as "
       "n / (1 + (n - 1) * rho) independent ones (0: all independent, 1: one UAV counts once)", 0.0, 1.0),
     P("evidence.prior_log_odds", 0.0, "log-odds of existence before the first detection", -20.0, 20.0),
@@ -197,6 +203,8 @@ class FusionParams:
     evidence_score_slope: float = 29.3
     evidence_max_llr: float = 4.0
     evidence_p_detect: float = 0.75
+    evidence_resolution_px: float = 4.0
+    evidence_resolution_slope: float = 4.0
     evidence_source_correlation: float = 0.25
     evidence_prior_log_odds: float = 0.0
     evidence_confirm_log_odds: float = 2.2
