@@ -84,3 +84,26 @@ def test_missing_method_and_missing_folder_are_clear_errors(tmp_path, capsys):
         tr.collect([tr.ScenarioRun("a", "a", None, str(tmp_path / "a"))], 1.0)
     assert tr.main(["-o", str(tmp_path / "out"), "--scenarios", "no_such_scenario"]) == 1
     assert "no scenario 'no_such_scenario'" in capsys.readouterr().err
+
+
+def test_the_haar_cascade_joins_the_pooled_report(tmp_path):
+    # with --haar-model the cascade is a fifth curve: pooled, in the figure and a column of its own
+    base = {m: [(0, 2, 0), (0.5, 2, 0), (1, 1, 0), (2, 0, 0)] for m in tr.METHODS}
+    a = {**base, "haar": [(-2, 2, 4), (0, 1, 2), (2, 0, 0)]}
+    b = {**base, "haar": [(-2, 2, 2), (0, 2, 0), (2, 0, 0)]}
+    write_eval(tmp_path / "a" / "eval", a, 2, 2)
+    write_eval(tmp_path / "b" / "eval", b, 2, 2)
+    runs = [tr.ScenarioRun(n, n, None, str(tmp_path / n)) for n in "ab"]
+    with pytest.raises(ValueError, match="haar"):          # asked for, but not in the evaluations
+        write_eval(tmp_path / "c" / "eval", base, 2, 2)
+        tr.collect([tr.ScenarioRun("c", "c", None, str(tmp_path / "c"))], 1.0, tr.METHODS + ("haar",))
+    res = tr.collect(runs, 1.0, tr.METHODS + ("haar",))
+    assert [(p.hits, p.false_alarms) for p in res["pooled"]["haar"]] == [(4, 6), (3, 2), (0, 0)]
+    # pooled: Pd 0 at 0 FA/frame (threshold 2), 3/4 from 0.5 FA/frame: area 0.5 * 0.75
+    assert res["pooled_auc"]["haar"] == pytest.approx(0.375)
+    assert res["scenarios"][1]["auc_haar"] == pytest.approx(1.0)      # b: 2 of 2 at 0 FA
+    md = tr.markdown(res, None)
+    assert "| Haar cascade |" in md and "| b | 2 | 2 | 1.000 | 1.000 | 1.000 | 1.000 | 1.000 |" in md
+    png = tmp_path / "fig.png"
+    tr.draw(str(png), res)
+    assert png.stat().st_size > 20000

@@ -244,7 +244,9 @@ def evaluate(args) -> dict:
         found = _run_comparisons(truth, frames, pipeline, args, models, notes)
         for name, recs in found.items():
             scored = _score_frames(frames, recs, models, args)
-            lo_hi = {"single": (0.0, 1.0), "matchtemplate": (-1.0, 1.0)}.get(name, (None, None))
+            # fixed ranges, so that sweeps of different bags can be pooled threshold by threshold
+            # (atr thesis-report); the cascade's score (last-stage sum - threshold) / vote is in [-2, 2]
+            lo_hi = {"single": (0.0, 1.0), "matchtemplate": (-1.0, 1.0), "haar": (-2.0, 2.0)}[name]
             methods[name] = _method(name, scored, args, *lo_hi, operating=(name == "haar"))
     haar_meta = None
     if "haar" in methods:

@@ -1,13 +1,14 @@
 """`atr thesis-report`: the thesis' comparison over its own scenarios, in one figure and one table.
 
     atr thesis-report -o DIR [--scenarios NAME[:CLASS,...] ...] [--params FILE] [--reuse]
-                      [--figure PNG] [--no-fuse] [--quiet]
+                      [--figure PNG] [--no-fuse] [--haar-model MODEL_DIR] [--quiet]
 
 For each scenario (default: single_box, boxes_stripe, spheres_truck, tank_tree and
 ch5_four_frames searched for spheres only, the simulated versions of the thesis' Figs. 3.5-3.15
 and chapter 5) it runs, into DIR/NAME/:
 `atr simulate config/scenarios/NAME.yaml` (sim.mcap), `atr detect --params` (det.mcap),
-`atr fuse` (fused.mcap) and `atr evaluate --compare single matchtemplate` on every frame (eval/).
+`atr fuse` (fused.mcap) and `atr evaluate --compare single matchtemplate` on every frame (eval/),
+with `--haar-model` also the Haar cascade of `atr train-baseline` (chapter 4's comparator).
 `NAME:sphere` searches only the listed classes (as the thesis does in chapter 5, where only
 spheres are the objects of interest): the scenario is simulated with a targets file holding just
 those classes (the rendered scene is the same, other classes' objects stay in the picture as
@@ -44,11 +45,15 @@ DEFAULT_SCENARIOS = ("single_box", "boxes_stripe", "spheres_truck", "tank_tree",
 #: (`dual_t1`: t1 swept, each class's t2 fixed at the params file's); `dual` sweeps the weighted
 #: score a*z1 + (1-a)*z2 alone (eq. 2.4), a one-number summary of the same candidates
 CURVES = {"dual_t1": ("dual", "t1 (t2 fixed)"), "dual": ("dual", "score"),
-          "single": ("single", "score"), "matchtemplate": ("matchtemplate", "score")}
-METHODS = tuple(CURVES)
+          "single": ("single", "score"), "matchtemplate": ("matchtemplate", "score"),
+          "haar": ("haar", "score")}
+#: the curves of every report; "haar" joins them with --haar-model (the chapter 4 comparator)
+METHODS = ("dual_t1", "dual", "single", "matchtemplate")
 LABELS = {"dual_t1": "dual, two thresholds (t1 swept, t2 fixed)", "dual": "dual, score a z1 + (1-a) z2 swept",
-          "single": "single statistic S", "matchtemplate": "OpenCV matchTemplate"}
-COLOURS = {"dual_t1": "tab:blue", "dual": "tab:cyan", "single": "tab:orange", "matchtemplate": "tab:green"}
+          "single": "single statistic S", "matchtemplate": "OpenCV matchTemplate",
+          "haar": "Haar cascade (trained, ch. 4)"}
+COLOURS = {"dual_t1": "tab:blue", "dual": "tab:cyan", "single": "tab:orange", "matchtemplate": "tab:green",
+           "haar": "tab:red"}
 
 
 @dataclass
@@ -76,6 +81,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--no-fuse", action="store_true", help="skip atr fuse (no fused row)")
     p.add_argument("--fuse-method", choices=("evidence", "geometric", "relative"),
                    help="atr fuse --method (default: config/fusion.yaml's)")
+    p.add_argument("--haar-model", metavar="DIR", help="also compare the Haar cascade of atr train-baseline "
+                   "(train it on other seeds than these scenarios' own)")
     p.add_argument("--reuse", action="store_true", help="keep existing bags and evaluations in DIR")
     p.add_argument("--quiet", action="store_true", help="no step lines")
     args = p.parse_args(argv)
@@ -147,9 +154,10 @@ def run_scenario(run: ScenarioRun, args, say) -> dict[str, float]:
     if not args.no_fuse:
         steps.append(("fuse", fused, [atr, "fuse", det, "-o", fused, "--quiet"]
                       + (["--method", args.fuse_method] if args.fuse_method else [])))
+    haar = ["haar", "--haar-model", args.haar_model] if args.haar_model else []
     steps.append(("evaluate", os.path.join(evaluation, "summary.json"),
                   [atr, "evaluate", "--truth", sim, "--detections", det, "-o", evaluation, *params, *targets,
-                   "--compare", "single", "matchtemplate", "--fa-max", f"{args.fa_max:g}", "--quiet"]
+                   "--compare", "single", "matchtemplate", *haar, "--fa-max", f"{args.fa_max:g}", "--quiet"]
                   + ([] if args.no_fuse else ["--fused", fused])))
     times = {}
     for name, product, cmd in steps:
@@ -203,8 +211,8 @@ def _check_grids(name: str, sweeps: list[list[SweepPoint]], labels: list[str]) -
                              "cannot pool them (run every evaluation with the same --steps)")
 
 
-def collect(runs: list[ScenarioRun], fa_max: float) -> dict:
-    rows, per_method = [], {m: [] for m in METHODS}
+def collect(runs: list[ScenarioRun], fa_max: float, methods: tuple = METHODS) -> dict:
+    rows, per_method = [], {m: [] for m in methods}
     labels = []
     for run in runs:
         folder = os.path.join(run.folder, "eval")
@@ -214,18 +222,18 @@ def collect(runs: list[ScenarioRun], fa_max: float) -> dict:
         except (OSError, ValueError) as e:
             raise ValueError(f"{folder}: no readable atr evaluate summary.json ({e})") from None
         sweeps = read_score_sweeps(os.path.join(folder, "points.csv"))
-        missing = [f"{CURVES[m][0]} ({CURVES[m][1]})" for m in METHODS if m not in sweeps]
+        missing = [f"{CURVES[m][0]} ({CURVES[m][1]})" for m in methods if m not in sweeps]
         if missing:
             raise ValueError(f"{folder}: no sweep of {', '.join(missing)} (run atr evaluate --compare "
                              "single matchtemplate)")
-        for m in METHODS:
+        for m in methods:
             per_method[m].append(sweeps[m])
         labels.append(folder)
         ms = summary["methods"]
         op = ms["dual"]["operating"]
         fin = (ms.get("fused") or {}).get("final_map")
         rows.append({"scenario": run.label, "frames": summary["frames"], "present": summary["present"],
-                     **{f"auc_{m}": points_auc(sweeps[m], fa_max) for m in METHODS},
+                     **{f"auc_{m}": points_auc(sweeps[m], fa_max) for m in methods},
                      "dual_pd": op["pd"], "dual_fa_per_frame": op["fa_per_frame"],
                      "dual_hits": op.get("hits"), "dual_false_alarms": op.get("false_alarms"),
                      "fused_auc_final": (ms.get("fused_final") or {}).get("auc"),
@@ -233,12 +241,12 @@ def collect(runs: list[ScenarioRun], fa_max: float) -> dict:
                      "fused_final_present": fin["present"] if fin else None,
                      "fused_final_fa": fin["false_alarms"] if fin else None})
     pooled = {}
-    for m in METHODS:
+    for m in methods:
         _check_grids(m, per_method[m], labels)
         pooled[m] = pool(per_method[m])
-    return {"scenarios": rows, "pooled": pooled, "fa_max": fa_max,
-            "pooled_auc": {m: points_auc(pooled[m], fa_max) for m in METHODS},
-            "pooled_auc_normalised_0.01": {m: points_auc(pooled[m], 0.01, normalised=True) for m in METHODS}}
+    return {"scenarios": rows, "pooled": pooled, "fa_max": fa_max, "methods": list(methods),
+            "pooled_auc": {m: points_auc(pooled[m], fa_max) for m in methods},
+            "pooled_auc_normalised_0.01": {m: points_auc(pooled[m], 0.01, normalised=True) for m in methods}}
 
 
 def draw(path: str, res: dict) -> None:
@@ -252,10 +260,11 @@ def draw(path: str, res: dict) -> None:
 
     fa_max = res["fa_max"]
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(12.5, 4.9), dpi=110, gridspec_kw={"width_ratios": [1, 1.25]})
-    styles = ("-", "-.", "--", ":")
+    methods = res["methods"]
+    styles = ("-", "-.", "--", ":", (0, (5, 1, 1, 1)))
     frames = sum(r["frames"] for r in res["scenarios"])
     present = sum(r["present"] for r in res["scenarios"])
-    for i, m in enumerate(METHODS):
+    for i, m in enumerate(methods):
         pts = res["pooled"][m]
         fa = [p.fa_per_frame for p in pts]
         pd = [p.pd for p in pts]
@@ -277,10 +286,10 @@ def draw(path: str, res: dict) -> None:
     ax.legend(fontsize=8, loc="lower right")
     rows = res["scenarios"]
     x = np.arange(len(rows))
-    w = 0.8 / len(METHODS)
-    for i, m in enumerate(METHODS):
+    w = 0.8 / len(methods)
+    for i, m in enumerate(methods):
         vals = [r[f"auc_{m}"] for r in rows]
-        bars = bx.bar(x + (i - (len(METHODS) - 1) / 2) * w, vals, w, color=COLOURS[m], label=LABELS[m])
+        bars = bx.bar(x + (i - (len(methods) - 1) / 2) * w, vals, w, color=COLOURS[m], label=LABELS[m])
         for b, v in zip(bars, vals):
             bx.text(b.get_x() + b.get_width() / 2, v + 0.01, f"{v:.2f}", ha="center", va="bottom", fontsize=6,
                     rotation=90)
@@ -298,20 +307,23 @@ def draw(path: str, res: dict) -> None:
 
 def markdown(res: dict, figure: str | None) -> str:
     f = lambda v, d=3: "n/a" if v is None else f"{v:.{d}f}"   # noqa: E731
+    haar = "haar" in res.get("methods", METHODS)
     out = ["| scenario | frames | targets | dual, t1 swept | dual, score swept | single S | matchTemplate | "
+           + ("Haar cascade | " if haar else "") +
            "dual Pd / FA per frame at its thresholds | fused final map: declared hits / targets, FA | "
-           "fused final map: ROC area |", "|---|---|---|---|---|---|---|---|---|---|"]
+           "fused final map: ROC area |", "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if haar else "")]
     for r in res["scenarios"]:
         fused = "n/a" if r["fused_final_hits"] is None else \
             f"{r['fused_final_hits']} / {r['fused_final_present']}, {r['fused_final_fa']}"
         out.append(f"| {r['scenario']} | {r['frames']} | {r['present']} | {f(r['auc_dual_t1'])} | {f(r['auc_dual'])} | "
-                   f"{f(r['auc_single'])} | {f(r['auc_matchtemplate'])} | {f(r['dual_pd'], 2)} / "
+                   f"{f(r['auc_single'])} | {f(r['auc_matchtemplate'])} | "
+                   + (f"{f(r['auc_haar'])} | " if haar else "") + f"{f(r['dual_pd'], 2)} / "
                    f"{f(r['dual_fa_per_frame'], 2)} | {fused} | {f(r['fused_auc_final'])} |")
     pa = res["pooled_auc"]
     out.append(f"| **pooled** | {sum(r['frames'] for r in res['scenarios'])} | "
                f"{sum(r['present'] for r in res['scenarios'])} | **{f(pa['dual_t1'])}** | {f(pa['dual'])} | "
-               f"{f(pa['single'])} | "
-               f"{f(pa['matchtemplate'])} | | | |")
+               f"{f(pa['single'])} | {f(pa['matchtemplate'])} | " + (f"{f(pa['haar'])} | " if haar else "")
+               + "| | |")
     text = "\n".join(out) + "\n\nROC areas over 0 to {:g} false alarms per frame (1 = every target at no false " \
         "alarm); pooled: every scenario's hits, targets and false alarms summed at each threshold.\n".format(res["fa_max"])
     if figure:
@@ -335,7 +347,7 @@ def main(argv: list[str]) -> int:
         times = {}
         for run in runs:
             times[run.label] = run_scenario(run, args, say)
-        res = collect(runs, args.fa_max)
+        res = collect(runs, args.fa_max, METHODS + (("haar",) if args.haar_model else ()))
         res["step_seconds"] = times
         figure = args.figure or os.path.join(args.output, "thesis_roc.png")
         os.makedirs(os.path.dirname(os.path.abspath(figure)), exist_ok=True)
