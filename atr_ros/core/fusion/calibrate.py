@@ -12,6 +12,24 @@ from __future__ import annotations
 import numpy as np
 
 
+def _logistic_fit(X: np.ndarray, y: np.ndarray, iterations: int, ridge: float) -> np.ndarray:
+    """Coefficients c of P(y = 1 | x) = 1 / (1 + exp(-x . c)) by Newton's method on the
+    log-likelihood (a tiny ridge keeps separable data finite). ValueError unless y holds both
+    classes."""
+    if y.min() == y.max():
+        raise ValueError("need both targets and false alarms to calibrate")
+    coef = np.zeros(X.shape[1])
+    for _ in range(iterations):
+        p = 1.0 / (1.0 + np.exp(-(X @ coef)))
+        grad = X.T @ (y - p) - ridge * coef
+        H = (X * (p * (1 - p))[:, None]).T @ X + ridge * np.eye(X.shape[1])
+        step = np.linalg.solve(H, grad)
+        coef += step
+        if np.max(np.abs(step)) < 1e-10:
+            break
+    return coef
+
+
 def fit_score_llr(scores, is_target, iterations: int = 50, ridge: float = 1e-6) -> tuple[float, float]:
     """(s0, slope) of the logistic model P(target | s) = 1 / (1 + exp(-slope (s - s0))), by
     Newton's method on the log-likelihood (a tiny ridge keeps separable data finite).
@@ -22,19 +40,7 @@ def fit_score_llr(scores, is_target, iterations: int = 50, ridge: float = 1e-6) 
         raise ValueError("scores and labels must be non-empty and of the same length")
     if not np.all(np.isfinite(s)):
         raise ValueError("scores must be finite")
-    if y.min() == y.max():
-        raise ValueError("need both targets and false alarms to calibrate")
-    X = np.column_stack([np.ones_like(s), s])
-    w = np.zeros(2)
-    for _ in range(iterations):
-        p = 1.0 / (1.0 + np.exp(-(X @ w)))
-        grad = X.T @ (y - p) - ridge * w
-        H = (X * (p * (1 - p))[:, None]).T @ X + ridge * np.eye(2)
-        step = np.linalg.solve(H, grad)
-        w += step
-        if np.max(np.abs(step)) < 1e-10:
-            break
-    b, slope = float(w[0]), float(w[1])
+    b, slope = (float(c) for c in _logistic_fit(np.column_stack([np.ones_like(s), s]), y, iterations, ridge))
     if slope <= 0:
         raise ValueError(f"higher scores are not more often targets here (fitted slope {slope:.3g})")
     return -b / slope, slope
@@ -51,18 +57,7 @@ def fit_pair_llr(z1, z2, is_target, iterations: int = 50, ridge: float = 1e-6) -
         raise ValueError("z1, z2 and labels must be non-empty and of the same length")
     if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
         raise ValueError("scores must be finite")
-    if y.min() == y.max():
-        raise ValueError("need both targets and false alarms to calibrate")
-    X = np.column_stack([np.ones_like(a), a, b])
-    coef = np.zeros(3)
-    for _ in range(iterations):
-        p = 1.0 / (1.0 + np.exp(-(X @ coef)))
-        grad = X.T @ (y - p) - ridge * coef
-        H = (X * (p * (1 - p))[:, None]).T @ X + ridge * np.eye(3)
-        step = np.linalg.solve(H, grad)
-        coef += step
-        if np.max(np.abs(step)) < 1e-10:
-            break
+    coef = _logistic_fit(np.column_stack([np.ones_like(a), a, b]), y, iterations, ridge)
     slope = float(coef[1] + coef[2])
     if slope <= 0:
         raise ValueError(f"higher scores are not more often targets here (fitted slope {slope:.3g})")
