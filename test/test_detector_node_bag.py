@@ -19,8 +19,8 @@ import pytest
 from atr_ros.bag.reader import BagReader
 from atr_ros.bag.writer import BagWriter
 from atr_ros.core.models import load_targets
-from atr_ros.core.records import DETECTION_DTYPE, GROUND_TRUTH_DTYPE
-from atr_ros.nodes.convert import pointcloud2_to_records, stamp_to_ns
+from atr_ros.baselines.frames import TruthBag, read_detections
+from atr_ros.nodes.convert import stamp_to_ns
 from atr_ros.paths import config_path
 from atr_ros.tools.procs import ProcessGroup, venv_bin
 
@@ -58,24 +58,6 @@ def merge_scenarios(tmp) -> str:
                     w.write_raw(f"/{name}" + m.topic[len("/uav1"):], m.type_name, m.data, m.log_time_ns,
                                 offered_qos_profiles=r.offered_qos(m.topic), definition=r.schema(m.topic))
     return merged
-
-
-def detections_by_frame(path) -> dict[tuple[str, int], np.ndarray]:
-    out = {}
-    with BagReader(path) as r:
-        for topic, msg, _ in r.decoded(topics=[t for t in r.topics if t.endswith("/atr/detections")]):
-            out[(topic[: -len("/atr/detections")], stamp_to_ns(msg.header.stamp))] = \
-                pointcloud2_to_records(msg, DETECTION_DTYPE)
-    return out
-
-
-def truth_by_frame(path) -> dict[tuple[str, int], np.ndarray]:
-    out = {}
-    with BagReader(path) as r:
-        for topic, msg, _ in r.decoded(topics=[t for t in r.topics if t.endswith("/ground_truth")]):
-            out[(topic[: -len("/ground_truth")], stamp_to_ns(msg.header.stamp))] = \
-                pointcloud2_to_records(msg, GROUND_TRUTH_DTYPE)
-    return out
 
 
 def score_frame(dets, truth, models, min_visible=0.5):
@@ -237,7 +219,8 @@ def live_and_offline(tmp_path_factory):
         offline_rc = procs.procs["offline"].popen.wait(timeout=300)
         assert offline_rc == 0, procs.procs["offline"].tail()
     print(f"\nlive detectors: {counters}; images played again: {replays or 'none'}")
-    return targets, detections_by_frame(recorded), detections_by_frame(offline), truth_by_frame(bag)
+    truth = {key: frame.truth for key, frame in TruthBag(str(bag)).frames.items()}
+    return targets, read_detections(str(recorded)), read_detections(str(offline)), truth
 
 
 def test_live_detections_find_the_ground_truth_targets(live_and_offline):

@@ -27,8 +27,7 @@ from atr_ros.bag.reader import BagReader
 from atr_ros.bag.writer import BagWriter
 from atr_ros.core.footprint import FrameView
 from atr_ros.core.fusion import FusionParams, make_fuser
-from atr_ros.core.records import GROUND_TRUTH_DTYPE
-from atr_ros.nodes.convert import make_header, pointcloud2_to_records, stamp_to_ns
+from atr_ros.nodes.convert import make_header
 from atr_ros.nodes.fusion import (DETECTIONS_SUFFIX, POINTCLOUD2, UavView, detections_from_message,
                                   fused_markers, fused_message, load_classes, namespace_of)
 from atr_ros.nodes.params import STANDARD_PARAMETERS, load_params_file
@@ -218,28 +217,16 @@ class FuseRun:
         print(f"atr fuse: wrote {self.written} fused messages to {self.args.output}", file=sys.stderr)
 
 
-def _truth_frames(path: str) -> dict:
-    """{(ns, stamp_ns): GROUND_TRUTH_DTYPE records} of a simulated bag's NS/ground_truth topics."""
-    truth = {}
-    with BagReader(path) as r:
-        topics = [t for t in r.topics if t.endswith("/ground_truth")]
-        if not topics:
-            raise ValueError(f"{path}: no NS/ground_truth topic (not a simulated bag)")
-        for topic, msg, _ in r.decoded(topics=topics):
-            truth[(topic[: -len("/ground_truth")], stamp_to_ns(msg.header.stamp))] = \
-                pointcloud2_to_records(msg, GROUND_TRUTH_DTYPE)
-    return truth
-
-
 def fit_evidence_main(args: argparse.Namespace) -> int:
     """Print the evidence calibration fitted on the BAGs' candidates against their --truth."""
+    from atr_ros.baselines.frames import TruthBag
     from atr_ros.core.fusion.calibrate import fit_evidence
     from atr_ros.core.models import load_targets
     params = params_from_file(args.params, args.method)
     models = load_targets(params.targets_file or config_path("targets.yaml"))
     samples = []
     for det, sim in zip(args.bags, args.truth):
-        truth = _truth_frames(sim)
+        truth = {key: frame.truth for key, frame in TruthBag(sim).frames.items()}
         for f in load_detection_frames([det], params):
             gt = truth.get((f.ns, f.stamp_ns))
             if gt is not None and f.view is not None:
