@@ -29,7 +29,7 @@ import numpy as np
 
 from atr_ros.core.bands import SearchTile, search_tiles, tiles_at
 from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
-from atr_ros.core.detect import COMPETITION_RULES, DetectorConfig, compete, competition_rank, detect
+from atr_ros.core.detect import DetectorConfig, compete, competition_rank, detect
 from atr_ros.core.models import TargetModel
 from atr_ros.core.records import DETECTION_DTYPE, empty
 from atr_ros.core.templates import TemplateBank, ViewGeometry, view_geometry
@@ -111,14 +111,12 @@ class DetectorParams:
             raise ValueError(f"min_tile_px must be a positive integer, got {self.min_tile_px!r}")
         if not isinstance(self.template_margin, (int, float)) or not 0.0 <= self.template_margin <= 1.0:
             raise ValueError(f"template_margin must be in [0, 1], got {self.template_margin!r}")
-        _positive("cluster_factor", self.cluster_factor)
-        if self.competition not in COMPETITION_RULES:
-            raise ValueError(f"competition must be one of {', '.join(COMPETITION_RULES)}, got {self.competition!r}")
         if not isinstance(self.min_band_rows, int) or self.min_band_rows < 1:
             raise ValueError(f"min_band_rows must be a positive integer, got {self.min_band_rows!r}")
         if not isinstance(self.nominal_altitude, (int, float)) or not self.nominal_altitude >= 0 \
                 or not math.isfinite(self.nominal_altitude):
             raise ValueError(f"nominal_altitude must be >= 0, got {self.nominal_altitude!r}")
+        self.detector_config()      # the detector checks the rest of its own settings (cluster_factor, competition)
 
     def detector_config(self) -> DetectorConfig:
         return DetectorConfig(a=self.a, binarize_threshold=self.binarize_threshold,
