@@ -195,18 +195,20 @@ class DetectorFrameStep:
         while len(table) > self._capacity:
             table.popitem(last=False)
 
+    def _store(self, table: OrderedDict, stamp: int, value) -> None:
+        """Remember value under stamp and wake a frame waiting for its inputs (wait_inputs)."""
+        with self._lock:
+            self._remember(table, stamp, value)
+            self._lock.notify_all()
+
     def add_camera_info(self, msg: CameraInfo) -> PinholeCamera:
         stamp = stamp_to_ns(msg.header.stamp)
         try:
             camera = camera_info_to_camera(msg)
         except ValueError as e:
-            with self._lock:
-                self._remember(self._cameras, stamp, str(e))
-                self._lock.notify_all()
+            self._store(self._cameras, stamp, str(e))
             raise RejectedInput("camera_info", str(e)) from None
-        with self._lock:
-            self._remember(self._cameras, stamp, camera)
-            self._lock.notify_all()
+        self._store(self._cameras, stamp, camera)
         return camera
 
     def add_pose(self, msg: PoseStamped) -> CameraPose:
@@ -219,9 +221,7 @@ class DetectorFrameStep:
             if self.mount is not None:
                 pose = pose.compose(*self.mount)
         except ValueError as e:
-            with self._lock:
-                self._remember(self._bad_pose_stamps, stamp, str(e))
-                self._lock.notify_all()
+            self._store(self._bad_pose_stamps, stamp, str(e))
             raise RejectedInput("pose", str(e)) from None
         with self._lock:
             self.poses.add(stamp, pose)
