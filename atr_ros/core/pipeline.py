@@ -32,7 +32,7 @@ from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
 from atr_ros.core.detect import DetectorConfig, compete, competition_rank, detect
 from atr_ros.core.models import TargetModel
 from atr_ros.core.records import DETECTION_DTYPE, empty
-from atr_ros.core.templates import TemplateBank, ViewGeometry, view_geometry
+from atr_ros.core.templates import TemplateBank, ViewGeometry, view_geometry, wrap_azimuth
 from atr_ros.core.types import CANDIDATE_DTYPE, ClassTemplates, Template
 
 POLARITIES = ("bright", "dark", "both")
@@ -284,7 +284,7 @@ class DetectorPipeline:
             turn = geo.beta - held.geo.beta
             if turn:
                 classes = [replace(c, templates=[Template(mask=t.mask, offset=t.offset,
-                                                          azimuth=_wrap(t.azimuth + turn, self.models[c.class_id].symmetry))
+                                                          azimuth=wrap_azimuth(t.azimuth + turn, self.models[c.class_id].symmetry))
                                                  for t in c.templates]) for c in classes]
             self.held_views += 1
         else:
@@ -294,7 +294,6 @@ class DetectorPipeline:
             while len(self._tile_views) > BANK_CACHE_SIZE:
                 self._tile_views.popitem(last=False)
         return [replace(c, t1=thresholds[c.class_id][0], t2=thresholds[c.class_id][1]) for c in classes]
-
 
     @staticmethod
     def _search_tile(gray, tile: SearchTile, classes: list[ClassTemplates], config):
@@ -379,11 +378,6 @@ class _HeldView:
     camera: PinholeCamera
     geo: ViewGeometry
     classes: list[ClassTemplates]
-
-
-def _wrap(angle: float, period: float) -> float:
-    """An azimuth modulo the model's symmetry period (0: any yaw, reported as 0), as the bank does."""
-    return float(angle % period) if period > 0 else 0.0
 
 
 def _close(a: ViewGeometry, b: ViewGeometry, params: DetectorParams) -> bool:

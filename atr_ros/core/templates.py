@@ -165,7 +165,8 @@ def canonical_pose(camera: PinholeCamera, u: float, v: float, phi: float, r: flo
     return CameraPose(U @ Vt, position)
 
 
-def _wrap(angle: float, period: float) -> float:
+def wrap_azimuth(angle: float, period: float) -> float:
+    """An azimuth modulo the model's yaw symmetry period (period 0: any yaw, reported as 0)."""
     return float(angle % period) if period > 0 else 0.0
 
 
@@ -320,7 +321,7 @@ class TemplateBank:
         result = []
         for class_id, (model, canon) in enumerate(zip(self.models, entry)):
             period = model.symmetry if model.symmetry > 0 else 0.0
-            templates = [Template(mask=t.mask, azimuth=_wrap(yaw + geo.beta, period), offset=t.offset)
+            templates = [Template(mask=t.mask, azimuth=wrap_azimuth(yaw + geo.beta, period), offset=t.offset)
                          for yaw, t in zip(canon.yaws, canon.templates)]
             th = model.thresholds or {}
             result.append(ClassTemplates(
