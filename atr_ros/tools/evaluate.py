@@ -109,9 +109,13 @@ def _pipeline(args):
 
     path = args.params or config_path("detector.yaml")
     # thresholds of classes the targets file lacks are ignored with a warning, as atr detect does
-    warn = None if getattr(args, "quiet", False) else (lambda text: print(f"atr evaluate: warning: {text}", file=sys.stderr))
-    return step_from_params_file_values(load_params_file(path, "detector"), path, args.targets,
-                                        warn=warn or (lambda text: None)).pipeline
+    if getattr(args, "quiet", False):
+        def warn(text):
+            pass
+    else:
+        def warn(text):
+            print(f"atr evaluate: warning: {text}", file=sys.stderr)
+    return step_from_params_file_values(load_params_file(path, "detector"), path, args.targets, warn=warn).pipeline
 
 
 def _score_frames(frames: list[Frame], records: dict, models, args) -> list[ev.ScoredFrame]:
