@@ -30,7 +30,7 @@ from atr_ros.bag.qos import (INFINITE_NS, dump_qos_profiles, load_qos_overrides,
 from atr_ros.bag.reader import BagReader, require_topics
 from atr_ros.bag.writer import BagWriter
 from atr_ros.core.records import GROUND_TRUTH_DTYPE, empty
-from atr_ros.nodes.convert import (array_to_image, make_header, pointcloud2_to_records,
+from atr_ros.interfaces.convert import (array_to_image, make_header, pointcloud2_to_records,
                                    records_to_pointcloud2)
 
 T0 = 1_700_000_000_000_000_000

@@ -17,7 +17,7 @@ from atr_ros.baselines.train import main as train_main
 from atr_ros.bag.writer import BagWriter
 from atr_ros.core.models import load_targets
 from atr_ros.core.records import DETECTION_DTYPE, empty
-from atr_ros.nodes.convert import make_header, records_to_pointcloud2
+from atr_ros.interfaces.convert import make_header, records_to_pointcloud2
 from atr_ros.paths import config_path
 from atr_ros.sim.scenario import scenario_from_dict
 from atr_ros.sim.simulator import simulate

@@ -6,7 +6,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
 
 from atr_ros.core.camera import CameraPose, PinholeCamera
 from atr_ros.core.records import DETECTION_DTYPE, FUSED_DTYPE, GROUND_TRUTH_DTYPE, empty
-from atr_ros.nodes import convert as cv
+from atr_ros.interfaces import convert as cv
 
 
 @pytest.mark.parametrize("enc,arr,gray", [

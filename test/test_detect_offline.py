@@ -11,7 +11,7 @@ import pytest
 from atr_ros.bag.reader import BagReader
 from atr_ros.core.models import load_targets
 from atr_ros.core.records import DETECTION_DTYPE
-from atr_ros.nodes.convert import pointcloud2_to_records, stamp_to_ns
+from atr_ros.interfaces.convert import pointcloud2_to_records, stamp_to_ns
 from atr_ros.tools.procs import venv_bin
 
 from test_detector_support import SMALL_TARGETS, match, write_synthetic_bag

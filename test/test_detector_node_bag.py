@@ -20,7 +20,7 @@ from atr_ros.bag.reader import BagReader
 from atr_ros.bag.writer import BagWriter
 from atr_ros.core.models import load_targets
 from atr_ros.baselines.frames import TruthBag, read_detections
-from atr_ros.nodes.convert import stamp_to_ns
+from atr_ros.interfaces.convert import stamp_to_ns
 from atr_ros.paths import config_path
 from atr_ros.tools.procs import ProcessGroup, venv_bin
 
@@ -89,7 +89,7 @@ class DetectorListener(SpinningNode):
         from diagnostic_msgs.msg import DiagnosticArray
         from sensor_msgs.msg import PointCloud2
 
-        from atr_ros.nodes.qos import diagnostics_qos, reliable_qos
+        from atr_ros.interfaces.qos import diagnostics_qos, reliable_qos
         super().__init__("detector_bag_test_listener")
         self.lock = threading.Lock()
         self.seen: dict[str, set[int]] = {n: set() for n in namespaces}

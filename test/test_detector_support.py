@@ -83,7 +83,7 @@ def match(dets: np.ndarray, truth: list[tuple[int, float, float]], gate: float) 
 
 def frame_messages(gray, camera, pose, stamp_ns: int, encoding: str = "mono8", world="map"):
     """(camera_info, pose, image) messages of one frame, all stamped `stamp_ns`."""
-    from atr_ros.nodes.convert import array_to_image, camera_pose_to_pose, camera_to_camera_info, make_header
+    from atr_ros.interfaces.convert import array_to_image, camera_pose_to_pose, camera_to_camera_info, make_header
     if encoding == "mono8":
         arr = (np.clip(gray, 0, 1) * 255 + 0.5).astype(np.uint8)
     elif encoding == "32FC1":
@@ -114,7 +114,7 @@ class DetectorPeer(SpinningNode):
         from sensor_msgs.msg import CameraInfo, Image, PointCloud2
         from visualization_msgs.msg import MarkerArray
 
-        from atr_ros.nodes.qos import reliable_qos
+        from atr_ros.interfaces.qos import reliable_qos
 
         super().__init__(name, namespace=ns)
         self.ns = ns
@@ -134,19 +134,19 @@ class DetectorPeer(SpinningNode):
         self.start()
 
     def _on_det(self, msg):
-        from atr_ros.nodes.convert import pointcloud2_to_records, stamp_to_ns
+        from atr_ros.interfaces.convert import pointcloud2_to_records, stamp_to_ns
         with self.lock:
             self.detections[stamp_to_ns(msg.header.stamp)] = (pointcloud2_to_records(msg, DETECTION_DTYPE),
                                                               msg.header.frame_id)
 
     def _on_markers(self, msg):
-        from atr_ros.nodes.convert import stamp_to_ns
+        from atr_ros.interfaces.convert import stamp_to_ns
         with self.lock:
             if msg.markers:
                 self.markers[stamp_to_ns(msg.markers[0].header.stamp)] = msg
 
     def _on_annotated(self, msg):
-        from atr_ros.nodes.convert import stamp_to_ns
+        from atr_ros.interfaces.convert import stamp_to_ns
         with self.lock:
             self.annotated[stamp_to_ns(msg.header.stamp)] = msg
 

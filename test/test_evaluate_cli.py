@@ -15,7 +15,7 @@ import pytest
 from atr_ros.bag.writer import BagWriter
 from atr_ros.core.camera import CameraPose, PinholeCamera, project_world
 from atr_ros.core.records import DETECTION_DTYPE, FUSED_DTYPE, GROUND_TRUTH_DTYPE, empty
-from atr_ros.nodes.convert import (camera_pose_to_pose, camera_to_camera_info, make_header,
+from atr_ros.interfaces.convert import (camera_pose_to_pose, camera_to_camera_info, make_header,
                                    records_to_pointcloud2)
 from atr_ros.tools.evaluate import main as evaluate_main
 

@@ -139,7 +139,7 @@ class FusionPeer:
         from sensor_msgs.msg import PointCloud2
         from visualization_msgs.msg import MarkerArray
 
-        from atr_ros.nodes.qos import reliable_qos
+        from atr_ros.interfaces.qos import reliable_qos
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
@@ -165,7 +165,7 @@ class FusionPeer:
 
     def _on_fused(self, msg):
         from atr_ros.core.records import FUSED_DTYPE
-        from atr_ros.nodes.convert import pointcloud2_to_records, stamp_to_ns
+        from atr_ros.interfaces.convert import pointcloud2_to_records, stamp_to_ns
         with self.lock:
             self.fused.append((stamp_to_ns(msg.header.stamp), pointcloud2_to_records(msg, FUSED_DTYPE),
                                msg.header.frame_id, len(bytes(msg.data))))
@@ -188,7 +188,7 @@ class FusionPeer:
         from geometry_msgs.msg import PoseStamped
         from sensor_msgs.msg import CameraInfo, PointCloud2
 
-        from atr_ros.nodes.qos import reliable_qos
+        from atr_ros.interfaces.qos import reliable_qos
         if ns not in self.publishers:
             q = reliable_qos(depth=50)
             self.publishers[ns] = {
@@ -211,7 +211,7 @@ class FusionPeer:
         """camera_info and pose (when given) first, then the detections, all stamped `stamp_ns`."""
         import time
 
-        from atr_ros.nodes.convert import (camera_pose_to_pose, camera_to_camera_info, make_header,
+        from atr_ros.interfaces.convert import (camera_pose_to_pose, camera_to_camera_info, make_header,
                                            records_to_pointcloud2)
         pubs = self.uav(ns)
         header = make_header(stamp_ns, frame_id)
@@ -252,7 +252,7 @@ def load_truth(sim_bag: str) -> tuple[dict, np.ndarray | None]:
     """{(ns, stamp_ns): GROUND_TRUTH_DTYPE records} of a simulated bag, and its /scenario/targets."""
     from atr_ros.bag.reader import BagReader
     from atr_ros.core.records import GROUND_TRUTH_DTYPE
-    from atr_ros.nodes.convert import pointcloud2_to_records, stamp_to_ns
+    from atr_ros.interfaces.convert import pointcloud2_to_records, stamp_to_ns
     truth, scenario = {}, None
     with BagReader(sim_bag) as r:
         topics = [t for t in r.topics if t.endswith("/ground_truth")]

@@ -96,7 +96,7 @@ def test_silent_uav_is_marked_stale_and_fusion_keeps_publishing(rig):
 def test_bad_messages_are_rejected_and_the_node_goes_on(rig):
     from sensor_msgs.msg import PointCloud2, PointField
 
-    from atr_ros.nodes.convert import make_header, records_to_pointcloud2
+    from atr_ros.interfaces.convert import make_header, records_to_pointcloud2
     peer, procs = rig
     pubs = peer.uav("/fn3")
     assert peer.wait_matched("/fn3")
@@ -162,7 +162,7 @@ def test_fused_message_of_100_targets_is_small():
     from rclpy.serialization import serialize_message
 
     from atr_ros.nodes.fusion import fused_markers, fused_message
-    from atr_ros.nodes.convert import make_header
+    from atr_ros.interfaces.convert import make_header
     recs = np.zeros(100, FUSED_DTYPE)
     recs["x"], recs["y"] = np.arange(100), np.arange(100)
     recs["declared"], recs["n_uavs"], recs["class_id"] = 1, 3, 1

@@ -12,8 +12,8 @@ from atr_ros.bag.reader import BagReader
 from atr_ros.bag.writer import BagWriter
 from atr_ros.core.fusion import PARAMETERS, FusionParams
 from atr_ros.core.records import FUSED_DTYPE
-from atr_ros.nodes.convert import camera_pose_to_pose, camera_to_camera_info, make_header, pointcloud2_to_records
-from atr_ros.nodes.convert import records_to_pointcloud2
+from atr_ros.interfaces.convert import camera_pose_to_pose, camera_to_camera_info, make_header, pointcloud2_to_records
+from atr_ros.interfaces.convert import records_to_pointcloud2
 from atr_ros.tools import fuse
 
 SEC = 1_000_000_000
@@ -138,7 +138,7 @@ def test_camera_mount_turns_body_poses_into_the_optical_views(tmp_path):
     the views are wrong and the negative evidence differs."""
     from atr_ros.core.camera import CameraPose
     from atr_ros.core.footprint import FrameView
-    from atr_ros.nodes.detector_step import mount_transform
+    from atr_ros.core.camera import mount_transform
     from test_fusion_helpers import hand_params
     mount = [0.2, -0.1, 0.3, 0.05, -0.4, 1.2]
     R_m, t_m = mount_transform(mount)

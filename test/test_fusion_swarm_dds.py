@@ -16,8 +16,8 @@ from sensor_msgs.msg import PointCloud2
 
 from atr_ros.core.models import load_targets
 from atr_ros.core.records import DETECTION_DTYPE
-from atr_ros.nodes.convert import pointcloud2_to_records, stamp_to_ns
-from atr_ros.nodes.qos import reliable_qos
+from atr_ros.interfaces.convert import pointcloud2_to_records, stamp_to_ns
+from atr_ros.interfaces.qos import reliable_qos
 from atr_ros.sim import simulate
 from atr_ros.sim.scenario import load_scenario
 from atr_ros.tools.procs import ProcessGroup, venv_bin

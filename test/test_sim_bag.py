@@ -13,7 +13,7 @@ import pytest
 from atr_ros.bag.reader import BagReader
 from atr_ros.core.camera import PinholeCamera, project_world
 from atr_ros.core.records import GROUND_TRUTH_DTYPE
-from atr_ros.nodes.convert import (camera_info_to_camera, image_to_array, pointcloud2_to_records,
+from atr_ros.interfaces.convert import (camera_info_to_camera, image_to_array, pointcloud2_to_records,
                                    pose_to_camera_pose, stamp_to_ns)
 from atr_ros.paths import config_path
 from atr_ros.sim import load_scenario, simulate

@@ -35,7 +35,7 @@ def build_bag(path: Path, seconds: float, hz: float, width: int = 320, height: i
 
     from atr_ros.bag.writer import BagWriter
     from atr_ros.core.records import GROUND_TRUTH_DTYPE, empty
-    from atr_ros.nodes.convert import array_to_image, make_header, records_to_pointcloud2
+    from atr_ros.interfaces.convert import array_to_image, make_header, records_to_pointcloud2
 
     rng = np.random.default_rng(0)
     qos = QoSProfile(depth=depth)

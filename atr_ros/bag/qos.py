@@ -15,6 +15,8 @@ from rclpy.duration import Duration
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
 
+from atr_ros.interfaces.qos import reliable_qos
+
 #: rmw's RMW_DURATION_INFINITE in nanoseconds ({sec: 9223372036, nsec: 854775807}).
 INFINITE_NS = 2**63 - 1
 # "Infinity" as rmw implementations reported it before RMW_DURATION_INFINITE (Foxy bags):
@@ -30,8 +32,7 @@ _DURATIONS = ("deadline", "lifespan", "liveliness_lease_duration")
 
 def default_qos() -> QoSProfile:
     """What `BagWriter.write` records when no QoS is given: reliable, volatile, keep_last 10."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+    return reliable_qos(10)
 
 
 # --- dict / YAML form ---------------------------------------------------------------------------

@@ -19,7 +19,7 @@ from atr_ros.core.camera import CameraPose, PinholeCamera
 from atr_ros.core.pose_buffer import PoseBuffer
 from atr_ros.core.records import DETECTION_DTYPE, FUSED_DTYPE, GROUND_TRUTH_DTYPE
 from atr_ros.sim.progress import Progress
-from atr_ros.nodes.convert import (camera_info_to_camera, image_to_array, image_to_gray,
+from atr_ros.interfaces.convert import (camera_info_to_camera, image_to_array, image_to_gray,
                                    pointcloud2_to_records, pose_to_camera_pose, stamp_to_ns)
 
 TRUTH_SUFFIX = "/ground_truth"

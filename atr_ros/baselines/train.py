@@ -28,10 +28,10 @@ from atr_ros.baselines.frames import IMAGE_SUFFIX, TruthBag
 from atr_ros.baselines.haar import train_cascade
 from atr_ros.baselines.samples import MARGIN, BackgroundMiner, SampleCollector
 from atr_ros.core.models import load_targets
-from atr_ros.nodes.convert import image_to_array
+from atr_ros.interfaces.convert import image_to_array
 from atr_ros.paths import config_path
 from atr_ros.sim.progress import Progress
-from atr_ros.tools.report import publish_dir
+from atr_ros.outputs import publish_dir
 
 #: a class needs this many distinct target views (before augmentation) to get a cascade
 MIN_VIEWS = 5

@@ -236,3 +236,13 @@ def ground_view(camera: PinholeCamera, pose: CameraPose, u: float, v: float, gro
         raise ValueError(f"pixel ({u:.1f}, {v:.1f}) looks at or above the horizon: no ground point")
     phi, r = elevation_range(pose, pts)
     return pts[0], float(phi[0]), float(r[0])
+
+
+def mount_transform(mount) -> tuple[np.ndarray, np.ndarray] | None:
+    """(R, t) of body->optical from [x, y, z, roll, pitch, yaw]; None for the identity."""
+    m = [float(v) for v in mount]
+    if len(m) != 6 or not all(np.isfinite(m)):
+        raise ValueError(f"camera_mount must be 6 finite numbers [x, y, z, roll, pitch, yaw], got {mount!r}")
+    if not any(m):
+        return None
+    return euler_to_matrix(m[3], m[4], m[5]), np.array(m[:3])

@@ -21,14 +21,14 @@ from threadpoolctl import threadpool_limits
 from visualization_msgs.msg import MarkerArray
 
 from atr_ros.core.bands import NoGroundInView
-from atr_ros.core.camera import CameraPose, PinholeCamera, euler_to_matrix
+from atr_ros.core.camera import CameraPose, PinholeCamera, mount_transform
 from atr_ros.core.models import TargetModel, load_targets
 from atr_ros.core.pipeline import POLARITIES, SEARCH_MODES, DetectorParams, DetectorPipeline
 from atr_ros.core.pose_buffer import PoseBuffer
-from atr_ros.nodes.convert import (array_to_image, camera_info_to_camera, image_to_gray,
+from atr_ros.interfaces.convert import (array_to_image, camera_info_to_camera, image_to_gray,
                                    make_header, pose_to_camera_pose, records_to_pointcloud2,
                                    stamp_to_ns)
-from atr_ros.nodes.markers import annotate_image, target_markers
+from atr_ros.interfaces.markers import annotate_image, target_markers
 from atr_ros.nodes.params import ParamSpec, existing_file, resolve_values
 from atr_ros.paths import config_path
 
@@ -131,16 +131,6 @@ def pipeline_params(values: dict, class_names: list[str]) -> DetectorParams:
         min_band_rows=int(values["min_band_rows"]), nominal_altitude=values["nominal_altitude"],
         template_margin=values["template_margin"], view_tolerance_deg=values["view_tolerance_deg"],
         min_tile_px=int(values["min_tile_px"]), cluster_factor=values["cluster_factor"])
-
-
-def mount_transform(mount) -> tuple[np.ndarray, np.ndarray] | None:
-    """(R, t) of body->optical from [x, y, z, roll, pitch, yaw]; None for the identity."""
-    m = [float(v) for v in mount]
-    if len(m) != 6 or not all(np.isfinite(m)):
-        raise ValueError(f"camera_mount must be 6 finite numbers [x, y, z, roll, pitch, yaw], got {mount!r}")
-    if not any(m):
-        return None
-    return euler_to_matrix(m[3], m[4], m[5]), np.array(m[:3])
 
 
 class RejectedInput(ValueError):

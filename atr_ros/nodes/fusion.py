@@ -35,19 +35,18 @@ from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from atr_ros.core.camera import PinholeCamera
+from atr_ros.core.camera import PinholeCamera, mount_transform
 from atr_ros.core.footprint import FrameView
 from atr_ros.core.fusion import PARAMETERS, FusionParams, class_infos, make_fuser
 from atr_ros.core.models import load_targets
 from atr_ros.core.pose_buffer import PoseBuffer
 from atr_ros.core.records import DETECTION_DTYPE
-from atr_ros.nodes.convert import (camera_info_to_camera, make_header, pointcloud2_to_records,
+from atr_ros.interfaces.convert import (camera_info_to_camera, make_header, pointcloud2_to_records,
                                    pose_to_camera_pose, records_to_pointcloud2, stamp_to_ns)
-from atr_ros.nodes.detector_step import mount_transform
 from atr_ros.nodes.diagnostics import PipelineHealth
-from atr_ros.nodes.markers import target_markers
+from atr_ros.interfaces.markers import target_markers
 from atr_ros.nodes.params import ParameterGuard, ParamSpec, declare
-from atr_ros.nodes.qos import diagnostics_qos, reliable_qos, sensor_data_qos
+from atr_ros.interfaces.qos import diagnostics_qos, reliable_qos, sensor_data_qos
 from atr_ros.nodes.runner import run_node
 from atr_ros.paths import config_path
 

@@ -21,20 +21,17 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data
 
 from atr_ros.bag.writer import BagWriter
-from atr_ros.nodes.convert import (array_to_image, camera_pose_to_pose, camera_to_camera_info,
+from atr_ros.interfaces.convert import (array_to_image, camera_pose_to_pose, camera_to_camera_info,
                                    make_header, records_to_pointcloud2)
+from atr_ros.interfaces.qos import latched_qos, reliable_qos
 from atr_ros.sim.frames import Simulator
 from atr_ros.sim.progress import Progress
 from atr_ros.sim.scenario import Scenario
 
 SCENE_TOPIC = "/scenario/targets"
-RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def topics_of(uav_name: str) -> dict[str, str]:
@@ -68,7 +65,7 @@ def simulate(scenario: Scenario, out_path: str, seed: int | None = None,
     with BagWriter(out_path) as bag:
         start = schedule[0][0] if schedule else scenario.start_time_ns
         bag.write(SCENE_TOPIC, records_to_pointcloud2(truth, make_header(start, scenario.frame_id)),
-                  start, qos=LATCHED)
+                  start, qos=latched_qos())
         for stamp, ui, k in schedule:
             f = sim.frame(ui, k)
             name = f.uav.name
@@ -77,10 +74,10 @@ def simulate(scenario: Scenario, out_path: str, seed: int | None = None,
             map_header = make_header(stamp, scenario.frame_id)
             bag.write(tp["image"], array_to_image(f.image, enc, cam_header), stamp,
                       qos=qos_profile_sensor_data)
-            bag.write(tp["camera_info"], camera_to_camera_info(f.camera, cam_header), stamp, qos=RELIABLE)
-            bag.write(tp["pose"], camera_pose_to_pose(f.pose, map_header), stamp, qos=RELIABLE)
+            bag.write(tp["camera_info"], camera_to_camera_info(f.camera, cam_header), stamp, qos=reliable_qos())
+            bag.write(tp["pose"], camera_pose_to_pose(f.pose, map_header), stamp, qos=reliable_qos())
             bag.write(tp["ground_truth"], records_to_pointcloud2(f.ground_truth, map_header), stamp,
-                      qos=RELIABLE)
+                      qos=reliable_qos())
             bar.update()
         messages = bag.message_count
     bar.close()

@@ -120,7 +120,7 @@ class GraphWatch:
         from sensor_msgs.msg import PointCloud2
 
         from atr_ros.bag.session import ros_node
-        from atr_ros.nodes.qos import reliable_qos
+        from atr_ros.interfaces.qos import reliable_qos
 
         self._stack = contextlib.ExitStack()
         self.node, context = self._stack.enter_context(ros_node("atr_demo"))
@@ -611,7 +611,7 @@ class Demo:
     def finish(self, ok: bool) -> str | None:
         """Success: move the report (and with --keep-bags the bags) into place; always remove the
         work folder, except a failed run's with --keep-bags. Returns the report folder."""
-        from atr_ros.tools.report import publish_dir
+        from atr_ros.outputs import publish_dir
         try:
             if ok:
                 if self.args.keep_bags:

@@ -32,7 +32,7 @@ def scoring_bags(sim_bag: str, rec_bag: str, truth_out: str, rec_out: str, proce
 
     from atr_ros.bag.reader import BagReader
     from atr_ros.bag.writer import BagWriter
-    from atr_ros.nodes.convert import stamp_to_ns
+    from atr_ros.interfaces.convert import stamp_to_ns
 
     per_frame = (TRUTH_SUFFIX, IMAGE_SUFFIX)
     out = {"frames_scored": 0, "frames_not_scored": 0, "fused_maps": 0, "fused_maps_left_out": 0}
@@ -73,14 +73,14 @@ MAX_UNDECLARED_DRAWN = 8
 
 def annotated_frame(gray: np.ndarray, detections: np.ndarray, truth: np.ndarray, camera, pose,
                     models, caption: str) -> np.ndarray:
-    """The detector's annotated image (`atr_ros.nodes.markers.annotate_image`: declared
+    """The detector's annotated image (`atr_ros.interfaces.markers.annotate_image`: declared
     candidates as green squares with class and score, the others as amber circles, each sized
     like its class's footprint at its range) with the ground truth added as crosses (magenta:
     present, grey: partly hidden) and a caption strip; small frames are scaled up. Only the
     MAX_UNDECLARED_DRAWN best undeclared candidates are drawn. BGR uint8."""
     import cv2
 
-    from atr_ros.nodes.markers import annotate_image
+    from atr_ros.interfaces.markers import annotate_image
 
     scale = max(1, MIN_ROWS // max(gray.shape[0], 1))
     undeclared = np.flatnonzero(detections["declared"] == 0)

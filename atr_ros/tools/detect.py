@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from atr_ros.bag import BagError
 from atr_ros.bag.reader import BagReader
 from atr_ros.bag.writer import BagWriter
-from atr_ros.nodes.convert import stamp_to_ns
+from atr_ros.interfaces.convert import stamp_to_ns
 from atr_ros.nodes.detector_step import (DetectorFrameStep, RejectedInput, SkipFrame,
                                          step_from_params_file_values)
 from atr_ros.nodes.params import load_params_file

@@ -24,6 +24,7 @@ from atr_ros.baselines.frames import Frame, TruthBag, read_detections, read_fuse
 from atr_ros.core import evaluate as ev
 from atr_ros.core.models import load_targets
 from atr_ros.core.records import DETECTION_DTYPE, empty
+from atr_ros.outputs import publish_dir
 from atr_ros.paths import config_path
 from atr_ros.sim.progress import Progress
 from atr_ros.tools import report
@@ -365,7 +366,7 @@ def main(argv: list[str]) -> int:
         os.makedirs(parent, exist_ok=True)
         tmp = tempfile.mkdtemp(prefix=".evaluate-", dir=parent)
         write_report(res, tmp)
-        report.publish_dir(tmp, args.output)
+        publish_dir(tmp, args.output)
         tmp = None
     except (ValueError, OSError) as e:
         print(f"atr evaluate: {e}", file=sys.stderr)

@@ -12,8 +12,6 @@ import base64
 import html
 import os
 import re
-import shutil
-import tempfile
 from typing import Sequence
 
 import matplotlib
@@ -163,21 +161,6 @@ def write_summary(folder: str, blocks: list[tuple], title: str) -> tuple[str, st
     with open(page, "w") as f:
         f.write(to_html(blocks, folder, title))
     return md, page
-
-
-def publish_dir(tmp: str, target: str) -> None:
-    """Move a finished output folder into place; an existing folder at `target` is replaced only
-    now, so a failed run never leaves a partial folder behind."""
-    if os.path.isdir(target):
-        old = tempfile.mkdtemp(prefix=".old-", dir=os.path.dirname(os.path.abspath(target)))
-        os.rmdir(old)
-        os.rename(target, old)
-        os.rename(tmp, target)
-        shutil.rmtree(old, ignore_errors=True)
-    elif os.path.exists(target):
-        raise ValueError(f"{target}: exists and is not a folder")
-    else:
-        os.rename(tmp, target)
 
 
 # --- the evaluation summary ----------------------------------------------------------------------

@@ -22,6 +22,13 @@ def reliable_qos(depth: int = 10) -> QoSProfile:
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 
+def latched_qos() -> QoSProfile:
+    """Reliable, transient local, keep last 1: a value a late-joining subscriber still receives
+    (the scenario's full ground truth, the class list)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
 def diagnostics_qos() -> QoSProfile:
     """What diagnostic_aggregator and ros2 topic echo expect on /diagnostics."""
     return reliable_qos(depth=10)
