@@ -24,18 +24,14 @@
     min_tile_px: 32             # run time; smallest search tile side, pixels
     template_margin: 0.2        # run time; background ring of the second metric's window, fraction of the mean side
     cluster_factor: 0.5         # run time; one target per cluster_factor * (J + K) pixels (thesis: 1.0)
-    default_t1: 0.8             # T1 on z1 for classes the targets file gives no thresholds
-    default_t2: 0.7             # T2 on z2 for those classes
+    default_t1: 0.6             # T1 on z1 for classes the targets file gives no thresholds: a lit
+                                # target's mean brightness z1 is ~0.6-0.8 under Lambertian shading
+    default_t2: 0.8             # T2 on z2 for those classes: at most 20% bright pixels in the surround
     nominal_altitude: 0.0       # run time; without a pose, search as from nadir at this height (0: skip such frames)
+    competition: score          # run time; how overlapping classes are ranked: score or raw (eq. 3.1)
     diagnostics_period: 1.0     # seconds between /diagnostics messages
-    # Per-class thresholds T1 (on z1) and T2 (on z2), run time; they win over the targets file's.
-    # Chosen on the simulated thesis scenarios (docs/detector.md): Lambertian shading leaves a
-    # lit target's mean brightness z1 at ~0.6-0.8 and a sphere's at ~0.55-0.8, so T1 sits below
-    # that, and T2 = 0.8 (at most 20% bright pixels in the surround) removes stripes and trees.
+    # Per-class thresholds T1 (on z1) and T2 (on z2), run time, win over the targets file's
+    # (config/targets.yaml gives the sphere t1 0.5); e.g.
+    #   thresholds:
+    #     box: {t1: 0.6, t2: 0.8}
     # Entries for classes the targets file does not have are ignored (with a warning).
-    thresholds:
-      box: {t1: 0.6, t2: 0.8}
-      sphere: {t1: 0.5, t2: 0.8}
-      truck: {t1: 0.6, t2: 0.8}
-      tank: {t1: 0.6, t2: 0.8}
-      tractor: {t1: 0.6, t2: 0.8}

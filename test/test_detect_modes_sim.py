@@ -18,7 +18,7 @@ import yaml
 from atr_ros.bag.reader import BagReader
 from atr_ros.interfaces.convert import stamp_to_ns
 from atr_ros.nodes.detector_step import step_from_params_file_values
-from atr_ros.nodes.params import load_params_file
+from atr_ros.core.params import load_params_file
 from atr_ros.paths import config_path
 
 from test_detector_support import REPO

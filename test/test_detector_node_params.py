@@ -8,10 +8,11 @@ from std_msgs.msg import Header
 
 from atr_ros.core.camera import CameraPose, PinholeCamera, euler_to_matrix
 from atr_ros.core.models import load_targets
-from atr_ros.nodes.detector_step import (DETECTOR_PARAMS, DetectorFrameStep, RejectedInput, SkipFrame,
-                                         build_step, step_from_params_file_values)
+from atr_ros.core.detector_params import DETECTOR_PARAMS
+from atr_ros.core.params import ParamSpec, load_params_file, resolve_values
+from atr_ros.nodes.detector_step import (DetectorFrameStep, RejectedInput, SkipFrame, build_step,
+                                         step_from_params_file_values)
 from atr_ros.nodes.diagnostics import PipelineHealth, status_values
-from atr_ros.nodes.params import ParamSpec, load_params_file, resolve_values
 from atr_ros.paths import config_path
 
 from test_detector_support import SMALL_TARGETS, frame_messages, match, synthetic_frame
@@ -21,18 +22,17 @@ POSE = CameraPose.looking_down([0.0, 0.0, 30.0], 80.0)
 TRUTH = [(0, 3.0, 4.0, 0.4), (1, -4.0, 2.0, 0.0)]
 
 
-def test_config_file_sets_every_parameter_to_its_declared_default():
+def test_config_file_restates_every_default_so_no_params_file_runs_the_shipped_configuration():
     given = load_params_file(config_path("detector.yaml"), "detector", "/uav1")
-    thresholds = {k: v for k, v in given.items() if k.startswith("thresholds.")}
-    given = {k: v for k, v in given.items() if not k.startswith("thresholds.")}
     assert set(given) == {s.name for s in DETECTOR_PARAMS}
-    # the shipped per-class tuning names every built-in class, each with a valid t1 and t2
-    names = [m.name for m in load_targets(config_path("targets.yaml"))]
-    assert set(thresholds) == {f"thresholds.{n}.{t}" for n in names for t in ("t1", "t2")}
-    assert all(0.0 <= v <= 1.0 for v in thresholds.values())
     for spec in DETECTOR_PARAMS:
         assert spec.validate(given[spec.name]) is None, spec.name
         assert given[spec.name] == spec.default, spec.name       # the file documents the defaults
+    with_file = step_from_params_file_values(given, "detector.yaml").pipeline
+    without = step_from_params_file_values({}, "no params file").pipeline
+    assert with_file.params == without.params
+    names = [m.name for m in load_targets(config_path("targets.yaml"))]
+    assert set(without.params.thresholds) == set(names)
 
 
 def test_params_file_sections_match_like_rcl(tmp_path):
@@ -56,12 +56,14 @@ def test_params_file_sections_match_like_rcl(tmp_path):
 
 @pytest.mark.parametrize("spec, value, words", [
     (ParamSpec("a", 0.5, "", range=(0.0, 1.0)), 1.5, r"a must be in \[0, 1\]"),
-    (ParamSpec("a", 0.5, "", range=(0.0, 1.0)), 1, "a expects a double, got integer 1"),
+    (ParamSpec("a", 0.5, "", range=(0.0, 1.0)), "x", "a expects a double, got string 'x'"),
+    (ParamSpec("a", 0.5, "", range=(0.0, 1.0)), 2, r"a must be in \[0, 1\], got 2.0"),
     (ParamSpec("a", 0.5, "", range=(0.0, 1.0)), float("nan"), "NaN"),
     (ParamSpec("p", "bright", "", choices=("bright", "dark")), "grey", "p must be one of bright, dark"),
     (ParamSpec("m", [0.0] * 6, "", length=(6,)), [0.0] * 5, "m must have 6 elements"),
     (ParamSpec("m", [0.0] * 6, "", length=(6,)), [0.0] * 5 + [float("inf")], "finite numbers"),
     (ParamSpec("n", 8, "", range=(1, 100)), True, "n expects a integer, got bool"),
+    (ParamSpec("n", 8, "", range=(1, 100)), 2.0, "n expects a integer, got double 2.0"),
 ])
 def test_param_specs_refuse_bad_values_with_the_reason(spec, value, words):
     import re

@@ -354,16 +354,18 @@ def test_memory_bounded_by_cap_and_age(method):
 def test_unknown_method_and_params_refused():
     with pytest.raises(ValueError, match="unknown fusion method"):
         make_fuser("bayes")
-    with pytest.raises(ValueError, match="'evidence.p_detect' must be in"):
+    with pytest.raises(ValueError, match=r"evidence.p_detect must be in \[0, 0.999\], got 1.5"):
         FusionParams.from_ros({"evidence.p_detect": 1.5})
     with pytest.raises(ValueError, match="drop_log_odds"):
         FusionParams.from_ros({"evidence.drop_log_odds": 3.0})
-    with pytest.raises(ValueError, match="unknown fusion parameter"):
+    with pytest.raises(ValueError, match=r"unknown parameter\(s\): evidence.pdetect"):
         FusionParams.from_ros({"evidence.pdetect": 0.5})
-    with pytest.raises(ValueError, match="'method' must be one of"):
+    with pytest.raises(ValueError, match="method must be one of"):
         hand_params(method="kalman")
-    with pytest.raises(ValueError, match="finite"):
+    with pytest.raises(ValueError, match="publish_rate must be a number, got NaN"):
         hand_params(publish_rate=float("nan"))
+    with pytest.raises(ValueError, match="publish_rate must be a finite number, got inf"):
+        hand_params(publish_rate=float("inf"))
     f = make_fuser("evidence", hand_params())
     with pytest.raises(ValueError, match="method cannot change"):
         f.set_params(hand_params(method="geometric"))

@@ -401,8 +401,8 @@ def test_targets_too_large_or_reaching_behind_the_camera_are_refused(models):
     assert err.value.reason == "too_large"
 
 
-def test_bank_arguments_and_thresholds(models):
-    for bad in (dict(azimuth_step_deg=0.0), dict(azimuth_step_deg=float("nan")), dict(default_t1=1.5),
+def test_bank_arguments(models):
+    for bad in (dict(azimuth_step_deg=0.0), dict(azimuth_step_deg=float("nan")), dict(azimuth_step_deg=200.0),
                 dict(cache_size=0), dict(pixel_cell=2.5), dict(range_ratio=-0.1), dict(min_pixels=0)):
         with pytest.raises(ValueError):
             TemplateBank(models, **bad)
@@ -410,9 +410,8 @@ def test_bank_arguments_and_thresholds(models):
         TemplateBank([])
     mine = [box(2, 2, 1, "a"), build_model({"name": "b", "shape": "box", "size": [2, 2, 1],
                                               "thresholds": {"t1": 0.6}})]
-    bank = TemplateBank(mine, azimuth_step_deg=30.0, default_t1=0.85, default_t2=0.65)
+    bank = TemplateBank(mine, azimuth_step_deg=30.0)
     out = bank.for_view(camera(), CameraPose.looking_down([0, 0, 30.0], 90, 0), [0, 0, 0])
-    assert [(c.t1, c.t2) for c in out] == [(0.85, 0.65), (0.6, 0.65)]
     assert [len(c.templates) for c in out] == [3, 3]       # 0, 30, 60 deg over a 90 deg period
 
 

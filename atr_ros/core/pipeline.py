@@ -29,99 +29,15 @@ import numpy as np
 
 from atr_ros.core.bands import SearchTile, search_tiles, tiles_at
 from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
-from atr_ros.core.detect import DetectorConfig, compete, competition_rank, detect
+from atr_ros.core.detect import compete, competition_rank, detect
+from atr_ros.core.detector_params import BANK_FIELDS, SPECS, DetectorParams, class_thresholds
 from atr_ros.core.models import TargetModel
 from atr_ros.core.records import DETECTION_DTYPE, empty
 from atr_ros.core.templates import TemplateBank, ViewGeometry, view_geometry, wrap_azimuth
 from atr_ros.core.types import CANDIDATE_DTYPE, ClassTemplates, Template
 
-POLARITIES = ("bright", "dark", "both")
 #: view keys the template bank keeps (a frame uses one per search tile; several frames' worth)
 BANK_CACHE_SIZE = 256
-SEARCH_MODES = ("fast", "exhaustive")
-
-
-def _unit(name: str, v: float) -> float:
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= float(v) <= 1.0:
-        raise ValueError(f"{name} must be a number in [0, 1], got {v!r}")
-    return float(v)
-
-
-def _positive(name: str, v: float, allow_inf: bool = False) -> float:
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not float(v) > 0 or \
-            (not allow_inf and not math.isfinite(v)) or math.isnan(v):
-        raise ValueError(f"{name} must be a positive number, got {v!r}")
-    return float(v)
-
-
-@dataclass(frozen=True)
-class DetectorParams:
-    """Everything the pipeline needs besides the models (the node's parameters, less the ROS
-    plumbing). Thresholds are on the normalised metrics z1, z2 in [0, 1]; `thresholds` maps a
-    class name to (t1, t2) and wins over the targets file's, which win over default_t1/t2."""
-
-    a: float = 0.5                       # weight of the first metric in the dual statistic (eq. 2.4)
-    binarize_threshold: float = 0.5      # T of the thresholding X-bar(T) in the second metric
-    polarity: str = "bright"             # bright targets on dark ground, dark on bright, or both
-    search_mode: str = "fast"            # fast (section 3.3 ROI pre-screen) or exhaustive
-    azimuth_step_deg: float = 10.0
-    default_t1: float = 0.8
-    default_t2: float = 0.7
-    thresholds: dict = field(default_factory=dict)
-    max_range: float = 500.0             # metres of slant range; farther ground is not searched
-    ground_height: float = 0.0
-    band_tolerance: float = 0.1          # template scale spread allowed inside one range band
-    min_band_rows: int = 8
-    view_tolerance_deg: float = 15.0     # ray direction spread allowed inside one search tile
-    min_tile_px: int = 32
-    #: without a pose, search as if seen from nadir at this height (0: refuse frames with no pose)
-    nominal_altitude: float = 0.0
-    #: the second metric's ring of background, as a fraction of the silhouette's mean side
-    template_margin: float = 0.2
-    #: candidates of one class closer than cluster_factor * (J + K) are one cluster (thesis 3.1.2: 1)
-    cluster_factor: float = 0.5
-    #: how overlapping candidates of different classes are ranked (DetectorConfig.competition)
-    competition: str = "score"
-
-    def __post_init__(self):
-        _unit("a", self.a)
-        _unit("binarize_threshold", self.binarize_threshold)
-        if self.polarity not in POLARITIES:
-            raise ValueError(f"polarity must be one of {', '.join(POLARITIES)}, got {self.polarity!r}")
-        if self.search_mode not in SEARCH_MODES:
-            raise ValueError(f"search_mode must be one of {', '.join(SEARCH_MODES)}, got {self.search_mode!r}")
-        step = _positive("azimuth_step_deg", self.azimuth_step_deg)
-        if step > 360:
-            raise ValueError(f"azimuth_step_deg must be at most 360, got {step}")
-        _unit("default_t1", self.default_t1)
-        _unit("default_t2", self.default_t2)
-        if not isinstance(self.thresholds, dict):
-            raise ValueError("thresholds must map class names to (t1, t2)")
-        for name, pair in self.thresholds.items():
-            if not isinstance(pair, (tuple, list)) or len(pair) != 2:
-                raise ValueError(f"thresholds[{name!r}] must be (t1, t2), got {pair!r}")
-            _unit(f"thresholds.{name}.t1", pair[0])
-            _unit(f"thresholds.{name}.t2", pair[1])
-        _positive("max_range", self.max_range, allow_inf=True)
-        if not isinstance(self.ground_height, (int, float)) or not math.isfinite(self.ground_height):
-            raise ValueError(f"ground_height must be a finite number, got {self.ground_height!r}")
-        _positive("band_tolerance", self.band_tolerance)
-        _positive("view_tolerance_deg", self.view_tolerance_deg)
-        if not isinstance(self.min_tile_px, int) or self.min_tile_px < 1:
-            raise ValueError(f"min_tile_px must be a positive integer, got {self.min_tile_px!r}")
-        if not isinstance(self.template_margin, (int, float)) or not 0.0 <= self.template_margin <= 1.0:
-            raise ValueError(f"template_margin must be in [0, 1], got {self.template_margin!r}")
-        if not isinstance(self.min_band_rows, int) or self.min_band_rows < 1:
-            raise ValueError(f"min_band_rows must be a positive integer, got {self.min_band_rows!r}")
-        if not isinstance(self.nominal_altitude, (int, float)) or not self.nominal_altitude >= 0 \
-                or not math.isfinite(self.nominal_altitude):
-            raise ValueError(f"nominal_altitude must be >= 0, got {self.nominal_altitude!r}")
-        self.detector_config()      # the detector checks the rest of its own settings (cluster_factor, competition)
-
-    def detector_config(self) -> DetectorConfig:
-        return DetectorConfig(a=self.a, binarize_threshold=self.binarize_threshold,
-                              polarity=self.polarity, mode=self.search_mode, margin=self.template_margin,
-                              cluster_factor=self.cluster_factor, competition=self.competition)
 
 
 @dataclass
@@ -148,10 +64,10 @@ class DetectorPipeline:
         if unknown:
             raise ValueError(f"thresholds given for unknown classes {sorted(unknown)} "
                              f"(classes: {', '.join(self.class_names)})")
-        self._params = params
+        self._params = params.with_thresholds(
+            class_thresholds(self.models, params.default_t1, params.default_t2, params.thresholds))
         self._lock = threading.Lock()
         self.bank = TemplateBank(self.models, azimuth_step_deg=params.azimuth_step_deg,
-                                 default_t1=params.default_t1, default_t2=params.default_t2,
                                  cache_size=BANK_CACHE_SIZE)
         self.last_report: FrameReport | None = None
         self._tile_views: OrderedDict[tuple, _HeldView] = OrderedDict()
@@ -166,11 +82,11 @@ class DetectorPipeline:
 
     def update(self, **changes) -> DetectorParams:
         """New params with `changes` (validated; a bad value raises ValueError and changes
-        nothing). Every field can change except the template bank's settings, fixed at
-        construction (azimuth_step_deg, default_t1, default_t2)."""
-        fixed = {"azimuth_step_deg", "default_t1", "default_t2"} & set(changes)
+        nothing). Read-only parameters of the table and the template bank's settings are fixed
+        at construction."""
+        fixed = {k for k in changes if k in BANK_FIELDS or (k in SPECS and SPECS[k].read_only)}
         if fixed:
-            raise ValueError(f"{', '.join(sorted(fixed))} cannot change after start (the template bank uses them)")
+            raise ValueError(f"{', '.join(sorted(fixed))} cannot change after start (read-only)")
         if "thresholds" in changes:
             unknown = set(changes["thresholds"]) - set(self.class_names)
             if unknown:
@@ -181,17 +97,9 @@ class DetectorPipeline:
             return self._params
 
     def class_thresholds(self, params: DetectorParams | None = None) -> list[tuple[float, float]]:
-        """(t1, t2) per class_id: the params' override, else the targets file's, else default."""
+        """(t1, t2) per class_id, as resolved into the params (`detector_params.class_thresholds`)."""
         p = params or self._params
-        out = []
-        for m in self.models:
-            file_th = m.thresholds or {}
-            t1 = file_th.get("t1", p.default_t1)
-            t2 = file_th.get("t2", p.default_t2)
-            if m.name in p.thresholds:
-                t1, t2 = p.thresholds[m.name]
-            out.append((float(t1), float(t2)))
-        return out
+        return [p.thresholds[m.name] for m in self.models]
 
     # --- one frame ---------------------------------------------------------------------------
 

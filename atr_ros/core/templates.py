@@ -56,12 +56,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from atr_ros.core.camera import CameraPose, PinholeCamera, elevation_range
+from atr_ros.core.detector_params import SPECS as DETECTOR_SPECS
 from atr_ros.core.models import TargetModel
 from atr_ros.core.silhouette import (NEAR_PLANE, RenderModel, SilhouetteRefused, render_silhouette,
                                      render_silhouettes)
 from atr_ros.core.types import ClassTemplates, Template
 
 _UP_CAM = np.array([0.0, -1.0, 0.0])   # image "up" (-v) in the optical frame
+AZIMUTH_STEP = DETECTOR_SPECS["azimuth_step_deg"]
 
 
 @dataclass(frozen=True)
@@ -185,26 +187,21 @@ class TemplateBank:
     dropped (templates dropped for size), cached (whether this lookup was a cache hit).
     """
 
-    def __init__(self, models: list[TargetModel], azimuth_step_deg: float = 10.0,
-                 default_t1: float = 0.8, default_t2: float = 0.7, cache_size: int = 64, *,
+    def __init__(self, models: list[TargetModel], azimuth_step_deg: float = 10.0, cache_size: int = 64, *,
                  angle_step_deg: float = 1.0, range_ratio: float = 0.02, pixel_cell: int = 16,
                  min_pixels: int = 8):
         if not models:
             raise ValueError("TemplateBank needs at least one target model")
-        for name, val, lo, hi in (("azimuth_step_deg", azimuth_step_deg, 0.0, 180.0),
-                                  ("angle_step_deg", angle_step_deg, 0.0, 10.0),
+        azimuth_step_deg = AZIMUTH_STEP.coerce(azimuth_step_deg)     # the detector parameter's own limits
+        for name, val, lo, hi in (("angle_step_deg", angle_step_deg, 0.0, 10.0),
                                   ("range_ratio", range_ratio, 0.0, 0.5)):
             if not (isinstance(val, (int, float)) and math.isfinite(val) and lo < val <= hi):
                 raise ValueError(f"{name} must be in ({lo:g}, {hi:g}], got {val!r}")
-        for name, val in (("default_t1", default_t1), ("default_t2", default_t2)):
-            if not (isinstance(val, (int, float)) and 0.0 <= val <= 1.0):
-                raise ValueError(f"{name} must be in [0, 1] (normalised), got {val!r}")
         for name, val in (("cache_size", cache_size), ("pixel_cell", pixel_cell), ("min_pixels", min_pixels)):
             if not (isinstance(val, int) and val >= 1):
                 raise ValueError(f"{name} must be a positive integer, got {val!r}")
         self.models = list(models)
         self.azimuth_step = math.radians(azimuth_step_deg)
-        self.default_t1, self.default_t2 = float(default_t1), float(default_t2)
         self.cache_size = cache_size
         self.angle_step = math.radians(angle_step_deg)
         self.range_ratio = float(range_ratio)
@@ -323,10 +320,8 @@ class TemplateBank:
             period = model.symmetry if model.symmetry > 0 else 0.0
             templates = [Template(mask=t.mask, azimuth=wrap_azimuth(yaw + geo.beta, period), offset=t.offset)
                          for yaw, t in zip(canon.yaws, canon.templates)]
-            th = model.thresholds or {}
             result.append(ClassTemplates(
                 class_id=class_id, name=model.name, templates=templates,
-                t1=float(th.get("t1", self.default_t1)), t2=float(th.get("t2", self.default_t2)),
                 meta={"view_key": key, "phi": geo.phi, "r": geo.r, "beta": geo.beta,
                       "refused": canon.refused, "dropped": canon.dropped, "cached": hit}))
         return result

@@ -25,12 +25,12 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
 
-from atr_ros.nodes.detector_step import (DETECTOR_PARAMS, RUNTIME_PIPELINE_FIELDS, RejectedInput,
-                                         SkipFrame, build_step, thresholds_from_values)
+from atr_ros.core.detector_params import DETECTOR_PARAMS, thresholds_from_values
 from atr_ros.interfaces.convert import stamp_to_ns
+from atr_ros.interfaces.qos import diagnostics_qos, reliable_qos, sensor_data_qos
+from atr_ros.nodes.detector_step import RUNTIME_PIPELINE_FIELDS, RejectedInput, SkipFrame, build_step
 from atr_ros.nodes.diagnostics import PipelineHealth
 from atr_ros.nodes.params import ParameterGuard, declare
-from atr_ros.interfaces.qos import diagnostics_qos, reliable_qos, sensor_data_qos
 from atr_ros.nodes.runner import run_node
 
 #: seconds between two warnings of the same kind

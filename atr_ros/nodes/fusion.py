@@ -25,11 +25,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import ColorRGBA, Header
@@ -45,7 +43,7 @@ from atr_ros.interfaces.convert import (camera_info_to_camera, make_header, poin
                                    pose_to_camera_pose, records_to_pointcloud2, stamp_to_ns)
 from atr_ros.nodes.diagnostics import PipelineHealth
 from atr_ros.interfaces.markers import target_markers
-from atr_ros.nodes.params import ParameterGuard, ParamSpec, declare
+from atr_ros.nodes.params import ParameterGuard, declare
 from atr_ros.interfaces.qos import diagnostics_qos, reliable_qos, sensor_data_qos
 from atr_ros.nodes.runner import run_node
 from atr_ros.paths import config_path
@@ -60,20 +58,6 @@ CLASS_COLOURS = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84
 
 
 # --- helpers shared with `atr fuse` ------------------------------------------------------------
-
-def node_param_specs() -> list[ParamSpec]:
-    """The core's parameter table as the node package's ParamSpecs (descriptors, ranges,
-    validation), less `input_topics`, a string array the node declares on its own."""
-    out = []
-    for s in PARAMETERS:
-        if s.name == "input_topics":
-            continue
-        rng = (s.lo, s.hi) if s.lo is not None else None
-        vector = isinstance(s.default, list) and bool(s.default) and isinstance(s.default[0], float)
-        out.append(ParamSpec(s.name, s.default, s.description, range=rng, choices=s.choices,
-                             length=(len(s.default),) if vector else None, read_only=s.read_only))
-    return out
-
 
 def namespace_of(topic: str) -> str:
     """'/uav1/atr/detections' -> '/uav1' (the UAV's namespace; '' for '/atr/detections')."""
@@ -176,14 +160,8 @@ class UavState:
 class FusionNode(Node):
     def __init__(self, **kwargs):
         super().__init__("fusion", **kwargs)
-        specs = node_param_specs()
-        self._guard = ParameterGuard(self, specs, on_change=self._on_parameters, cross_check=self._cross_check)
-        values = declare(self, specs)
-        topics = self.declare_parameter(
-            "input_topics", Parameter.Type.STRING_ARRAY,
-            ParameterDescriptor(description=next(s.description for s in PARAMETERS if s.name == "input_topics"),
-                                read_only=True)).value
-        self.params = FusionParams.from_ros({**values, "input_topics": list(topics or [])})
+        self._guard = ParameterGuard(self, PARAMETERS, on_change=self._on_parameters, cross_check=self._cross_check)
+        self.params = FusionParams.from_ros(declare(self, PARAMETERS))
         self.classes, self.class_names, self.sizes = load_classes(self.params)
         self.fuser = make_fuser(self.params.method, self.params, self.classes)
         self._guard.active = True
@@ -211,7 +189,7 @@ class FusionNode(Node):
 
     def _cross_check(self, values: dict) -> str | None:
         try:
-            FusionParams.from_ros({**values, "input_topics": list(self.params.input_topics)})
+            FusionParams.from_ros(values)
         except ValueError as e:
             return str(e)
         return None

@@ -546,7 +546,7 @@ class Demo:
     def figures(self) -> None:
         from atr_ros.baselines.frames import TruthBag, read_fused
         from atr_ros.core.models import load_targets
-        from atr_ros.nodes.params import load_params_file
+        from atr_ros.core.params import load_params_file
         from atr_ros.tools.fused_map import draw_fused_map, map_data
 
         with self.steps.step("figures", "drawing annotated frames and the fused map") as r:

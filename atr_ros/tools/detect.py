@@ -24,7 +24,7 @@ from atr_ros.bag.writer import BagWriter
 from atr_ros.interfaces.convert import stamp_to_ns
 from atr_ros.nodes.detector_step import (DetectorFrameStep, RejectedInput, SkipFrame,
                                          step_from_params_file_values)
-from atr_ros.nodes.params import load_params_file
+from atr_ros.core.params import load_params_file
 
 IMAGE_SUFFIX = "/camera/image_raw"
 NODE_NAME = "detector"

@@ -106,7 +106,7 @@ def _check_args(args) -> None:
 def _pipeline(args):
     """The detector pipeline `atr detect` would build (templates, bands and thresholds)."""
     from atr_ros.nodes.detector_step import step_from_params_file_values
-    from atr_ros.nodes.params import load_params_file
+    from atr_ros.core.params import load_params_file
 
     path = args.params or config_path("detector.yaml")
     # thresholds of classes the targets file lacks are ignored with a warning, as atr detect does

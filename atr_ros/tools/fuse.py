@@ -30,7 +30,7 @@ from atr_ros.core.fusion import FusionParams, make_fuser
 from atr_ros.interfaces.convert import make_header
 from atr_ros.nodes.fusion import (DETECTIONS_SUFFIX, POINTCLOUD2, UavView, detections_from_message,
                                   fused_markers, fused_message, load_classes, namespace_of)
-from atr_ros.nodes.params import STANDARD_PARAMETERS, load_params_file
+from atr_ros.core.params import STANDARD_PARAMETERS, load_params_file
 from atr_ros.paths import config_path
 
 NODE_NAME = "fusion"

@@ -1,6 +1,6 @@
-"""The fusion's parameters: one table that the node declares (with descriptors and ranges), the
-offline tool reads from the same ROS params file (`atr_ros.nodes.params.load_params_file`), and
-the core validates (`FusionParams`), so a value the node refuses is refused offline too.
+"""The fusion's parameters: one table (`atr_ros.core.params.ParamSpec`) that the node declares
+(with descriptors and ranges), the offline tool reads from the same ROS params file, and the core
+validates (`FusionParams`, made from the table), so a value the node refuses is refused offline too.
 
 ROS names use dots for groups (``evidence.p_detect``; in a params file a nested mapping
 ``evidence: {p_detect: 0.7}``); the Python attribute replaces the dot with an underscore
@@ -8,67 +8,15 @@ ROS names use dots for groups (``evidence.p_detect``; in a params file a nested 
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-from typing import Any
+from atr_ros.core.params import ParamSpec, params_class
 
 METHODS = ("evidence", "geometric", "relative")
 
 
-@dataclass(frozen=True)
-class ParamSpec:
-    """One parameter: ROS name, default (its type is the parameter's type), meaning, range."""
-
-    name: str
-    default: Any
-    description: str
-    lo: float | None = None
-    hi: float | None = None
-    choices: tuple | None = None
-    read_only: bool = False
-    node_only: bool = False      # meaningless offline (subscriptions, DDS QoS, staleness)
-
-    @property
-    def attr(self) -> str:
-        return self.name.replace(".", "_")
-
-    def check(self, value: Any) -> Any:
-        """The value coerced to this parameter's type; ValueError naming the parameter otherwise."""
-        d = self.default
-        if isinstance(d, bool):
-            if not isinstance(value, bool):
-                raise ValueError(f"parameter '{self.name}' must be true or false, got {value!r}")
-            return value
-        if isinstance(d, int):
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise ValueError(f"parameter '{self.name}' must be an integer, got {value!r}")
-        elif isinstance(d, float):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"parameter '{self.name}' must be a number, got {value!r}")
-            value = float(value)
-            if not math.isfinite(value):
-                raise ValueError(f"parameter '{self.name}' must be finite, got {value!r}")
-        elif isinstance(d, str):
-            if not isinstance(value, str):
-                raise ValueError(f"parameter '{self.name}' must be a string, got {value!r}")
-        elif isinstance(d, list) and d and isinstance(d[0], float):
-            # a fixed-length vector of numbers (camera_mount)
-            if not isinstance(value, (list, tuple)) or len(value) != len(d) or not all(
-                    isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
-                raise ValueError(f"parameter '{self.name}' must be {len(d)} finite numbers, got {value!r}")
-            value = [float(v) for v in value]
-        elif isinstance(d, list):
-            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
-                raise ValueError(f"parameter '{self.name}' must be a list of strings, got {value!r}")
-            value = list(value)
-        if self.lo is not None and value < self.lo or self.hi is not None and value > self.hi:
-            raise ValueError(f"parameter '{self.name}' must be in [{self.lo}, {self.hi}], got {value!r}")
-        if self.choices is not None and value not in self.choices:
-            raise ValueError(f"parameter '{self.name}' must be one of {', '.join(self.choices)}, got {value!r}")
-        return value
+def P(name: str, default, description: str, lo: float | None = None, hi: float | None = None, **kw) -> ParamSpec:
+    return ParamSpec(name, default, description, range=None if lo is None else (lo, hi), **kw)
 
 
-P = ParamSpec
 #: Every parameter of the fusion, in the order the node declares them.
 PARAMETERS: tuple[ParamSpec, ...] = (
     P("method", "evidence", "fusion method: evidence (log-odds, default), geometric (thesis method 1 "
@@ -79,7 +27,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     P("world_frame", "map", "frame_id of the fused output (the detections' world frame)", read_only=True),
     P("camera_mount", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0], "body->optical transform [x, y, z, roll, pitch, "
       "yaw] (m, rad) when NS/pose is the body pose (as the detector's camera_mount); all zeros: NS/pose is "
-      "the optical frame", read_only=True),
+      "the optical frame", length=(6,), read_only=True),
     P("ground_height", 0.0, "height (m) of the ground plane z = ground_height", -10000.0, 10000.0),
     P("targets_file", "", "targets file giving class names, sizes and symmetries; empty: the "
       "package's config/targets.yaml", read_only=True),
@@ -158,86 +106,14 @@ del P
 SPECS: dict[str, ParamSpec] = {s.name: s for s in PARAMETERS}
 
 
-@dataclass(frozen=True)
-class FusionParams:
-    """Validated values of every parameter in `PARAMETERS` (attribute = name with '.' -> '_')."""
+def _check_log_odds(p) -> None:
+    if p.evidence_drop_log_odds >= p.evidence_confirm_log_odds:
+        raise ValueError(f"evidence.drop_log_odds ({p.evidence_drop_log_odds}) must be "
+                         f"below evidence.confirm_log_odds ({p.evidence_confirm_log_odds})")
 
-    method: str = "evidence"
-    input_topics: tuple = ()
-    publish_rate: float = 2.0
-    world_frame: str = "map"
-    camera_mount: tuple = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    ground_height: float = 0.0
-    targets_file: str = ""
-    input_deadline: float = 0.0
-    stale_timeout: float = 2.0
-    max_pose_age: float = 0.2
-    reorder_window: float = 0.5
-    max_age: float = 120.0
-    max_tracks: int = 500
-    max_range: float = 500.0
-    edge_margin_px: float = 2.0
-    publish_tentative: bool = True
-    suppress_overlaps: bool = True
-    pixel_sigma: float = 1.5
-    attitude_sigma_deg: float = 0.3
-    min_position_sigma: float = 0.5
-    default_position_sigma: float = 2.0
-    gate_sigma: float = 3.0
-    max_gate_distance: float = 6.0
-    geometric_t1: float = 0.40
-    geometric_t2: float = 0.80
-    geometric_miss_z1: float = 0.38
-    geometric_miss_z2: float = 0.80
-    geometric_min_frames: int = 2
-    relative_t1: float = 0.40
-    relative_t2: float = 0.80
-    relative_miss_z1: float = 0.38
-    relative_miss_z2: float = 0.80
-    relative_min_frames: int = 2
-    relative_match_axis: str = "v"
-    relative_tolerance_px: float = 6.0
-    relative_shift_tolerance_px: float = 20.0
-    evidence_score_offset: float = 0.836
-    evidence_z1_weight: float = 0.239
-    evidence_score_slope: float = 29.3
-    evidence_max_llr: float = 4.0
-    evidence_p_detect: float = 0.75
-    evidence_resolution_px: float = 4.0
-    evidence_resolution_slope: float = 4.0
-    evidence_source_correlation: float = 0.25
-    evidence_prior_log_odds: float = 0.0
-    evidence_confirm_log_odds: float = 2.2
-    evidence_drop_log_odds: float = -2.2
 
-    def __post_init__(self):
-        for spec in PARAMETERS:
-            v = getattr(self, spec.attr)
-            if isinstance(spec.default, list):
-                v = list(v)
-            v = spec.check(v)
-            object.__setattr__(self, spec.attr, tuple(v) if isinstance(v, list) else v)
-        if self.evidence_drop_log_odds >= self.evidence_confirm_log_odds:
-            raise ValueError(f"parameter 'evidence.drop_log_odds' ({self.evidence_drop_log_odds}) must be "
-                             f"below 'evidence.confirm_log_odds' ({self.evidence_confirm_log_odds})")
-
-    @classmethod
-    def from_ros(cls, values: dict[str, Any]) -> "FusionParams":
-        """From {ROS name: value}; unknown names are refused with their name."""
-        unknown = sorted(set(values) - set(SPECS))
-        if unknown:
-            raise ValueError(f"unknown fusion parameter(s): {', '.join(unknown)}")
-        return cls(**{SPECS[k].attr: v for k, v in values.items()})
-
-    def with_ros(self, values: dict[str, Any]) -> "FusionParams":
-        """A copy with some parameters changed (ROS names), validated as a whole."""
-        merged = self.to_ros()
-        merged.update(values)
-        return FusionParams.from_ros(merged)
-
-    def to_ros(self) -> dict[str, Any]:
-        out = {}
-        for spec in PARAMETERS:
-            v = getattr(self, spec.attr)
-            out[spec.name] = list(v) if isinstance(spec.default, list) else v
-        return out
+FusionParams = params_class(
+    "FusionParams", PARAMETERS,
+    "Validated values of every parameter in `PARAMETERS` (attribute = name with '.' -> '_'; "
+    "defaults and limits from the table).", __name__,
+    namespace={"__post_init__": _check_log_odds})

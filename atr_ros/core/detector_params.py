@@ -1,0 +1,174 @@
+"""The detector's parameters: one table for the node, `atr detect`, `atr evaluate`, `atr demo`
+and the core's `DetectorParams`, and the one rule that resolves a class's thresholds.
+
+The node declares `DETECTOR_PARAMS` plus a `thresholds.<class>.t1` / `.t2` pair per class of the
+targets file (`threshold_specs`); the offline tools read a ROS params file against the same specs
+(`resolve_detector_values`); the pipeline gets a `DetectorParams` made from those values
+(`detector_params`). Without a params file every entry point therefore runs the shipped
+configuration, which is the table's defaults (config/detector.yaml restates them).
+
+A class's thresholds, first found wins: `thresholds.<class>.*` (params file, `-p`, or run time),
+the targets file's `thresholds` for that class, `default_t1` / `default_t2`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import field, replace
+
+from atr_ros.core.detect import COMPETITION_RULES, MODES, POLARITIES, DetectorConfig
+from atr_ros.core.models import TargetModel
+from atr_ros.core.params import ParamSpec, existing_file, params_class, resolve_values
+
+#: The detector's parameters (config/detector.yaml), per-class thresholds aside (`threshold_specs`).
+DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("targets_file", "", "targets file (YAML, see README 'Targets file'); empty: the "
+              "installed config/targets.yaml", read_only=True, check=existing_file),
+    ParamSpec("a", 0.5, "weight a of the first metric in the dual statistic a*z1 + (1-a)*z2 (thesis eq. 2.4)",
+              range=(0.0, 1.0)),
+    ParamSpec("azimuth_step_deg", 10.0, "azimuth step of the template bank, degrees",
+              range=(0.5, 180.0), read_only=True),
+    ParamSpec("polarity", "bright", "target contrast: bright targets on dark ground, dark on "
+              "bright, or both", choices=POLARITIES),
+    ParamSpec("search_mode", "fast", "fast: frequency-domain region-of-interest pre-screen "
+              "(thesis 3.3); exhaustive: every pixel, azimuth and class", choices=MODES),
+    ParamSpec("binarize_threshold", 0.5, "threshold T of X-bar(T) in the second metric", range=(0.0, 1.0)),
+    ParamSpec("max_range", 500.0, "ground farther than this slant range (metres) is not searched",
+              range=(1.0, 100000.0)),
+    ParamSpec("ground_height", 0.0, "height of the flat ground plane in the world frame, metres",
+              range=(-10000.0, 10000.0)),
+    ParamSpec("max_pose_age", 0.1, "an image needs a pose within this many seconds of its stamp",
+              range=(0.0, 10.0)),
+    ParamSpec("pose_wait", 0.1, "how long a frame waits for the pose of its stamp to arrive, seconds",
+              range=(0.0, 2.0)),
+    ParamSpec("publish_annotated", False, "publish atr/annotated (the image with candidates drawn)"),
+    ParamSpec("world_frame", "map", "frame id of the world (ENU) frame: poses and detections",
+              read_only=True, check=lambda v: None if v.strip() else "world_frame must not be empty"),
+    ParamSpec("camera_mount", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0], "body->optical transform [x, y, z, "
+              "roll, pitch, yaw] (m, rad) when `pose` is the body pose; all zeros: pose is the optical frame",
+              length=(6,), read_only=True),
+    ParamSpec("band_tolerance", 0.1, "template scale spread allowed inside one range band (0.1 = 10%)",
+              range=(0.01, 2.0)),
+    ParamSpec("min_band_rows", 8, "a range band is never cut shorter than this many rows",
+              range=(1, 100000)),
+    ParamSpec("view_tolerance_deg", 15.0, "ray direction spread allowed inside one search tile, degrees "
+              "(templates of one view must fit the perspective of the whole tile)", range=(0.5, 180.0)),
+    ParamSpec("min_tile_px", 32, "search tiles are never cut narrower or shorter than this (pixels)",
+              range=(4, 100000)),
+    ParamSpec("default_t1", 0.6, "threshold T1 on z1 for classes the targets file gives none",
+              range=(0.0, 1.0), read_only=True),
+    ParamSpec("default_t2", 0.8, "threshold T2 on z2 for classes the targets file gives none",
+              range=(0.0, 1.0), read_only=True),
+    ParamSpec("nominal_altitude", 0.0, "without a pose, search as if seen from nadir at this "
+              "height (detections then have no world position); 0: skip frames without a pose",
+              range=(0.0, 100000.0)),
+    ParamSpec("template_margin", 0.2, "ring of background around every silhouette in the second "
+              "metric's window, as a fraction of its mean side: z2 then sees the target's surround",
+              range=(0.0, 1.0)),
+    ParamSpec("cluster_factor", 0.5, "candidates of one class closer than cluster_factor * (J + K) "
+              "are one target (thesis 3.1.2 uses 1: it also merges targets a body length apart)",
+              range=(0.05, 2.0)),
+    ParamSpec("competition", "score", "how overlapping candidates of different classes are ranked, after "
+              "declared before undeclared: score (the normalised a*z1 + (1-a)*z2) or raw (the thesis' raw "
+              "dual statistic of eq. 3.1, which favours the larger template)", choices=COMPETITION_RULES),
+    ParamSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages",
+              range=(0.1, 60.0), read_only=True),
+)
+
+SPECS: dict[str, ParamSpec] = {s.name: s for s in DETECTOR_PARAMS}
+#: fields the template bank is built with: they cannot change on a running pipeline
+BANK_FIELDS = ("azimuth_step_deg",)
+
+
+def threshold_specs(models: list[TargetModel], default_t1: float, default_t2: float) -> list[ParamSpec]:
+    """`thresholds.<class>.t1` / `.t2` for every class, their defaults resolved by the rule of
+    the module docstring (targets file, else default_t1 / default_t2); changeable at run time."""
+    specs = []
+    for m in models:
+        th = m.thresholds or {}
+        for key, default in (("t1", default_t1), ("t2", default_t2)):
+            specs.append(ParamSpec(f"thresholds.{m.name}.{key}", float(th.get(key, default)),
+                                   f"threshold {key.upper()} on z{key[1]} of class '{m.name}' "
+                                   f"(normalised, [0, 1])", range=(0.0, 1.0)))
+    return specs
+
+
+def class_thresholds(models: list[TargetModel], default_t1: float, default_t2: float,
+                     overrides: dict | None = None) -> dict[str, tuple[float, float]]:
+    """(t1, t2) of every class by the rule of the module docstring: `overrides` (class name ->
+    (t1, t2)), else the targets file's thresholds, else default_t1 / default_t2."""
+    overrides = overrides or {}
+    out = {}
+    for m in models:
+        th = m.thresholds or {}
+        t1, t2 = overrides.get(m.name, (th.get("t1", default_t1), th.get("t2", default_t2)))
+        out[m.name] = (float(t1), float(t2))
+    return out
+
+
+def thresholds_from_values(values: dict, class_names: list[str]) -> dict[str, tuple[float, float]]:
+    """class name -> (t1, t2) for the classes whose `thresholds.<class>.t1` and `.t2` are both in
+    `values` (ROS names)."""
+    out = {}
+    for name in class_names:
+        t1, t2 = values.get(f"thresholds.{name}.t1"), values.get(f"thresholds.{name}.t2")
+        if t1 is not None and t2 is not None:
+            out[name] = (float(t1), float(t2))
+    return out
+
+
+def _check_thresholds(p) -> None:
+    if not isinstance(p.thresholds, dict):
+        raise ValueError("thresholds must map class names to (t1, t2)")
+    for name, pair in p.thresholds.items():
+        if not isinstance(pair, (tuple, list)) or len(pair) != 2:
+            raise ValueError(f"thresholds[{name!r}] must be (t1, t2), got {pair!r}")
+        for key, v in zip(("t1", "t2"), pair):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0.0 <= v <= 1.0:
+                raise ValueError(f"thresholds.{name}.{key} must be in [0, 1], got {v!r}")
+    p.detector_config()     # the detector's own invariants (DetectorConfig checks them once)
+
+
+def _detector_config(p) -> DetectorConfig:
+    return DetectorConfig(a=p.a, binarize_threshold=p.binarize_threshold, polarity=p.polarity,
+                          mode=p.search_mode, margin=p.template_margin, cluster_factor=p.cluster_factor,
+                          competition=p.competition)
+
+
+DetectorParams = params_class(
+    "DetectorParams", DETECTOR_PARAMS,
+    """Validated values of the detector's table (attribute = parameter name), plus `thresholds`:
+    class name -> (t1, t2), the resolved thresholds of each class (`class_thresholds`); a class
+    missing there gets default_t1 / default_t2.""", __name__,
+    extra_fields=[("thresholds", dict, field(default_factory=dict))],
+    namespace={"__post_init__": _check_thresholds, "detector_config": _detector_config,
+               "with_thresholds": lambda self, th: replace(self, thresholds=dict(th))})
+
+
+def resolve_detector_values(given: dict, models: list[TargetModel], where: str, warn=None) -> dict:
+    """Every parameter value (ROS names) from a params file's or the command line's `given`
+    values, checked against the table and the classes' threshold specs: unknown names are
+    refused, thresholds of classes the targets file does not have are ignored and reported
+    through `warn(text)` (the node does the same). ValueError('<where>: reason')."""
+    base = {k: v for k, v in given.items() if not k.startswith("thresholds.")}
+    values = resolve_values(DETECTOR_PARAMS, base, where)
+    specs = threshold_specs(models, values["default_t1"], values["default_t2"])
+    per_class = {k: v for k, v in given.items() if k.startswith("thresholds.")}
+    known = {s.name for s in specs}
+    for name in sorted(set(per_class) - known):
+        parts = name.split(".")
+        if len(parts) == 3 and parts[2] in ("t1", "t2"):
+            if warn is not None:
+                warn(f"{where}: ignoring {name}: no class '{parts[1]}' in the targets file")
+        else:   # not even shaped like a threshold: a typo must not pass silently
+            raise ValueError(f"{where}: unknown parameter {name}")
+        per_class.pop(name)
+    values.update(resolve_values(specs, per_class, where))
+    return values
+
+
+def detector_params(values: dict, models: list[TargetModel]) -> "DetectorParams":
+    """DetectorParams from parameter values (ROS names; defaults for the ones not given), every
+    class's thresholds resolved (`class_thresholds`)."""
+    own = DetectorParams.from_ros({k: v for k, v in values.items() if k in SPECS})
+    given = thresholds_from_values(values, [m.name for m in models])
+    return own.with_thresholds(class_thresholds(models, own.default_t1, own.default_t2, given))
