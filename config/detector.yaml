@@ -6,9 +6,12 @@
 /**:
   ros__parameters:
     targets_file: ""            # empty: the installed config/targets.yaml (list order = class_id)
-    a: 0.5                      # run time; weight of z1 in the dual statistic a*z1 + (1-a)*z2 (eq. 2.4)
+    statistic: contrast         # contrast (contrast-invariant, default) or thesis (eqs. 3.2-3.3 exactly)
+    false_alarm_budget: 0.05    # run time; expected false alarms per frame the decision may make (0: thresholds alone)
+    min_surround_inside: 0.5    # run time; a candidate cut by the image border is declared with this much of its surround seen
+    a: 0.7                      # run time; weight of z1 in the dual statistic a*z1 + (1-a)*z2 (eq. 2.4)
     azimuth_step_deg: 10.0      # template bank azimuth step, degrees
-    polarity: bright            # run time; bright (targets on dark ground), dark, or both
+    polarity: both              # run time; bright (targets on dark ground), dark, or both
     search_mode: fast           # run time; fast (ROI pre-screen, thesis 3.3) or exhaustive
     binarize_threshold: 0.5     # run time; T of the thresholding X-bar(T) in the second metric
     max_range: 500.0            # run time; metres of slant range, farther ground is not searched
@@ -24,14 +27,13 @@
     min_tile_px: 32             # run time; smallest search tile side, pixels
     template_margin: 0.2        # run time; background ring of the second metric's window, fraction of the mean side
     cluster_factor: 0.5         # run time; one target per cluster_factor * (J + K) pixels (thesis: 1.0)
-    default_t1: 0.6             # T1 on z1 for classes the targets file gives no thresholds: a lit
-                                # target's mean brightness z1 is ~0.6-0.8 under Lambertian shading
-    default_t2: 0.8             # T2 on z2 for those classes: at most 20% bright pixels in the surround
+    default_t1: 0.7             # T1 on z1 for classes the targets file gives no thresholds (with the
+                                # contrast statistic: how well the silhouette fits, a correlation)
+    default_t2: 0.6             # T2 on z2 for those classes
     nominal_altitude: 0.0       # run time; without a pose, search as from nadir at this height (0: skip such frames)
-    competition: score          # run time; how overlapping classes are ranked: score or raw (eq. 3.1)
+    competition: fit            # run time; how overlapping classes are ranked: fit (z1), score or raw (eq. 3.1)
     diagnostics_period: 1.0     # seconds between /diagnostics messages
-    # Per-class thresholds T1 (on z1) and T2 (on z2), run time, win over the targets file's
-    # (config/targets.yaml gives the sphere t1 0.5); e.g.
+    # Per-class thresholds T1 (on z1) and T2 (on z2), run time, win over the targets file's; e.g.
     #   thresholds:
     #     box: {t1: 0.6, t2: 0.8}
     # Entries for classes the targets file does not have are ignored (with a warning).

@@ -10,9 +10,9 @@ import pytest
 from atr_ros.core import operators as op
 from atr_ros.core.detect import DetectorConfig, detect, detect_single
 from atr_ros.core.types import CANDIDATE_DTYPE, ClassTemplates, Template
-from test_detect_support import box_class, disk_class, disk_mask, paste, rectangle_mask
+from test_detect_support import thesis_config, box_class, disk_class, disk_mask, paste, rectangle_mask
 
-BOTH_MODES = [DetectorConfig(mode="fast"), DetectorConfig(mode="exhaustive")]
+BOTH_MODES = [thesis_config(mode="fast"), thesis_config(mode="exhaustive")]
 
 
 def box_template():
@@ -34,7 +34,7 @@ def figure_3_7_scene():
 @pytest.mark.parametrize("mode", ["fast", "exhaustive"])
 def test_worked_example_first_threshold_takes_the_stripe_second_removes_it(mode):
     X = figure_3_7_scene()
-    cfg = DetectorConfig(mode=mode, margin=0.0)      # the template exactly as given (thesis)
+    cfg = thesis_config(mode=mode, margin=0.0)      # the template exactly as given (thesis)
     # T1 alone (t2 = 0: everything that passes T1 is declared): two boxes and the stripe
     first_only = detect(X, [ClassTemplates(0, "box", box_template().templates, t1=0.8, t2=0.0)], cfg)
     assert len(first_only) == 3 and first_only["declared"].sum() == 3
@@ -65,9 +65,9 @@ def test_margin_widens_the_second_metric_window():
     X = figure_3_7_scene()
     tight = ClassTemplates(0, "box", [Template(np.ones((10, 10), np.float32), 0.0, (0.5, 0.5))], t1=0.8, t2=0.7)
     # J + K = 20 now, so the 34 px long stripe holds two cluster maxima: 2 boxes + 2 stripe points
-    literal = detect(X, [tight], DetectorConfig(margin=0.0))
+    literal = detect(X, [tight], thesis_config(margin=0.0))
     assert len(literal) == 4 and literal["declared"].sum() == 4 and np.all(literal["z2"] == 1)
-    c = detect(X, [tight], DetectorConfig())
+    c = detect(X, [tight], thesis_config())
     assert len(c) == 4 and c["declared"].sum() == 2
     assert sorted(c[c["declared"] == 1]["wcol"].tolist()) == [24, 124]
     assert np.allclose(c[c["declared"] == 1]["Z2"], 196)         # 14 x 14 window: |T| + |T'| * 1
@@ -80,7 +80,7 @@ def test_clustering_keeps_candidates_at_least_j_plus_k_apart():
         X[30:40, 30:40] = 0.9
         X[30:40, 30 + gap:40 + gap] = 0.85                       # the second one is a little dimmer
         for cfg in BOTH_MODES:
-            c = detect(X, [cls], DetectorConfig(mode=cfg.mode, margin=0.0))
+            c = detect(X, [cls], thesis_config(mode=cfg.mode, margin=0.0))
             c = c[c["z1"] > 0.84]
             assert len(c) == expect, (gap, cfg.mode)
             assert c["wcol"].min() == 34                         # the brighter one always survives
@@ -88,7 +88,7 @@ def test_clustering_keeps_candidates_at_least_j_plus_k_apart():
     X = np.full((80, 160), 0.1, np.float32)
     X[30:40, 30:40] = 0.9
     X[30:40, 50:60] = 0.85
-    c = detect(X, [cls], DetectorConfig(margin=0.0, cluster_factor=0.5))
+    c = detect(X, [cls], thesis_config(margin=0.0, cluster_factor=0.5))
     assert len(c[c["z1"] > 0.84]) == 2
 
 
@@ -113,13 +113,13 @@ def test_several_classes_with_their_own_thresholds_compete():
         assert set(near_box["class_id"].tolist()) == {0}
     # without competition the disk class also declares the box (only the box's corners lie
     # outside the disk's window), with a lower score than the box class
-    c = detect(X, [boxes, disks], DetectorConfig(class_overlap=0.0))
+    c = detect(X, [boxes, disks], thesis_config(class_overlap=0.0))
     inside = c[(c["class_id"] == 1) & (np.hypot(c["row"] - 30, c["col"] - 30) < 6)]
     box = c[c["class_id"] == 0][0]
     assert len(inside) == 1 and inside["z1"][0] >= 0.8 and inside["score"][0] < box["score"]
     # a class's own t1 decides its S1: above the disk's z1 its candidate disappears
     strict = disk_class(5.5, t1=0.97, t2=0.7)
-    c = detect(X, [boxes, strict], DetectorConfig())
+    c = detect(X, [boxes, strict], thesis_config())
     assert set(c[c["declared"] == 1]["class_id"].tolist()) == {0}
     assert not np.any(c["class_id"] == 1)
 
@@ -128,10 +128,10 @@ def test_polarity_dark_targets_on_bright_ground():
     X = np.full((70, 90), 0.85, np.float32)
     paste(X, rectangle_mask(11, 11, 0.0), 35, 45, 0.1)
     cls = box_class(11)
-    assert detect(X, [cls], DetectorConfig(polarity="bright"))["declared"].sum() == 0
+    assert detect(X, [cls], thesis_config(polarity="bright"))["declared"].sum() == 0
     for mode in ("fast", "exhaustive"):
         for pol in ("dark", "both"):
-            c = detect(X, [cls], DetectorConfig(polarity=pol, mode=mode))
+            c = detect(X, [cls], thesis_config(polarity=pol, mode=mode))
             dec = c[c["declared"] == 1]
             assert len(dec) == 1 and dec["polarity"][0] == 1
             assert (dec["row"][0], dec["col"][0]) == (35, 45)
@@ -144,10 +144,10 @@ def test_binarisation_rule_matters_on_bright_ground():
     X = np.full((70, 90), 0.55, np.float32)
     paste(X, rectangle_mask(11, 11, 0.0), 35, 45, 0.95)
     cls = box_class(11, t1=0.9, t2=0.7)
-    c = detect(X, [cls], DetectorConfig(binarize_threshold=0.5))
+    c = detect(X, [cls], thesis_config(binarize_threshold=0.5))
     assert c["declared"].sum() == 0 and c["z2"].max() == pytest.approx(0.0)
     for rule in ("otsu", "mean+1std"):
-        c = detect(X, [cls], DetectorConfig(binarize_threshold=rule))
+        c = detect(X, [cls], thesis_config(binarize_threshold=rule))
         dec = c[c["declared"] == 1]
         assert len(dec) == 1 and (dec["row"][0], dec["col"][0]) == (35, 45) and dec["z2"][0] == 1.0
 
@@ -164,13 +164,13 @@ def test_detect_single_is_the_argmax_of_equation_3_1():
         Zd = op.dual_statistic(X.astype(np.float64), t.mask.astype(np.float64), a, 0.5)
         if Zd.max() > best:
             best, where = Zd.max(), (np.unravel_index(np.argmax(Zd), Zd.shape), k)
-    c = detect_single(X, [cls], DetectorConfig(a=a, margin=0.0))
+    c = detect_single(X, [cls], thesis_config(a=a, margin=0.0))
     assert len(c) == 1
     (i, q), k = where
     assert (int(c["wrow"][0]), int(c["wcol"][0]), int(c["template"][0])) == (i, q, k) == (20, 31, 1)
     assert a * c["Z1"][0] + (1 - a) * c["Z2"][0] == pytest.approx(best, rel=1e-5)
     assert c["declared"][0] == 1
-    n = detect_single(X, [cls], DetectorConfig(a=a, margin=0.0), normalized=True)
+    n = detect_single(X, [cls], thesis_config(a=a, margin=0.0), normalized=True)
     assert (int(n["wrow"][0]), int(n["wcol"][0])) == (20, 31)
     assert n["score"][0] == pytest.approx(a * n["z1"][0] + (1 - a) * n["z2"][0])
 
@@ -180,9 +180,9 @@ def test_targets_at_the_border_use_mean_padding():
     X[0:6, 30:41] = 0.9                              # an 11 x 11 box cut by the top border: 6 rows show
     cls = ClassTemplates(0, "box", [Template(np.ones((11, 11), np.float32), 0.0, (0.0, 0.0))], t1=0.8, t2=0.0)
     for mode in ("fast", "exhaustive"):
-        assert len(detect(X, [cls], DetectorConfig(mode=mode))) == 0
+        assert len(detect(X, [cls], thesis_config(mode=mode))) == 0
     low = ClassTemplates(0, "box", cls.templates, t1=0.5, t2=0.0)
-    c = [detect(X, [low], DetectorConfig(mode=mode)) for mode in ("fast", "exhaustive")]
+    c = [detect(X, [low], thesis_config(mode=mode)) for mode in ("fast", "exhaustive")]
     assert np.array_equal(c[0], c[1]) and len(c[0]) == 1
     # best window centre (0, 35): 6 image rows of 0.9, 5 rows outside the image at the image mean
     assert (int(c[0]["wrow"][0]), int(c[0]["wcol"][0])) == (0, 35)
@@ -192,14 +192,14 @@ def test_targets_at_the_border_use_mean_padding():
 
 def test_output_layout_and_empty_results():
     X = np.full((30, 30), 0.1, np.float32)
-    c = detect(X, [box_class(7)], DetectorConfig())
+    c = detect(X, [box_class(7)], thesis_config())
     assert c.dtype == CANDIDATE_DTYPE and len(c) == 0
-    assert len(detect(X, [], DetectorConfig())) == 0
+    assert len(detect(X, [], thesis_config())) == 0
     # a class the template bank refused for this view (no templates) is skipped
     empty = ClassTemplates(3, "refused", [])
-    assert len(detect(X, [empty, box_class(7)], DetectorConfig())) == 0
+    assert len(detect(X, [empty, box_class(7)], thesis_config())) == 0
     X[10:17, 10:17] = 0.9
-    c = detect(X.astype(np.float64), [empty, box_class(7)], DetectorConfig())
+    c = detect(X.astype(np.float64), [empty, box_class(7)], thesis_config())
     assert len(c) == 1 and c["class_id"][0] == 0
 
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from atr_ros.core.detect import DetectorConfig, compete, competition_rank, detect
+from atr_ros.core.detect import compete, competition_rank, detect
 from atr_ros.core.types import CANDIDATE_DTYPE, ClassTemplates, Template
-from test_detect_support import box_class, paste, rectangle_mask
+from test_detect_support import thesis_config, box_class, paste, rectangle_mask
 
 
 def hull_class(t1=0.5, t2=0.8) -> ClassTemplates:
@@ -32,7 +32,7 @@ def test_large_target_with_a_small_template_inside_is_declared_as_the_large_clas
     classes = [box_class(8, t1=0.6, t2=0.8), hull_class()]
     # both classes pass both thresholds on the tank: the box on its lit top (the shaded sides in
     # its ring are below T = 0.5, so its z2 is 1), the hull template over the whole body
-    free = detect(X, classes, DetectorConfig(mode=mode, class_overlap=0.0))
+    free = detect(X, classes, thesis_config(mode=mode, class_overlap=0.0))
     at_tank = free[(np.hypot(free["row"] - 30, free["col"] - 40) < 3) & (free["declared"] == 1)]
     assert set(at_tank["class_id"].tolist()) == {0, 3}
     box, tank = at_tank[at_tank["class_id"] == 0][0], at_tank[at_tank["class_id"] == 3][0]
@@ -43,7 +43,7 @@ def test_large_target_with_a_small_template_inside_is_declared_as_the_large_clas
     # ... the raw dual statistic of eq. 3.1 prefers the template that explains the whole object
     assert competition_rank(tank[None], 0.5, "raw")[0] > 3 * competition_rank(box[None], 0.5, "raw")[0]
     for rule, winner in (("score", 0), ("raw", 3)):
-        c = detect(X, classes, DetectorConfig(mode=mode, competition=rule))
+        c = detect(X, classes, thesis_config(mode=mode, competition=rule))
         dec = c[c["declared"] == 1]
         near = dec[np.hypot(dec["row"] - 30, dec["col"] - 40) < 8]
         assert near["class_id"].tolist() == [winner], rule
@@ -69,4 +69,4 @@ def test_declared_beats_undeclared_before_any_rank():
     assert compete(c, gates, 0.5, competition_rank(c, 0.5, "raw")).tolist() == [False, True]
     assert compete(c, gates, 0.5).tolist() == [True, False]          # default rank: the score
     with pytest.raises(ValueError, match="competition"):
-        DetectorConfig(competition="loudest")
+        thesis_config(competition="loudest")

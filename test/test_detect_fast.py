@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from atr_ros.core import search
-from atr_ros.core.detect import DetectorConfig, detect
+from atr_ros.core.detect import detect
 from atr_ros.core.statistics import normalized_first
-from test_detect_support import (TRUCK_PARTS, box_class, disk_class, disk_mask, finish, paste, rectangle_mask,
+from test_detect_support import (thesis_config, TRUCK_PARTS, box_class, disk_class, disk_mask, finish, paste, rectangle_mask,
                                  textured_ground, truck_class)
 
 
@@ -61,8 +61,8 @@ def test_fast_finds_what_exhaustive_declares_on_textured_scenes():
     found = total = all_found = all_total = hits = targets = 0
     for seed in range(5):
         X, truth = scene(seed)
-        ex = detect(X, CLASSES, DetectorConfig(mode="exhaustive"))
-        fa = detect(X, CLASSES, DetectorConfig(mode="fast"))
+        ex = detect(X, CLASSES, thesis_config(mode="exhaustive"))
+        fa = detect(X, CLASSES, thesis_config(mode="fast"))
         f, t = matched(ex, fa)
         found, total = found + f, total + t
         f, t = matched(ex, fa, declared_only=False)
@@ -81,8 +81,8 @@ def test_fast_finds_what_exhaustive_declares_on_textured_scenes():
 def test_fast_equals_exhaustive_for_dark_targets(polarity):
     X, _ = scene(7)
     X = (1 - X).astype(np.float32)                # dark targets on bright ground
-    ex = detect(X, CLASSES, DetectorConfig(mode="exhaustive", polarity=polarity))
-    fa = detect(X, CLASSES, DetectorConfig(mode="fast", polarity=polarity))
+    ex = detect(X, CLASSES, thesis_config(mode="exhaustive", polarity=polarity))
+    fa = detect(X, CLASSES, thesis_config(mode="fast", polarity=polarity))
     f, t = matched(ex, fa)
     assert t >= 4 and f == t
     assert np.all(ex[ex["declared"] == 1]["polarity"] == 1)
@@ -137,8 +137,8 @@ def test_bright_frame_falls_back_and_still_agrees():
     assert used == [1]                              # the screen could not prune: exhaustive path
     assert all(np.array_equal(a, b) for a, b in
                zip(flats, search.exhaustive_candidates(img, prep, cls.t1, spectrum)))
-    ex = detect(X, [cls], DetectorConfig(mode="exhaustive"))
-    fa = detect(X, [cls], DetectorConfig(mode="fast"))
+    ex = detect(X, [cls], thesis_config(mode="exhaustive"))
+    fa = detect(X, [cls], thesis_config(mode="fast"))
     assert len(ex) >= 2 and np.array_equal(ex, fa)
 
 

@@ -11,6 +11,7 @@ import math
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
+from atr_ros.core.detect import DetectorConfig
 from atr_ros.core.operators import window_centre
 from atr_ros.core.types import ClassTemplates, Template
 
@@ -62,6 +63,17 @@ def truck_class(length: float = 26.0, width: float = 9.0, step_deg: float = 10.0
     return ClassTemplates(class_id, "truck",
                           [Template(rectangle_mask(length, width, y, TRUCK_PARTS), y, (0.0, 0.0)) for y in yaws],
                           t1=t1, t2=t2)
+
+
+#: The thesis' detector (chapter 3) as the earlier defaults had it: its statistic, bright targets,
+#: the equal-weight score, the thesis' cluster distance J + K and the competition by score.
+THESIS = dict(statistic="thesis", a=0.5, polarity="bright", cluster_factor=1.0, competition="score",
+              false_alarm_budget=0.0)
+
+
+def thesis_config(**changes) -> DetectorConfig:
+    """DetectorConfig of the thesis' detector, with `changes`."""
+    return DetectorConfig(**{**THESIS, **changes})
 
 
 def paste(image: np.ndarray, mask: np.ndarray, row: int, col: int, level: float) -> None:

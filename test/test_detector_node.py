@@ -89,7 +89,10 @@ def test_good_frame_gives_detections_markers_annotated_image(rig):
     assert math.hypot(box["x"] - 3.0, box["y"] - 2.0) < 0.3
     assert box["z"] == pytest.approx(0.0, abs=1e-4)
     assert 0.0 <= box["z1"] <= 1.0 and 0.0 <= box["z2"] <= 1.0
-    assert box["score"] == pytest.approx(0.5 * box["z1"] + 0.5 * box["z2"], abs=1e-5)
+    # the dual statistic (a = 0.7 by default) weighed by the box's significance against its
+    # background: a box far brighter than clean ground loses almost nothing to it
+    dual = 0.7 * box["z1"] + 0.3 * box["z2"]
+    assert 0.9 * dual <= box["score"] <= dual + 1e-6
     # the box is square (symmetry 90 deg): the azimuth is the truth modulo 90 deg, one step off at most
     err = (float(box["azimuth"]) - 0.4 + math.pi / 4) % (math.pi / 2) - math.pi / 4
     assert abs(err) <= math.radians(10.0) + 1e-6

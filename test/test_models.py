@@ -38,8 +38,7 @@ def test_default_targets_file_loads_every_class():
         low = m.mesh.vertices[m.mesh.vertices[:, 2] < 1.0]           # below a tank's overhanging gun
         centre = (low.min(axis=0) + low.max(axis=0)) / 2
         assert abs(centre[0]) < 0.1 and abs(centre[1]) < 1e-6        # footprint centre at the origin
-        # only the sphere carries thresholds of its own; the others take the detector's defaults
-        assert m.thresholds == ({"t1": 0.5, "t2": 0.8} if m.name == "sphere" else None)
+        assert m.thresholds is None                                  # the detector's defaults apply
     by = {m.name: m for m in models}
     assert by["box"].symmetry == pytest.approx(math.pi / 2)          # 2 x 2 footprint
     assert by["sphere"].symmetry == 0.0

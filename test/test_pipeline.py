@@ -171,10 +171,10 @@ def test_thresholds_and_weight_change_at_run_time(models):
 
 def test_thresholds_precedence_override_file_default(models):
     box_nofile = build_model({"name": "plain", "shape": "box", "size": [2, 2, 1]})
-    sphere = models[1]                                           # the shipped file gives it t1 0.5, t2 0.8
-    pipe = DetectorPipeline([sphere, box_nofile], DetectorParams(default_t1=0.6, default_t2=0.5))
+    tuned = build_model({"name": "tuned", "shape": "sphere", "radius": 0.8, "thresholds": {"t1": 0.5, "t2": 0.8}})
+    pipe = DetectorPipeline([tuned, box_nofile], DetectorParams(default_t1=0.6, default_t2=0.5))
     assert pipe.class_thresholds() == [(0.5, 0.8), (0.6, 0.5)]
-    pipe.update(thresholds={"sphere": (0.9, 0.95)})
+    pipe.update(thresholds={"tuned": (0.9, 0.95)})
     assert pipe.class_thresholds() == [(0.9, 0.95), (0.6, 0.5)]
 
 

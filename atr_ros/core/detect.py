@@ -38,15 +38,13 @@ from typing import Sequence
 
 import numpy as np
 
-from atr_ros.core import search
+from atr_ros.core import contrast, search
+from atr_ros.core.choices import COMPETITION_RULES, MODES, POLARITIES, STATISTICS
+from atr_ros.core.detector_params import SPECS
 from atr_ros.core.operators import as_image, check_weight
 from atr_ros.core.statistics import binarization_threshold, check_binarization_rule, raw_first, raw_second
 from atr_ros.core.types import CANDIDATE_DTYPE, ClassTemplates
 
-POLARITIES = ("bright", "dark", "both")
-MODES = ("fast", "exhaustive")
-#: how the class competition ranks overlapping candidates (after declared before undeclared)
-COMPETITION_RULES = ("raw", "score")
 
 
 def _unit(name, v, closed_top=True):
@@ -96,16 +94,19 @@ class DetectorConfig:
                         re-validated in time (see docs/detector.md).
     """
 
-    a: float = 0.5
-    binarize_threshold: float | str = 0.5
-    polarity: str = "bright"
-    mode: str = "fast"
+    a: float = SPECS["a"].default
+    binarize_threshold: float | str = SPECS["binarize_threshold"].default
+    polarity: str = SPECS["polarity"].default
+    mode: str = SPECS["search_mode"].default
     screen_offset: float = 0.4
     screen_scale: int = 2
-    cluster_factor: float = 1.0
+    cluster_factor: float = SPECS["cluster_factor"].default
     class_overlap: float = 0.5
-    margin: float = 0.2
-    competition: str = "score"
+    margin: float = SPECS["template_margin"].default
+    competition: str = SPECS["competition"].default
+    statistic: str = SPECS["statistic"].default
+    min_surround_inside: float = SPECS["min_surround_inside"].default
+    false_alarm_budget: float = SPECS["false_alarm_budget"].default
 
     def __post_init__(self):
         check_weight(self.a)
@@ -122,6 +123,12 @@ class DetectorConfig:
         if isinstance(f, bool) or not isinstance(f, (int, float)) or not math.isfinite(f) or f <= 0:
             raise ValueError(f"cluster_factor must be a positive number, got {f!r}")
         _unit("class_overlap", self.class_overlap)
+        if self.statistic not in STATISTICS:
+            raise ValueError(f"statistic must be one of {', '.join(STATISTICS)}, got {self.statistic!r}")
+        _unit("min_surround_inside", self.min_surround_inside)
+        b = self.false_alarm_budget
+        if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) or b < 0:
+            raise ValueError(f"false_alarm_budget must be a number >= 0, got {b!r}")
         if self.competition not in COMPETITION_RULES:
             raise ValueError(f"competition must be one of {', '.join(COMPETITION_RULES)}, got {self.competition!r}")
         m = self.margin
@@ -234,19 +241,23 @@ def competition_rank(cands: np.ndarray, a: float, rule: str = "score") -> np.nda
         return a * cands["Z1"].astype(np.float64) + (1 - a) * cands["Z2"].astype(np.float64)
     if rule == "score":
         return cands["score"].astype(np.float64)
+    if rule == "fit":
+        return cands["z1"].astype(np.float64)
     raise ValueError(f"competition must be one of {', '.join(COMPETITION_RULES)}, got {rule!r}")
 
 
-def compete(cands: np.ndarray, gates: np.ndarray, overlap: float, rank: np.ndarray | None = None) -> np.ndarray:
+def compete(cands: np.ndarray, gates: np.ndarray, overlap: float, rank: np.ndarray | None = None,
+            declared_first: bool = True) -> np.ndarray:
     """Mask of candidates kept by the class competition (module docstring): visited declared
-    first, then by decreasing `rank` (default: the normalised score; `competition_rank`)."""
+    first (unless `declared_first` is false), then by decreasing `rank` (default: the normalised
+    score; `competition_rank`)."""
     n = len(cands)
     keep = np.ones(n, bool)
     if n < 2 or overlap <= 0:
         return keep
     rank = cands["score"].astype(np.float64) if rank is None else np.asarray(rank, np.float64)
-    order = np.lexsort((cands["polarity"], cands["class_id"], -rank,
-                        -cands["declared"].astype(np.int64)))
+    first = -cands["declared"].astype(np.int64) if declared_first else np.zeros(n, np.int64)
+    order = np.lexsort((cands["polarity"], cands["class_id"], -rank, first))
     group = cands["class_id"].astype(np.int64) * 2 + cands["polarity"]
     kept: list[int] = []
     for i in order:
@@ -289,7 +300,8 @@ def _search_images(X, preps, config, polarity):
     return search.SearchImage.build(Xp, preps, binarization_threshold(Xp, config.binarize_threshold))
 
 
-def detect(image, classes: Sequence[ClassTemplates], config: DetectorConfig | None = None) -> np.ndarray:
+def detect(image, classes: Sequence[ClassTemplates], config: DetectorConfig | None = None,
+           frame_pixels: int | None = None) -> np.ndarray:
     """Candidates (CANDIDATE_DTYPE, best score first) of an unknown number of targets of several
     classes in `image` (float H x W in [0, 1]): eqs. 3.2-3.3 per class and polarity, then the
     class competition (module docstring). Every kept cluster maximum that passed t1 is returned;
@@ -302,6 +314,20 @@ def detect(image, classes: Sequence[ClassTemplates], config: DetectorConfig | No
     if not classes:
         return np.zeros(0, CANDIDATE_DTYPE)
     preps = [search.prepare(c, config.margin) for c in classes]
+    if config.statistic == "contrast":
+        found, gates = _contrast_candidates(X, classes, preps, config, frame_pixels or X.size)
+    else:
+        found, gates = _thesis_candidates(X, classes, preps, config)
+    cands = np.concatenate(found)
+    gate = np.concatenate(gates)
+    cands = cands[compete(cands, gate, config.class_overlap, competition_rank(cands, config.a, config.competition),
+                          declared_first=config.competition != "fit")]
+    order = np.lexsort((cands["col"], cands["row"], cands["class_id"], -cands["score"].astype(np.float64)))
+    return cands[order]
+
+
+def _thesis_candidates(X, classes, preps, config):
+    """Per class and polarity, the records of the thesis' detector (eqs. 3.2-3.3) and their gates."""
     found, gates = [], []
     for polarity in config.polarity_codes:
         img = _search_images(X, preps, config, polarity)
@@ -331,12 +357,54 @@ def detect(image, classes: Sequence[ClassTemplates], config: DetectorConfig | No
             recs, gate = _records(img, prep, ct, polarity, flat[keep], a_idx[keep], z1[keep], config)
             found.append(recs)
             gates.append(gate)
-    cands = np.concatenate(found)
-    gate = np.concatenate(gates)
-    cands = cands[compete(cands, gate, config.class_overlap,
-                          competition_rank(cands, config.a, config.competition))]
-    order = np.lexsort((cands["col"], cands["row"], cands["class_id"], -cands["score"].astype(np.float64)))
-    return cands[order]
+    return found, gates
+
+
+def contrast_pad(preps) -> int:
+    """Zero padding of the frame wide enough to gather any window of these classes."""
+    return int(max(max(p.layout.full.extent) + int(p.margins.max()) for p in preps)) + 1
+
+
+def class_background(X, prep, frame_pixels: float):
+    """The Background of a class in image X (its first template's contrast at a lattice of window
+    centres), with the frame's trials: the frame's area in template footprints times the class's
+    azimuth groups."""
+    J0, K0 = prep.shapes[0]
+    return contrast.sample_background(X, prep.masks[0], tuple(int(v) for v in prep.centres[0]), int(prep.margins[0]),
+                                      len(prep.layout.groups) * frame_pixels / float(J0 * K0))
+
+
+def cluster_s1(s1, tiles, radius_factor: float) -> np.ndarray:
+    """Indices of the S1 centres the thesis' clustering keeps (section 3.1.2), placed at their
+    footprint centres, visited by decreasing z1 (ties: raster order)."""
+    if not len(s1.rows):
+        return np.zeros(0, np.int64)
+    off = np.array([tiles[t].prep.offsets[a] for t, a in zip(s1.tile, s1.template)])
+    size = np.array([tiles[t].prep.shapes[a].sum() for t, a in zip(s1.tile, s1.template)], np.float64)
+    order_key = s1.rows * (1 << 20) + s1.cols
+    return cluster_maxima(s1.rows + off[:, 0], s1.cols + off[:, 1], s1.z1, radius_factor * size, order_key=order_key)
+
+
+def _contrast_candidates(X, classes, preps, config, frame_pixels):
+    """Per class and polarity, the records of the contrast-invariant statistic over the whole
+    image as one search tile (`atr_ros.core.contrast_search`)."""
+    from atr_ros.core import contrast_search as cs
+    img = cs.FrameImage(X, contrast_pad(preps))
+    found, gates = [], []
+    share = config.false_alarm_budget / (len(classes) * len(config.polarity_codes))
+    M, N = X.shape
+    for ct, prep in zip(classes, preps):
+        tiles = [cs.TileClass((0, M, 0, N), prep)]
+        background = class_background(X, prep, frame_pixels)
+        s1 = cs.search_class(img, tiles, 0, ct.t1, config.polarity_codes, [background], config.mode)
+        for polarity, s in s1.items():
+            keep = cluster_s1(s, tiles, config.cluster_factor)
+            expected = background.expected_false_alarms(s.delta[keep], polarity) if background is not None \
+                else np.zeros(len(keep))
+            recs, gate = cs.records(img, tiles, s, keep, ct.class_id, ct.t2, polarity, config, expected, share)
+            found.append(recs)
+            gates.append(gate)
+    return found, gates
 
 
 def detect_single(image, classes: Sequence[ClassTemplates], config: DetectorConfig | None = None,

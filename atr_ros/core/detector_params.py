@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import field, replace
 
-from atr_ros.core.detect import COMPETITION_RULES, MODES, POLARITIES, DetectorConfig
+from atr_ros.core.choices import COMPETITION_RULES, MODES, POLARITIES, STATISTICS
 from atr_ros.core.models import TargetModel
 from atr_ros.core.params import ParamSpec, existing_file, params_class, resolve_values
 
@@ -23,11 +23,21 @@ from atr_ros.core.params import ParamSpec, existing_file, params_class, resolve_
 DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("targets_file", "", "targets file (YAML, see README 'Targets file'); empty: the "
               "installed config/targets.yaml", read_only=True, check=existing_file),
-    ParamSpec("a", 0.5, "weight a of the first metric in the dual statistic a*z1 + (1-a)*z2 (thesis eq. 2.4)",
+    ParamSpec("statistic", "contrast", "the dual statistic: contrast (contrast-invariant: z1 the normalised "
+              "correlation of the window with the silhouette, z2 the surround and inside split at the "
+              "candidate's own midpoint) or thesis (z1 the mean brightness inside, z2 the share of pixels "
+              "under binarize_threshold around it, eqs. 3.2-3.3)", choices=STATISTICS),
+    ParamSpec("min_surround_inside", 0.5, "a candidate whose window reaches past the image border is "
+              "declared only when at least this fraction of its surround lies inside the image (the "
+              "rest is unknown, not clean)", range=(0.0, 1.0)),
+    ParamSpec("false_alarm_budget", 0.05, "contrast statistic: expected false alarms per frame the decision "
+              "may make (shared by the classes and polarities), judged against each image's own background "
+              "contrast; 0: declare by the thresholds alone", range=(0.0, 100.0)),
+    ParamSpec("a", 0.7, "weight a of the first metric in the dual statistic a*z1 + (1-a)*z2 (thesis eq. 2.4)",
               range=(0.0, 1.0)),
     ParamSpec("azimuth_step_deg", 10.0, "azimuth step of the template bank, degrees",
               range=(0.5, 180.0), read_only=True),
-    ParamSpec("polarity", "bright", "target contrast: bright targets on dark ground, dark on "
+    ParamSpec("polarity", "both", "target contrast: bright targets on dark ground, dark on "
               "bright, or both", choices=POLARITIES),
     ParamSpec("search_mode", "fast", "fast: frequency-domain region-of-interest pre-screen "
               "(thesis 3.3); exhaustive: every pixel, azimuth and class", choices=MODES),
@@ -54,9 +64,9 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
               "(templates of one view must fit the perspective of the whole tile)", range=(0.5, 180.0)),
     ParamSpec("min_tile_px", 32, "search tiles are never cut narrower or shorter than this (pixels)",
               range=(4, 100000)),
-    ParamSpec("default_t1", 0.6, "threshold T1 on z1 for classes the targets file gives none",
+    ParamSpec("default_t1", 0.7, "threshold T1 on z1 for classes the targets file gives none",
               range=(0.0, 1.0), read_only=True),
-    ParamSpec("default_t2", 0.8, "threshold T2 on z2 for classes the targets file gives none",
+    ParamSpec("default_t2", 0.6, "threshold T2 on z2 for classes the targets file gives none",
               range=(0.0, 1.0), read_only=True),
     ParamSpec("nominal_altitude", 0.0, "without a pose, search as if seen from nadir at this "
               "height (detections then have no world position); 0: skip frames without a pose",
@@ -67,7 +77,7 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("cluster_factor", 0.5, "candidates of one class closer than cluster_factor * (J + K) "
               "are one target (thesis 3.1.2 uses 1: it also merges targets a body length apart)",
               range=(0.05, 2.0)),
-    ParamSpec("competition", "score", "how overlapping candidates of different classes are ranked, after "
+    ParamSpec("competition", "fit", "how overlapping candidates of different classes are ranked, after "
               "declared before undeclared: score (the normalised a*z1 + (1-a)*z2) or raw (the thesis' raw "
               "dual statistic of eq. 3.1, which favours the larger template)", choices=COMPETITION_RULES),
     ParamSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages",
@@ -128,10 +138,14 @@ def _check_thresholds(p) -> None:
     p.detector_config()     # the detector's own invariants (DetectorConfig checks them once)
 
 
-def _detector_config(p) -> DetectorConfig:
+def _detector_config(p):
+    """The DetectorConfig of these params (imported here: the detector takes its defaults from
+    this module's table)."""
+    from atr_ros.core.detect import DetectorConfig
     return DetectorConfig(a=p.a, binarize_threshold=p.binarize_threshold, polarity=p.polarity,
                           mode=p.search_mode, margin=p.template_margin, cluster_factor=p.cluster_factor,
-                          competition=p.competition)
+                          competition=p.competition, statistic=p.statistic,
+                          min_surround_inside=p.min_surround_inside, false_alarm_budget=p.false_alarm_budget)
 
 
 DetectorParams = params_class(

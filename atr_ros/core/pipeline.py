@@ -29,7 +29,9 @@ import numpy as np
 
 from atr_ros.core.bands import SearchTile, search_tiles, tiles_at
 from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
-from atr_ros.core.detect import compete, competition_rank, detect
+from atr_ros.core import contrast_search as cs
+from atr_ros.core import search
+from atr_ros.core.detect import class_background, cluster_s1, compete, competition_rank, contrast_pad, detect
 from atr_ros.core.detector_params import BANK_FIELDS, SPECS, DetectorParams, class_thresholds
 from atr_ros.core.models import TargetModel
 from atr_ros.core.records import DETECTION_DTYPE, empty
@@ -122,6 +124,14 @@ class DetectorPipeline:
         tiles = self._tiles(camera, pose, params)
         config = params.detector_config()
         thresholds = self.class_thresholds(params)
+        if config.statistic == "contrast":
+            tile_classes = [self._tile_classes(camera, pose, tile, thresholds, params) for tile in tiles]
+            cands, gate = self._contrast_frame(gray, tiles, tile_classes, config)
+            keep = compete(cands, gate, config.class_overlap, competition_rank(cands, config.a, config.competition),
+                           declared_first=config.competition != "fit")
+            self.last_report = FrameReport(tiles=tiles, bands=len({t.band for t in tiles}), searched_pixels=gray.size,
+                                           candidates=len(cands), duplicates=0)
+            return self._register(cands[keep], camera, pose if geo else None, params.ground_height)
         found, gates, searched = [], [], 0
         for tile in tiles:
             classes = self._tile_classes(camera, pose, tile, thresholds, params)
@@ -136,10 +146,63 @@ class DetectorPipeline:
         # classes compete across tile boundaries as they do inside a tile (detect's own rule)
         kept = np.flatnonzero(keep)
         keep[kept[~compete(cands[kept], gate[kept], config.class_overlap,
-                           competition_rank(cands[kept], config.a, config.competition))]] = False
+                           competition_rank(cands[kept], config.a, config.competition),
+                           declared_first=config.competition != "fit")]] = False
         self.last_report = FrameReport(tiles=tiles, bands=len({t.band for t in tiles}), searched_pixels=searched,
                                        candidates=len(cands), duplicates=int(len(cands) - keep.sum()))
         return self._register(cands[keep], camera, pose if geo else None, params.ground_height)
+
+    def _contrast_frame(self, gray, tiles, tile_classes, config):
+        """Candidates of the contrast statistic over the frame (`atr_ros.core.contrast_search`):
+        per class, each range band's tiles searched together (one background, one screen), the
+        window centres clustered frame-wide, z2 at the kept ones; with their J + K gates."""
+        pol = config.polarity_codes
+        n_classes = len(self.models)
+        share = config.false_alarm_budget / (n_classes * len(pol))
+        prepared = [[search.prepare(c, config.margin) if c.templates else None for c in classes]
+                    for classes in tile_classes]
+        preps = [p for row in prepared for p in row if p is not None]
+        if not preps:
+            return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0)
+        img = cs.FrameImage(gray, contrast_pad(preps))
+        bands: dict[int, list[int]] = {}
+        for i, t in enumerate(tiles):
+            bands.setdefault(t.band, []).append(i)
+        found, gates = [], []
+        for cid in range(n_classes):
+            t1, t2 = tile_classes[0][cid].t1, tile_classes[0][cid].t2
+            members: list[cs.TileClass] = []
+            parts: dict[int, list] = {p: [] for p in pol}
+            expected: dict[int, list] = {p: [] for p in pol}
+            for band_tiles in bands.values():
+                own = [i for i in band_tiles if prepared[i][cid] is not None]
+                if not own:
+                    continue
+                tcs = [cs.TileClass((tiles[i].row0, tiles[i].row1, tiles[i].col0, tiles[i].col1), prepared[i][cid])
+                       for i in own]
+                central = int(np.argmin([abs((t.rect[0] + t.rect[1]) / 2 - gray.shape[0] / 2) +
+                                         abs((t.rect[2] + t.rect[3]) / 2 - gray.shape[1] / 2) for t in tcs]))
+                backgrounds = [class_background(img.crop(*tile_reach(t, img.pad)), t.prep, gray.size) for t in tcs]
+                found_band = cs.search_class(img, tcs, central, t1, pol, backgrounds, config.mode)
+                for p, s1 in found_band.items():
+                    exp = np.zeros(len(s1.rows))
+                    for ti, bg in enumerate(backgrounds):
+                        here = s1.tile == ti
+                        if bg is not None and here.any():
+                            exp[here] = bg.expected_false_alarms(s1.delta[here], p)
+                    s1.tile = s1.tile + len(members)
+                    parts[p].append(s1)
+                    expected[p].append(exp)
+                members.extend(tcs)
+            for p in pol:
+                s1 = cs.S1.concat(parts[p])
+                exp = np.concatenate(expected[p]) if expected[p] else np.zeros(0)
+                keep = cluster_s1(s1, members, config.cluster_factor)
+                recs, gate = cs.records(img, members, s1, keep, cid, t2, p, config, exp[keep] if len(exp) else exp,
+                                        share)
+                found.append(recs)
+                gates.append(gate)
+        return np.concatenate(found), np.concatenate(gates)
 
     @staticmethod
     def _check_image(gray: np.ndarray, camera: PinholeCamera) -> None:
@@ -239,7 +302,8 @@ class DetectorPipeline:
                 originals[c.class_id] = (c, idx)
         if not search:
             return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0), 0
-        cands = np.array(detect(np.ascontiguousarray(crop), search, config), dtype=CANDIDATE_DTYPE, copy=True)
+        cands = np.array(detect(np.ascontiguousarray(crop), search, config, frame_pixels=H * W),
+                         dtype=CANDIDATE_DTYPE, copy=True)
         cands["row"] += top
         cands["wrow"] += top
         cands["col"] += left
@@ -286,6 +350,12 @@ class _HeldView:
     camera: PinholeCamera
     geo: ViewGeometry
     classes: list[ClassTemplates]
+
+
+def tile_reach(t, reach: int) -> tuple[int, int, int, int]:
+    """A tile's rectangle widened by `reach` pixels each way: the pixels its windows see."""
+    r0, r1, c0, c1 = t.rect
+    return r0 - reach, r1 + reach, c0 - reach, c1 + reach
 
 
 def _close(a: ViewGeometry, b: ViewGeometry, params: DetectorParams) -> bool:

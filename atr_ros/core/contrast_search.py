@@ -1,0 +1,371 @@
+"""Where the contrast statistic's first stage (S1, eq. 3.2's role) lies in one frame.
+
+S1 of a class is every window centre whose best template has z1 >= t1 and a contrast at least
+`SIGNIFICANCE_FLOOR` spreads above the image's background (`contrast.Background`; below that a
+candidate's score is under a tenth of its dual statistic and it can never be declared). A window
+centre is searched with the templates of the search tile that holds it; tiles that share a range
+band share one background and, in the fast mode, one screen.
+
+- exhaustive (the reference): z1 of every template of the tile at every window centre of the
+  tile, by frequency-domain correlation (one inverse FFT per template per tile), honest at the
+  frame's borders (`contrast.dense_correlation`).
+- fast: per class and band, one correlation with a proxy template, the intersection of the
+  class's silhouettes over its azimuths (the pixels every azimuth covers: a disk for a box or a
+  truck, the silhouette itself for a sphere). A target of any azimuth fills the proxy as it fills
+  its own silhouette, so its proxy contrast is about its own; window centres whose proxy contrast
+  reaches `SCREEN_SIGNIFICANCE` (below the floor, for slack) and whose proxy correlation reaches
+  t1 - `SCREEN_FIT_SLACK` are evaluated exactly, every
+  template of their tile at once (gathered windows times the templates, one matrix product).
+  Unlike the thesis statistic's screen (`atr_ros.core.search`), this is not a bound: no bound
+  on a normalised correlation over unknown azimuths survives sensor noise (the positive part of
+  the noise over the union of azimuths outweighs any contrast). The screen's slack is measured
+  instead: on the tuning seeds the fast mode declares what the exhaustive one declares
+  (test/test_detect_modes_sim.py).
+
+Both modes evaluate z1 and the contrast from the same window sums (integral images of the whole
+frame), so a centre both evaluate has the same values to float rounding.
+
+Pure numpy / scipy: no ROS here.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.fft as sfft
+from numpy.lib.stride_tricks import sliding_window_view
+
+from atr_ros.core import contrast, search
+from atr_ros.core.search import PreparedClass
+from atr_ros.core.types import CANDIDATE_DTYPE
+
+#: A centre's contrast must reach this many background spreads to be in S1.
+SIGNIFICANCE_FLOOR = 3.0
+#: The fast screen keeps centres whose proxy contrast reaches this many spreads.
+SCREEN_SIGNIFICANCE = 2.0
+#: ... and whose proxy correlation reaches t1 less this (the proxy, smaller than a box's or a
+#: truck's silhouette, fits a little worse than the best template does).
+SCREEN_FIT_SLACK = 0.25
+#: Bytes of gathered windows evaluated at once (bounds memory whatever the number of survivors).
+GATHER_BYTES = 8 << 20
+
+
+@dataclass
+class TileClass:
+    """One class's templates prepared for one tile: the tile's rectangle in frame pixels and the
+    PreparedClass of its templates."""
+
+    rect: tuple[int, int, int, int]      # row0, row1, col0, col1 (window centres searched)
+    prep: PreparedClass
+
+
+@dataclass
+class S1:
+    """Window centres of S1 for one class and polarity (frame pixels), with each one's tile (index
+    into the band's TileClass list), best template, z1 and contrast Delta (signed)."""
+
+    rows: np.ndarray
+    cols: np.ndarray
+    tile: np.ndarray
+    template: np.ndarray
+    z1: np.ndarray
+    delta: np.ndarray
+
+    @classmethod
+    def empty(cls) -> "S1":
+        z = np.zeros(0, np.int64)
+        return cls(z, z, z, z, np.zeros(0, np.float32), np.zeros(0))
+
+    @classmethod
+    def concat(cls, parts: list["S1"]) -> "S1":
+        parts = [p for p in parts if len(p.rows)]
+        if not parts:
+            return cls.empty()
+        return cls(*(np.concatenate([getattr(p, f) for p in parts])
+                     for f in ("rows", "cols", "tile", "template", "z1", "delta")))
+
+
+class FrameImage:
+    """The whole frame as the contrast search sees it: X, its integral images (window sums in
+    O(1), honest at the borders) and X zero-padded for gathering windows of any template."""
+
+    def __init__(self, X: np.ndarray, pad: int):
+        self.X = X
+        self.shape = X.shape
+        self.sums = contrast.FrameSums(X)
+        self.pad = int(pad)
+        self.padded = np.pad(X, self.pad)
+
+    def crop(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+        M, N = self.shape
+        return self.X[max(r0, 0):min(r1, M), max(c0, 0):min(c1, N)]
+
+
+# --- exact evaluation --------------------------------------------------------------------------
+
+def window_stats(img: FrameImage, prep: PreparedClass, a: int, rows, cols):
+    """(n_in, s_w, q_w, n_w) of template a's window at centres (rows, cols) (any broadcastable
+    shape), over the pixels inside the frame."""
+    J, K = prep.shapes[a]
+    m = int(prep.margins[a])
+    anchor = (int(prep.centres[a, 0]), int(prep.centres[a, 1]))
+    n_in = contrast.valid_counts(img.shape, _mask_integral(prep, a), anchor, rows, cols)
+    size, wanchor = (int(J) + 2 * m, int(K) + 2 * m), (anchor[0] + m, anchor[1] + m)
+    M, N = img.shape
+    n_w = (np.minimum(rows - wanchor[0] + size[0], M) - np.maximum(rows - wanchor[0], 0)).clip(0) * \
+          (np.minimum(cols - wanchor[1] + size[1], N) - np.maximum(cols - wanchor[1], 0)).clip(0)
+    s_w = contrast.box_sums(img.sums.I1, img.shape, size, wanchor, rows, cols)
+    q_w = contrast.box_sums(img.sums.I2, img.shape, size, wanchor, rows, cols)
+    return n_in, s_w, q_w, n_w, float(size[0] * size[1])
+
+
+def _mask_integral(prep: PreparedClass, a: int) -> np.ndarray:
+    cache = prep.layout.__dict__.setdefault("_mask_integrals", {})
+    hit = cache.get(a)
+    if hit is None:
+        hit = contrast.integral(prep.masks[a])
+        cache[a] = hit
+    return hit
+
+
+def _statistic(s_in, n_in, s_w, q_w, n_w, full):
+    """(r weighted by the evidence seen, Delta) from window sums (`contrast.correlation_from_sums`)."""
+    r = contrast.correlation_from_sums(s_in, n_in, s_w, q_w, n_w) * contrast.evidence_weight(n_w / full)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        delta = np.where((n_in > 0) & (n_w > n_in), s_in / n_in - (s_w - s_in) / (n_w - n_in), 0.0)
+    return r, delta
+
+
+def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np.ndarray):
+    """r (evidence-weighted) and Delta of every template at window centres (rows, cols): two
+    (n, A) arrays. The sums inside the silhouettes come from gathered windows of the zero-padded
+    frame (one matrix product per chunk), the window sums from the integral images."""
+    full_layout = prep.layout.full
+    (ur, uc), (ju, ku) = full_layout.anchor, full_layout.canvas
+    n, A = len(rows), prep.count
+    s_in = np.zeros((n, A), np.float64)
+    view = sliding_window_view(img.padded, (ju, ku))
+    step = max(1, GATHER_BYTES // (4 * ju * ku))
+    for s in range(0, n, step):
+        rr, cc = rows[s:s + step], cols[s:s + step]
+        win = view[rr + (img.pad - ur), cc + (img.pad - uc)].reshape(len(rr), ju * ku)
+        s_in[s:s + step] = win @ full_layout.matrix
+    # every template's window at once: (n, A) corners into the integral images
+    m = prep.margins
+    size = prep.shapes + 2 * m[:, None]                       # (A, 2)
+    wanchor = prep.centres + m[:, None]
+    rr, cc = rows[:, None], cols[:, None]
+    M, N = img.shape
+    top, left = rr - wanchor[None, :, 0], cc - wanchor[None, :, 1]
+    a0, a1 = np.clip(top, 0, M), np.clip(top + size[None, :, 0], 0, M)
+    b0, b1 = np.clip(left, 0, N), np.clip(left + size[None, :, 1], 0, N)
+    I1, I2 = img.sums.I1, img.sums.I2
+    s_w = I1[a1, b1] - I1[a0, b1] - I1[a1, b0] + I1[a0, b0]
+    q_w = I2[a1, b1] - I2[a0, b1] - I2[a1, b0] + I2[a0, b0]
+    n_w = (a1 - a0) * (b1 - b0)
+    n_in = np.broadcast_to(prep.inside[None, :], (n, A)).copy()
+    clipped = np.flatnonzero((n_w < size.prod(axis=1)[None, :]).any(axis=1))
+    if len(clipped):        # windows that reach past the frame: count the silhouette's pixels inside it
+        for a in range(A):
+            n_in[clipped, a] = contrast.valid_counts(img.shape, _mask_integral(prep, a),
+                                                     (int(prep.centres[a, 0]), int(prep.centres[a, 1])),
+                                                     rows[clipped], cols[clipped])
+    return _statistic(s_in, n_in, s_w, q_w, n_w, size.prod(axis=1)[None, :].astype(np.float64))
+
+
+def dense_tile(img: FrameImage, prep: PreparedClass, rect):
+    """r (evidence-weighted) and Delta of every template at every window centre of the tile
+    rectangle, by FFT of the tile's crop (wide enough for every window): two (A, h, w) arrays."""
+    r0, r1, c0, c1 = rect
+    reach = int(max(prep.layout.full.extent)) + int(prep.margins.max()) + 1
+    cr0, cc0 = max(r0 - reach, 0), max(c0 - reach, 0)
+    crop = img.crop(r0 - reach, r1 + reach, c0 - reach, c1 + reach)
+    sums = contrast.FrameSums(np.ascontiguousarray(crop))
+    rows = np.arange(r0, r1)[:, None]
+    cols = np.arange(c0, c1)[None, :]
+    A = prep.count
+    r_all = np.zeros((A, r1 - r0, c1 - c0))
+    d_all = np.zeros_like(r_all)
+    for a in range(A):
+        mask = prep.masks[a]
+        anchor = (int(prep.centres[a, 0]), int(prep.centres[a, 1]))
+        shape = contrast.template_fft_shape(crop.shape, mask.shape, anchor)
+        corr = sfft.irfft2(sums.spectrum(shape) * _spectrum(prep, a, shape), s=shape)
+        s_in = corr[r0 - cr0:r1 - cr0, c0 - cc0:c1 - cc0]
+        n_in, s_w, q_w, n_w, full = window_stats(img, prep, a, rows, cols)
+        r_all[a], d_all[a] = _statistic(s_in, n_in, s_w, q_w, n_w, full)
+    return r_all, d_all
+
+
+def _spectrum(prep: PreparedClass, a: int, shape):
+    cache = prep.layout.__dict__.setdefault("_spectra", {})
+    key = (a, shape)
+    hit = cache.get(key)
+    if hit is None:
+        hit = search.anchored_spectrum(prep.masks[a], (int(prep.centres[a, 0]), int(prep.centres[a, 1])), shape)
+        if len(cache) > 64:
+            cache.clear()
+        cache[key] = hit
+    return hit
+
+
+# --- the proxy screen ------------------------------------------------------------------------
+
+@dataclass
+class Proxy:
+    """The pixels every template of a class covers (window centres aligned), as one template."""
+
+    mask: np.ndarray
+    anchor: tuple[int, int]
+    margin: int
+
+
+#: Consecutive azimuths share a proxy while their intersection keeps this share of the largest.
+PROXY_OVERLAP = 0.6
+
+
+def _proxy(full, members, margin: int) -> Proxy:
+    ju, ku = full.canvas
+    common = (full.matrix[:, members] > 0).all(axis=1).reshape(ju, ku)
+    rows, cols = np.nonzero(common)
+    r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+    ur, uc = full.anchor
+    return Proxy(common[r0:r1, c0:c1].astype(np.float32), (int(ur - r0), int(uc - c0)), margin)
+
+
+def proxies_of(prep: PreparedClass) -> list[Proxy]:
+    """The class's proxies: its azimuths (in order, the period wrapping round) cut into runs
+    whose silhouettes' intersection keeps at least PROXY_OVERLAP of the largest of them, one
+    proxy (the run's intersection, the largest surround ring) per run (module docstring)."""
+    full = prep.layout.full
+    inside = full.matrix > 0
+    A = prep.count
+    margin = int(prep.margins.max())
+    runs, start = [], 0
+    while start < A:
+        stop = start + 1
+        common = inside[:, start].copy()
+        while stop < A:
+            trial = common & inside[:, stop]
+            if trial.sum() < PROXY_OVERLAP * full.inside[start:stop + 1].max():
+                break
+            common, stop = trial, stop + 1
+        runs.append(list(range(start, stop)))
+        start = stop
+    if len(runs) > 1:       # the last run may join the first across the wrap of the period
+        joined = runs[-1] + runs[0]
+        if inside[:, joined].all(axis=1).sum() >= PROXY_OVERLAP * full.inside[joined].max():
+            runs = [joined] + runs[1:-1]
+    return [_proxy(full, run, margin) for run in runs]
+
+
+def proxy_statistic(img: FrameImage, proxy: Proxy, rect):
+    """r (evidence-weighted) and Delta of the proxy at every window centre of rect (frame
+    pixels), by FFT of rect's crop."""
+    r0, r1, c0, c1 = rect
+    J, K = proxy.mask.shape
+    reach = max(J, K) + proxy.margin + 1
+    cr0, cc0 = max(r0 - reach, 0), max(c0 - reach, 0)
+    crop = np.ascontiguousarray(img.crop(r0 - reach, r1 + reach, c0 - reach, c1 + reach))
+    shape = contrast.template_fft_shape(crop.shape, proxy.mask.shape, proxy.anchor)
+    spec = sfft.rfft2(crop, s=shape) * search.anchored_spectrum(proxy.mask, proxy.anchor, shape)
+    s_in = sfft.irfft2(spec, s=shape)[r0 - cr0:r1 - cr0, c0 - cc0:c1 - cc0]
+    rows, cols = np.arange(r0, r1)[:, None], np.arange(c0, c1)[None, :]
+    n_in = contrast.valid_counts(img.shape, contrast.integral(proxy.mask), proxy.anchor, rows, cols)
+    m = proxy.margin
+    size, wanchor = (J + 2 * m, K + 2 * m), (proxy.anchor[0] + m, proxy.anchor[1] + m)
+    M, N = img.shape
+    n_w = (np.minimum(rows - wanchor[0] + size[0], M) - np.maximum(rows - wanchor[0], 0)).clip(0) * \
+          (np.minimum(cols - wanchor[1] + size[1], N) - np.maximum(cols - wanchor[1], 0)).clip(0)
+    s_w = contrast.box_sums(img.sums.I1, img.shape, size, wanchor, rows, cols)
+    q_w = contrast.box_sums(img.sums.I2, img.shape, size, wanchor, rows, cols)
+    return _statistic(s_in, n_in, s_w, q_w, n_w, float(size[0] * size[1]))
+
+
+# --- one class over one band -----------------------------------------------------------------
+
+def _best(r, delta, polarity: int):
+    """Per centre, the best template's index, z1 and Delta for a polarity (r: (..., A))."""
+    z = r if polarity == 0 else -r
+    a = np.argmax(z, axis=-1)
+    take = np.expand_dims(a, -1)
+    return a, np.take_along_axis(z, take, -1)[..., 0], np.take_along_axis(delta, take, -1)[..., 0]
+
+
+def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: float, polarities,
+                 backgrounds: list, mode: str) -> dict[int, S1]:
+    """S1 of one class in the tiles of one band, per polarity (module docstring); `backgrounds`
+    holds each tile's Background (or None: no significance floor there)."""
+    parts: dict[int, list[S1]] = {p: [] for p in polarities}
+    if mode == "fast":
+        rect = (min(t.rect[0] for t in tiles), max(t.rect[1] for t in tiles),
+                min(t.rect[2] for t in tiles), max(t.rect[3] for t in tiles))
+        band = img.crop(*rect)
+        passed = np.zeros((rect[1] - rect[0], rect[3] - rect[2]), bool)
+        for proxy in proxies_of(tiles[central].prep):
+            pr, pd = proxy_statistic(img, proxy, rect)
+            pb = contrast.sample_background(band, proxy.mask, proxy.anchor, proxy.margin, 1.0)
+            centre, scale = (pb.centre, pb.scale) if pb is not None else (float(np.median(pd)), float(pd.std()) + 1e-9)
+            k = (pd - centre) / scale
+            for p in polarities:
+                sign = 1.0 if p == 0 else -1.0
+                passed |= (sign * k >= SCREEN_SIGNIFICANCE) & (sign * pr >= t1 - SCREEN_FIT_SLACK)
+    for ti, tile in enumerate(tiles):
+        r0, r1, c0, c1 = tile.rect
+        if mode == "fast":
+            keep = passed[r0 - rect[0]:r1 - rect[0], c0 - rect[2]:c1 - rect[2]]
+            rr, cc = np.nonzero(keep)
+            rows, cols = rr + r0, cc + c0
+            if not len(rows):
+                continue
+            r, delta = evaluate_at(img, tile.prep, rows, cols)
+        else:
+            r, delta = dense_tile(img, tile.prep, tile.rect)
+            r, delta = np.moveaxis(r, 0, -1).reshape(-1, tile.prep.count), np.moveaxis(delta, 0, -1).reshape(-1, tile.prep.count)
+            rr, cc = np.divmod(np.arange((r1 - r0) * (c1 - c0)), c1 - c0)
+            rows, cols = rr + r0, cc + c0
+        for p in polarities:
+            a, z1, d = _best(r, delta, p)
+            ok = z1 >= t1
+            if backgrounds[ti] is not None:
+                ok &= backgrounds[ti].significance(d, p) >= SIGNIFICANCE_FLOOR
+            idx = np.flatnonzero(ok)
+            parts[p].append(S1(rows[idx], cols[idx], np.full(len(idx), ti), a[idx], z1[idx].astype(np.float32),
+                               d[idx]))
+    return {p: S1.concat(v) for p, v in parts.items()}
+
+
+def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, class_id: int, t2: float,
+            polarity: int, config, expected: np.ndarray, share: float):
+    """Candidate records (CANDIDATE_DTYPE) of the kept S1 centres and their J + K gates: z2 (S2),
+    score = significance x (a z1 + (1 - a) z2), declared = z1 >= t1 (S1 holds only those),
+    z2 >= t2, enough of the surround inside the frame and, with a false-alarm budget, no more
+    expected background candidates this strong than the class's and polarity's share.
+    `expected` is `Background.expected_false_alarms` of every kept centre, `share` the class's and
+    polarity's share of the budget."""
+    idx = np.flatnonzero(keep) if keep.dtype == bool else np.asarray(keep)
+    out = np.zeros(len(idx), CANDIDATE_DTYPE)
+    gate = np.zeros(len(idx))
+    for j, i in enumerate(idx):
+        prep = tiles[int(s1.tile[i])].prep
+        a = int(s1.template[i])
+        inside, surround, frac = contrast.window_pixels(img.X, prep.masks[a], tuple(int(v) for v in prep.centres[a]),
+                                                        int(prep.margins[a]), int(s1.rows[i]), int(s1.cols[i]))
+        z2 = contrast.second_metric(inside, surround, dark=polarity == 1, seen=frac)
+        z1 = float(s1.z1[i])
+        e = float(expected[j])
+        rec = out[j]
+        rec["wrow"], rec["wcol"] = s1.rows[i], s1.cols[i]
+        rec["row"] = s1.rows[i] + prep.offsets[a, 0]
+        rec["col"] = s1.cols[i] + prep.offsets[a, 1]
+        rec["class_id"], rec["template"], rec["azimuth"] = class_id, a, prep.azimuths[a]
+        rec["z1"], rec["z2"] = z1, z2
+        rec["score"] = float(contrast.weight_of_evidence(e)) * (config.a * z1 + (1 - config.a) * z2)
+        rec["Z1"], rec["Z2"] = z1, z2
+        rec["polarity"] = polarity
+        declared = z2 >= t2 and frac >= config.min_surround_inside
+        if config.false_alarm_budget > 0:
+            declared = declared and e <= share
+        rec["declared"] = declared
+        gate[j] = float(prep.shapes[a].sum())
+    return out, gate

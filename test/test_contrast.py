@@ -1,0 +1,133 @@
+"""The contrast-invariant dual statistic (atr_ros.core.contrast), checked from first principles:
+the normalised correlation against numpy's own, invariance to gain and offset, honest borders,
+the second metric on stripes and half-filled silhouettes, and the false-alarm budget."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from atr_ros.core import contrast
+from atr_ros.core.detect import DetectorConfig, detect
+from atr_ros.core.types import ClassTemplates, Template
+from test_detect_support import disk_mask, paste, rectangle_mask, textured_ground
+
+
+def direct_correlation(X, mask, anchor, margin, row, col):
+    """Pearson's r of the window's in-image pixels with the silhouette (numpy's corrcoef)."""
+    J, K = mask.shape
+    win = np.full((J + 2 * margin, K + 2 * margin), np.nan)
+    T = np.zeros_like(win)
+    T[margin:margin + J, margin:margin + K] = mask
+    r0, c0 = row - anchor[0] - margin, col - anchor[1] - margin
+    for i in range(win.shape[0]):
+        for j in range(win.shape[1]):
+            if 0 <= r0 + i < X.shape[0] and 0 <= c0 + j < X.shape[1]:
+                win[i, j] = X[r0 + i, c0 + j]
+    seen = np.isfinite(win)
+    return float(np.corrcoef(win[seen], T[seen])[0, 1]), seen.mean()
+
+
+def dense(X, mask, margin):
+    anchor = ((mask.shape[0] + 1) // 2 - 1, (mask.shape[1] + 1) // 2 - 1)
+    from atr_ros.core.search import anchored_spectrum
+    return contrast.dense_correlation(contrast.FrameSums(X), mask, anchor, margin, anchored_spectrum), anchor
+
+
+@pytest.mark.parametrize("row,col", [(30, 40), (3, 40), (30, 1), (58, 77), (0, 0)])
+def test_dense_correlation_is_pearsons_r_over_the_pixels_inside_the_image(row, col):
+    rng = np.random.default_rng(3)
+    X = rng.random((60, 80)).astype(np.float32)
+    mask = disk_mask(5)
+    r, anchor = dense(X, mask, margin=3)
+    want, seen = direct_correlation(X, mask, anchor, 3, row, col)
+    assert r[row, col] == pytest.approx(want * contrast.evidence_weight(seen), abs=1e-4)
+
+
+def test_gain_and_offset_change_nothing():
+    rng = np.random.default_rng(4)
+    X = (0.3 + 0.05 * rng.standard_normal((90, 110))).clip(0.1, 0.9).astype(np.float32)
+    paste(X, rectangle_mask(12, 12, 0.3), 50, 40, 0.6)
+    paste(X, disk_mask(6), 20, 70, 0.55)
+    cls = [ClassTemplates(0, "box", [Template(rectangle_mask(12, 12, 0.3), 0.3, (0.0, 0.0))], t1=0.5, t2=0.3),
+           ClassTemplates(1, "disk", [Template(disk_mask(6), 0.0, (0.0, 0.0))], t1=0.5, t2=0.3)]
+    cfg = DetectorConfig(false_alarm_budget=0.0)
+    base = detect(X, cls, cfg)
+    assert len(base[base["declared"] == 1]) == 2
+    for gain, offset in ((0.5, 0.1), (1.1, -0.1), (0.25, 0.7)):
+        Y = (gain * X + offset).astype(np.float32)
+        assert 0.0 <= Y.min() and Y.max() <= 1.0
+        got = detect(Y, cls, cfg)
+        assert len(got) == len(base)
+        for f in ("row", "col", "class_id", "declared"):
+            assert np.array_equal(got[f], base[f]), f
+        for f in ("z1", "z2", "score"):
+            assert np.allclose(got[f], base[f], atol=2e-3), f
+
+
+def test_a_dark_target_is_found_by_the_default_polarity_and_has_the_same_scores_as_its_negative():
+    rng = np.random.default_rng(5)
+    X = (0.7 + 0.03 * rng.standard_normal((80, 80))).clip(0, 1).astype(np.float32)
+    paste(X, disk_mask(7), 40, 40, 0.2)
+    cls = [ClassTemplates(0, "disk", [Template(disk_mask(7), 0.0, (0.0, 0.0))], t1=0.5, t2=0.3)]
+    dark = detect(X, cls, DetectorConfig())
+    assert dark[0]["declared"] == 1 and dark[0]["polarity"] == 1
+    assert (dark[0]["row"], dark[0]["col"]) == (40, 40)
+    bright = detect(np.float32(1) - X, cls, DetectorConfig())
+    assert bright[0]["polarity"] == 0 and bright[0]["z1"] == pytest.approx(dark[0]["z1"], abs=1e-4)
+    assert bright[0]["z2"] == pytest.approx(dark[0]["z2"], abs=1e-6)
+    assert not detect(X, cls, DetectorConfig(polarity="bright"))["declared"].any()
+
+
+def test_second_metric_sees_a_stripe_through_the_surround_and_a_half_filled_disk():
+    inside_full = np.full(100, 0.9)
+    clean = np.full(140, 0.2)
+    assert contrast.second_metric(inside_full, clean, dark=False) == 1.0
+    striped = clean.copy()
+    striped[:56] = 0.9                                   # 40 % of the surround as bright as the target
+    assert contrast.second_metric(inside_full, striped, dark=False) == pytest.approx(0.6)
+    half = inside_full.copy()
+    half[:50] = 0.2                                      # a stripe narrower than the disk: half of it dark
+    assert contrast.second_metric(half, clean, dark=False) <= 0.5
+    assert contrast.second_metric(inside_full, clean, dark=True) == 0.0       # no dark target there
+    # the unseen part of a surround counts as undecided, neither clean nor cluttered
+    assert contrast.second_metric(inside_full, clean, dark=False, seen=0.4) == pytest.approx(0.4 + 0.5 * 0.6)
+
+
+def test_a_candidate_whose_surround_is_mostly_outside_the_image_is_not_declared():
+    rng = np.random.default_rng(6)
+    X = (0.2 + 0.02 * rng.standard_normal((60, 60))).clip(0, 1).astype(np.float32)
+    box = Template(rectangle_mask(14, 14, 0.0), 0.0, (0.0, 0.0))
+    paste(X, box.mask, 30, 30, 0.8)                       # inside
+    paste(X, box.mask, 2, 30, 0.8)                        # cut by the top border at its middle
+    cls = [ClassTemplates(0, "box", [box], t1=0.5, t2=0.3)]
+    got = detect(X, cls, DetectorConfig(min_surround_inside=0.7, false_alarm_budget=0.0))
+    by_row = {int(round(r)): d for r, d in zip(got["row"], got["declared"])}
+    assert by_row[30] == 1 and 2 in by_row and by_row[2] == 0
+    lenient = detect(X, cls, DetectorConfig(min_surround_inside=0.3, false_alarm_budget=0.0))
+    assert lenient[lenient["row"] == 2]["declared"].all()
+    whole, cut = (lenient[lenient["row"] == r][0] for r in (30, 2))
+    assert cut["score"] < whole["score"]                 # less evidence, honestly scored lower
+
+
+def test_the_budget_declares_what_stands_out_of_its_textured_background():
+    """Smooth ground texture at the target's scale holds blobs a box template fits (z1 >= t1): the
+    thresholds alone declare them; the budget declares only what stands out of the ground's own
+    contrast spread (the three boxes), whatever the texture's amplitude."""
+    box = Template(rectangle_mask(12, 12, 0.0), 0.0, (0.0, 0.0))
+    cls = [ClassTemplates(0, "box", [box], t1=0.5, t2=0.3)]
+    for amplitude in (0.03, 0.08):
+        rng = np.random.default_rng(7)
+        X = textured_ground((200, 200), rng, mean=0.4, std=amplitude, noise=amplitude / 4, smooth=4.0)
+        for r, c in ((40, 40), (40, 150), (150, 90)):
+            paste(X, box.mask, r, c, 0.4 + 5 * amplitude)
+        X = np.clip(X, 0, 1).astype(np.float32)
+        got = detect(X, cls, DetectorConfig(false_alarm_budget=0.05, polarity="bright"))
+        declared = {(int(r), int(c)) for r, c in zip(got["row"][got["declared"] == 1], got["col"][got["declared"] == 1])}
+        assert declared == {(40, 40), (40, 150), (150, 90)}, (amplitude, declared)
+        loose = detect(X, cls, DetectorConfig(false_alarm_budget=0.0, polarity="bright"))
+        assert loose["declared"].sum() > 3, amplitude
+    # expected false alarms fall as the contrast grows, by the tail model
+    bg = contrast.Background(centre=0.0, scale=0.01, trials=1000.0)
+    e = bg.expected_false_alarms(np.array([0.03, 0.06, 0.09]), 0)
+    assert e[0] > e[1] > e[2] and e[1] / e[2] == pytest.approx(np.exp(3 / contrast.TAIL_SCALE))
+    assert bg.expected_false_alarms(np.array([-0.09]), 1)[0] == pytest.approx(e[2])   # dark: the mirror
