@@ -27,20 +27,32 @@ def direct_correlation(X, mask, anchor, margin, row, col):
     return float(np.corrcoef(win[seen], T[seen])[0, 1]), seen.mean()
 
 
-def dense(X, mask, margin):
-    anchor = ((mask.shape[0] + 1) // 2 - 1, (mask.shape[1] + 1) // 2 - 1)
-    from atr_ros.core.search import anchored_spectrum
-    return contrast.dense_correlation(contrast.FrameSums(X), mask, anchor, margin, anchored_spectrum), anchor
+def one_template_class(mask, margin):
+    from atr_ros.core.search import prepare
+    ct = ClassTemplates(0, "t", [Template(mask, 0.0, (0.0, 0.0))])
+    prep = prepare(ct, 0.0)
+    prep.margins[:] = margin
+    return prep
 
 
 @pytest.mark.parametrize("row,col", [(30, 40), (3, 40), (30, 1), (58, 77), (0, 0)])
-def test_dense_correlation_is_pearsons_r_over_the_pixels_inside_the_image(row, col):
+def test_both_evaluations_give_pearsons_r_over_the_pixels_inside_the_image(row, col):
+    """The FFT path (every centre, the exhaustive mode) and the gathered path (chosen centres,
+    the fast mode) against numpy's corrcoef of the window's in-image pixels with the silhouette."""
+    from atr_ros.core import contrast_search as cs
     rng = np.random.default_rng(3)
     X = rng.random((60, 80)).astype(np.float32)
     mask = disk_mask(5)
-    r, anchor = dense(X, mask, margin=3)
+    prep = one_template_class(mask, 3)
+    img = cs.FrameImage(X, 20)
+    dense_r, dense_d = cs.dense_tile(img, prep, (0, 60, 0, 80))
+    at_r, at_d = cs.evaluate_at(img, prep, np.array([row]), np.array([col]))
+    anchor = (int(prep.centres[0, 0]), int(prep.centres[0, 1]))
     want, seen = direct_correlation(X, mask, anchor, 3, row, col)
-    assert r[row, col] == pytest.approx(want * contrast.evidence_weight(seen), abs=1e-4)
+    want *= float(contrast.evidence_weight(seen))
+    assert dense_r[0, row, col] == pytest.approx(want, abs=1e-4)
+    assert at_r[0, 0] == pytest.approx(want, abs=1e-5)
+    assert at_d[0, 0] == pytest.approx(dense_d[0, row, col], abs=1e-4)
 
 
 def test_gain_and_offset_change_nothing():

@@ -70,51 +70,26 @@ def valid_counts(shape: tuple[int, int], mask_integral: np.ndarray, anchor: tupl
     return I[r1, c1] - I[r0, c1] - I[r1, c0] + I[r0, c0]
 
 
-def box_sums(I: np.ndarray, shape: tuple[int, int], size: tuple[int, int], anchor: tuple[int, int],
-             rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """Sum of an image (integral `I`) over a size[0] x size[1] window whose centre element is
-    `anchor`, at centres (rows, cols) (broadcast), over the window's pixels inside the image."""
-    r0 = np.clip(rows - anchor[0], 0, shape[0])
-    r1 = np.clip(rows - anchor[0] + size[0], 0, shape[0])
-    c0 = np.clip(cols - anchor[1], 0, shape[1])
-    c1 = np.clip(cols - anchor[1] + size[1], 0, shape[1])
-    return I[r1, c1] - I[r0, c1] - I[r1, c0] + I[r0, c0]
-
-
-def correlation_from_sums(s_in, n_in, s_w, q_w, n_w) -> np.ndarray:
-    """r = sqrt(p (1 - p)) (mu_in - mu_out) / sigma_W from window sums (module docstring): s_in,
-    n_in the sum and count inside the silhouette, s_w, q_w, n_w the window's sums of X, X^2 and
-    its count (all over pixels inside the image). 0 where the window is flat or a part is empty."""
-    s_in, n_in = np.asarray(s_in, np.float64), np.asarray(n_in, np.float64)
-    s_w, q_w, n_w = np.asarray(s_w, np.float64), np.asarray(q_w, np.float64), np.asarray(n_w, np.float64)
-    n_out = n_w - n_in
-    ok = (n_in > 0) & (n_out > 0)
+def statistic_from_sums(s_in, n_in, s_w, q_w, n_w, full):
+    """(r weighted by the evidence seen, Delta) from window sums (module docstring): s_in, n_in
+    the sum and count inside the silhouette, s_w, q_w, n_w the window's sums of X, X^2 and its
+    count, all over pixels inside the image, `full` the window's size. With
+    d = s_in - n_in mean_W, r = d / sqrt(n_in n_out var_W) (= sqrt(p (1 - p)) (mu_in - mu_out)
+    / sigma_W) and Delta = mu_in - mu_out = d n_W / (n_in n_out). r = Delta = 0 where the
+    window is flat or a part is empty."""
+    n_w = np.asarray(n_w, np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
-        mean_w = s_w / n_w
-        var_w = q_w / n_w - mean_w * mean_w
-        ok &= var_w > FLAT_VARIANCE
-        # sqrt(p (1 - p)) (mu_in - mu_out) = (s_in - n_in mean_w) / sqrt(n_in n_out): one division
-        r = (s_in - n_in * mean_w) / np.sqrt(n_in * n_out * var_w)
-    return np.where(ok, np.clip(r, -1.0, 1.0), 0.0)
-
-
-class FrameSums:
-    """One image's integral images (X, X^2), shared by every template and class searched in it."""
-
-    def __init__(self, X: np.ndarray):
-        self.X = X
-        self.shape = X.shape
-        self.I1 = integral(X)
-        self.I2 = integral(np.square(X, dtype=np.float64))
-        self._spectra: dict = {}
-
-    def spectrum(self, fft_shape: tuple[int, int]) -> np.ndarray:
-        """rfft2 of the zero-padded image at `fft_shape` (cached: one per size)."""
-        spec = self._spectra.get(fft_shape)
-        if spec is None:
-            spec = sfft.rfft2(self.X, s=fft_shape)
-            self._spectra[fft_shape] = spec
-        return spec
+        mean = s_w / n_w
+        var = q_w / n_w - mean * mean
+        n_out = n_w - n_in
+        d = s_in - n_in * mean
+        ok = (n_in > 0) & (n_out > 0) & (var > FLAT_VARIANCE)
+        r = np.where(ok, d / np.sqrt(n_in * n_out * var), 0.0)
+        delta = np.where(ok, d * n_w / (n_in * n_out), 0.0)
+    np.clip(r, -1.0, 1.0, out=r)
+    if np.any(n_w < full):
+        r *= evidence_weight(n_w / full)
+    return r, delta
 
 
 def template_fft_shape(shape: tuple[int, int], mask_shape: tuple[int, int],
@@ -124,26 +99,6 @@ def template_fft_shape(shape: tuple[int, int], mask_shape: tuple[int, int],
     (M, N), (J, K) = shape, mask_shape
     return (sfft.next_fast_len(M + max(anchor[0], J - 1 - anchor[0]), real=True),
             sfft.next_fast_len(N + max(anchor[1], K - 1 - anchor[1]), real=True))
-
-
-def dense_correlation(frame: FrameSums, mask: np.ndarray, anchor: tuple[int, int], margin: int,
-                      spectrum_of) -> np.ndarray:
-    """r of one template at every window centre of the image (float32 M x N), honest at the
-    borders. `anchor` is the mask's window-centre element, `margin` the surround ring's width;
-    `spectrum_of(mask, anchor, fft_shape)` gives the mask's anchored spectrum (cached by the caller)."""
-    M, N = frame.shape
-    J, K = mask.shape
-    fft_shape = template_fft_shape(frame.shape, mask.shape, anchor)
-    s_in = sfft.irfft2(frame.spectrum(fft_shape) * spectrum_of(mask, anchor, fft_shape), s=fft_shape)[:M, :N]
-    rows, cols = np.arange(M)[:, None], np.arange(N)[None, :]
-    n_in = valid_counts(frame.shape, integral(mask), anchor, rows, cols)
-    size, wanchor = (J + 2 * margin, K + 2 * margin), (anchor[0] + margin, anchor[1] + margin)
-    n_w = (np.minimum(rows - wanchor[0] + size[0], M) - np.maximum(rows - wanchor[0], 0)).clip(0) * \
-          (np.minimum(cols - wanchor[1] + size[1], N) - np.maximum(cols - wanchor[1], 0)).clip(0)
-    s_w = box_sums(frame.I1, frame.shape, size, wanchor, rows, cols)
-    q_w = box_sums(frame.I2, frame.shape, size, wanchor, rows, cols)
-    r = correlation_from_sums(s_in, n_in, s_w, q_w, n_w)
-    return (r * evidence_weight(n_w / float(size[0] * size[1]))).astype(np.float32)
 
 
 #: A window with at least this fraction of its pixels inside the image keeps its correlation.
@@ -204,8 +159,6 @@ def _split_quality(inside: np.ndarray, surround: np.ndarray, dark: bool) -> floa
 
 # --- the background's contrast distribution (false-alarm budget) ------------------------------
 
-#: Samples of the background's contrast taken per search image and class (a regular lattice).
-BACKGROUND_SAMPLES = 512
 #: The background's tail in significance units k (contrast minus the image's median contrast,
 #: over its robust spread): a background candidate passes k with probability
 #: TAIL_RATE * exp(-(k - TAIL_START) / TAIL_SCALE) per trial. The shape is a property of ground
@@ -220,8 +173,8 @@ REFERENCE_RATE = 0.05
 
 @dataclass(frozen=True)
 class Background:
-    """A search image's distribution of one class's contrast Delta = mu_in - mu_out over its
-    window centres (from `sample_background`): the significance of a contrast is
+    """A search tile's distribution of one class's contrast Delta = mu_in - mu_out over its
+    window centres (`atr_ros.core.contrast_search.tile_backgrounds`): the significance of a contrast is
     k = (Delta - centre) / scale (bright targets; the negative for dark ones). `trials` is the
     number of independent chances a frame's background has to produce a candidate of the class:
     its area in template footprints times the class's azimuth groups."""
@@ -245,32 +198,3 @@ def weight_of_evidence(expected: np.ndarray) -> np.ndarray:
     """A candidate's significance in (0, 1]: 1 / (1 + E / REFERENCE_RATE), E the expected
     number of background candidates per frame at least as strong (0.5 at E = REFERENCE_RATE)."""
     return 1.0 / (1.0 + np.asarray(expected, np.float64) / REFERENCE_RATE)
-
-
-def sample_background(X: np.ndarray, mask: np.ndarray, anchor: tuple[int, int], margin: int,
-                      trials: float) -> Background | None:
-    """The Background of one template in image X, from its contrast at a regular lattice of
-    window centres whose whole window lies in the image (median and 1.4826 x median absolute
-    deviation: robust to the few targets among the samples). None when the image holds too few
-    such windows to say anything (the caller then declares by the absolute thresholds alone)."""
-    M, N = X.shape
-    J, K = mask.shape
-    H, W = J + 2 * margin, K + 2 * margin
-    rows_free, cols_free = M - H + 1, N - W + 1
-    if rows_free < 8 or cols_free < 8:
-        return None
-    step = max(1, int(np.sqrt(rows_free * cols_free / BACKGROUND_SAMPLES)))
-    r0 = np.arange(0, rows_free, step)
-    c0 = np.arange(0, cols_free, step)
-    windows = np.lib.stride_tricks.sliding_window_view(X, (H, W))[r0[:, None], c0[None, :]]
-    windows = windows.reshape(-1, H * W)
-    inner = np.zeros((H * W, 2), np.float32)          # the silhouette and the whole window
-    inner[:, 0].reshape(H, W)[margin:margin + J, margin:margin + K] = mask
-    inner[:, 1] = 1.0
-    n_in = float(inner[:, 0].sum())
-    sums = (windows @ inner).astype(np.float64)
-    s_in, s_w = sums[:, 0], sums[:, 1]
-    delta = s_in / n_in - (s_w - s_in) / (H * W - n_in)
-    centre = float(np.median(delta))
-    scale = 1.4826 * float(np.median(np.abs(delta - centre)))
-    return Background(centre, max(scale, 1e-4), float(trials))

@@ -87,37 +87,67 @@ class S1:
 
 class FrameImage:
     """The whole frame as the contrast search sees it: X, its integral images (window sums in
-    O(1), honest at the borders) and X zero-padded for gathering windows of any template."""
+    O(1), honest at the borders: pixels beyond the frame count as missing) and X zero-padded by
+    `pad` for gathering windows of any template. The integral images are padded too, so the
+    window sums over a whole rectangle of centres are four slices."""
 
     def __init__(self, X: np.ndarray, pad: int):
         self.X = X
         self.shape = X.shape
-        self.sums = contrast.FrameSums(X)
         self.pad = int(pad)
         self.padded = np.pad(X, self.pad)
+        self._padded_integrals = None
 
     def crop(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
         M, N = self.shape
         return self.X[max(r0, 0):min(r1, M), max(c0, 0):min(c1, N)]
 
+    def padded_integrals(self):
+        if self._padded_integrals is None:
+            self._padded_integrals = (contrast.integral(self.padded),
+                                      contrast.integral(np.square(self.padded, dtype=np.float64)))
+        return self._padded_integrals
+
+    def window_sums(self, size: tuple[int, int], anchor: tuple[int, int], rect):
+        """(s_w, q_w, n_w) of a size[0] x size[1] window (centre element `anchor`) at every
+        window centre of rect, over the window's pixels inside the frame."""
+        r0, r1, c0, c1 = rect
+        I1, I2 = self.padded_integrals()
+        P = self.pad
+        h, w = size
+        a0, b0 = r0 - anchor[0] + P, c0 - anchor[1] + P      # top-left of the first window, padded
+        nr, nc = r1 - r0, c1 - c0
+
+        def box(I):
+            return (I[a0 + h:a0 + h + nr, b0 + w:b0 + w + nc] - I[a0:a0 + nr, b0 + w:b0 + w + nc]
+                    - I[a0 + h:a0 + h + nr, b0:b0 + nc] + I[a0:a0 + nr, b0:b0 + nc])
+        M, N = self.shape
+        top = np.arange(r0, r1) - anchor[0]
+        left = np.arange(c0, c1) - anchor[1]
+        rows_in = np.clip(top + h, 0, M) - np.clip(top, 0, M)
+        cols_in = np.clip(left + w, 0, N) - np.clip(left, 0, N)
+        return box(I1), box(I2), rows_in[:, None] * cols_in[None, :]
+
+
+def inside_counts(img: FrameImage, prep_inside: float, mask_integral: np.ndarray, mask_shape, anchor, rect):
+    """The silhouette's pixels inside the frame at every window centre of rect: its own count
+    where the silhouette's box lies inside the frame, else from its integral image."""
+    r0, r1, c0, c1 = rect
+    M, N = img.shape
+    J, K = mask_shape
+    out = np.full((r1 - r0, c1 - c0), float(prep_inside))
+    rows = np.arange(r0, r1)
+    cols = np.arange(c0, c1)
+    rb = (rows - anchor[0] < 0) | (rows - anchor[0] + J > M)
+    cb = (cols - anchor[1] < 0) | (cols - anchor[1] + K > N)
+    if rb.any():
+        out[rb, :] = contrast.valid_counts(img.shape, mask_integral, anchor, rows[rb][:, None], cols[None, :])
+    if cb.any():
+        out[:, cb] = contrast.valid_counts(img.shape, mask_integral, anchor, rows[:, None], cols[cb][None, :])
+    return out
+
 
 # --- exact evaluation --------------------------------------------------------------------------
-
-def window_stats(img: FrameImage, prep: PreparedClass, a: int, rows, cols):
-    """(n_in, s_w, q_w, n_w) of template a's window at centres (rows, cols) (any broadcastable
-    shape), over the pixels inside the frame."""
-    J, K = prep.shapes[a]
-    m = int(prep.margins[a])
-    anchor = (int(prep.centres[a, 0]), int(prep.centres[a, 1]))
-    n_in = contrast.valid_counts(img.shape, _mask_integral(prep, a), anchor, rows, cols)
-    size, wanchor = (int(J) + 2 * m, int(K) + 2 * m), (anchor[0] + m, anchor[1] + m)
-    M, N = img.shape
-    n_w = (np.minimum(rows - wanchor[0] + size[0], M) - np.maximum(rows - wanchor[0], 0)).clip(0) * \
-          (np.minimum(cols - wanchor[1] + size[1], N) - np.maximum(cols - wanchor[1], 0)).clip(0)
-    s_w = contrast.box_sums(img.sums.I1, img.shape, size, wanchor, rows, cols)
-    q_w = contrast.box_sums(img.sums.I2, img.shape, size, wanchor, rows, cols)
-    return n_in, s_w, q_w, n_w, float(size[0] * size[1])
-
 
 def _mask_integral(prep: PreparedClass, a: int) -> np.ndarray:
     cache = prep.layout.__dict__.setdefault("_mask_integrals", {})
@@ -126,14 +156,6 @@ def _mask_integral(prep: PreparedClass, a: int) -> np.ndarray:
         hit = contrast.integral(prep.masks[a])
         cache[a] = hit
     return hit
-
-
-def _statistic(s_in, n_in, s_w, q_w, n_w, full):
-    """(r weighted by the evidence seen, Delta) from window sums (`contrast.correlation_from_sums`)."""
-    r = contrast.correlation_from_sums(s_in, n_in, s_w, q_w, n_w) * contrast.evidence_weight(n_w / full)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        delta = np.where((n_in > 0) & (n_w > n_in), s_in / n_in - (s_w - s_in) / (n_w - n_in), 0.0)
-    return r, delta
 
 
 def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np.ndarray):
@@ -157,12 +179,13 @@ def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np
     rr, cc = rows[:, None], cols[:, None]
     M, N = img.shape
     top, left = rr - wanchor[None, :, 0], cc - wanchor[None, :, 1]
-    a0, a1 = np.clip(top, 0, M), np.clip(top + size[None, :, 0], 0, M)
-    b0, b1 = np.clip(left, 0, N), np.clip(left + size[None, :, 1], 0, N)
-    I1, I2 = img.sums.I1, img.sums.I2
+    a0, a1 = top + img.pad, top + size[None, :, 0] + img.pad         # in the padded integral images
+    b0, b1 = left + img.pad, left + size[None, :, 1] + img.pad
+    I1, I2 = img.padded_integrals()
     s_w = I1[a1, b1] - I1[a0, b1] - I1[a1, b0] + I1[a0, b0]
     q_w = I2[a1, b1] - I2[a0, b1] - I2[a1, b0] + I2[a0, b0]
-    n_w = (a1 - a0) * (b1 - b0)
+    n_w = (np.clip(top + size[None, :, 0], 0, M) - np.clip(top, 0, M)) * \
+          (np.clip(left + size[None, :, 1], 0, N) - np.clip(left, 0, N))
     n_in = np.broadcast_to(prep.inside[None, :], (n, A)).copy()
     clipped = np.flatnonzero((n_w < size.prod(axis=1)[None, :]).any(axis=1))
     if len(clipped):        # windows that reach past the frame: count the silhouette's pixels inside it
@@ -170,7 +193,7 @@ def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np
             n_in[clipped, a] = contrast.valid_counts(img.shape, _mask_integral(prep, a),
                                                      (int(prep.centres[a, 0]), int(prep.centres[a, 1])),
                                                      rows[clipped], cols[clipped])
-    return _statistic(s_in, n_in, s_w, q_w, n_w, size.prod(axis=1)[None, :].astype(np.float64))
+    return contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, size.prod(axis=1)[None, :].astype(np.float64))
 
 
 def dense_tile(img: FrameImage, prep: PreparedClass, rect):
@@ -179,10 +202,8 @@ def dense_tile(img: FrameImage, prep: PreparedClass, rect):
     r0, r1, c0, c1 = rect
     reach = int(max(prep.layout.full.extent)) + int(prep.margins.max()) + 1
     cr0, cc0 = max(r0 - reach, 0), max(c0 - reach, 0)
-    crop = img.crop(r0 - reach, r1 + reach, c0 - reach, c1 + reach)
-    sums = contrast.FrameSums(np.ascontiguousarray(crop))
-    rows = np.arange(r0, r1)[:, None]
-    cols = np.arange(c0, c1)[None, :]
+    crop = np.ascontiguousarray(img.crop(r0 - reach, r1 + reach, c0 - reach, c1 + reach))
+    spectra: dict = {}
     A = prep.count
     r_all = np.zeros((A, r1 - r0, c1 - c0))
     d_all = np.zeros_like(r_all)
@@ -190,10 +211,15 @@ def dense_tile(img: FrameImage, prep: PreparedClass, rect):
         mask = prep.masks[a]
         anchor = (int(prep.centres[a, 0]), int(prep.centres[a, 1]))
         shape = contrast.template_fft_shape(crop.shape, mask.shape, anchor)
-        corr = sfft.irfft2(sums.spectrum(shape) * _spectrum(prep, a, shape), s=shape)
+        if shape not in spectra:
+            spectra[shape] = sfft.rfft2(crop, s=shape)
+        corr = sfft.irfft2(spectra[shape] * _spectrum(prep, a, shape), s=shape)
         s_in = corr[r0 - cr0:r1 - cr0, c0 - cc0:c1 - cc0]
-        n_in, s_w, q_w, n_w, full = window_stats(img, prep, a, rows, cols)
-        r_all[a], d_all[a] = _statistic(s_in, n_in, s_w, q_w, n_w, full)
+        m = int(prep.margins[a])
+        size = (int(prep.shapes[a, 0]) + 2 * m, int(prep.shapes[a, 1]) + 2 * m)
+        s_w, q_w, n_w = img.window_sums(size, (anchor[0] + m, anchor[1] + m), rect)
+        n_in = inside_counts(img, prep.inside[a], _mask_integral(prep, a), mask.shape, anchor, rect)
+        r_all[a], d_all[a] = contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, float(size[0] * size[1]))
     return r_all, d_all
 
 
@@ -270,16 +296,12 @@ def proxy_statistic(img: FrameImage, proxy: Proxy, rect):
     shape = contrast.template_fft_shape(crop.shape, proxy.mask.shape, proxy.anchor)
     spec = sfft.rfft2(crop, s=shape) * search.anchored_spectrum(proxy.mask, proxy.anchor, shape)
     s_in = sfft.irfft2(spec, s=shape)[r0 - cr0:r1 - cr0, c0 - cc0:c1 - cc0]
-    rows, cols = np.arange(r0, r1)[:, None], np.arange(c0, c1)[None, :]
-    n_in = contrast.valid_counts(img.shape, contrast.integral(proxy.mask), proxy.anchor, rows, cols)
     m = proxy.margin
-    size, wanchor = (J + 2 * m, K + 2 * m), (proxy.anchor[0] + m, proxy.anchor[1] + m)
-    M, N = img.shape
-    n_w = (np.minimum(rows - wanchor[0] + size[0], M) - np.maximum(rows - wanchor[0], 0)).clip(0) * \
-          (np.minimum(cols - wanchor[1] + size[1], N) - np.maximum(cols - wanchor[1], 0)).clip(0)
-    s_w = contrast.box_sums(img.sums.I1, img.shape, size, wanchor, rows, cols)
-    q_w = contrast.box_sums(img.sums.I2, img.shape, size, wanchor, rows, cols)
-    return _statistic(s_in, n_in, s_w, q_w, n_w, float(size[0] * size[1]))
+    size = (J + 2 * m, K + 2 * m)
+    s_w, q_w, n_w = img.window_sums(size, (proxy.anchor[0] + m, proxy.anchor[1] + m), rect)
+    n_in = inside_counts(img, float(proxy.mask.sum()), contrast.integral(proxy.mask), proxy.mask.shape,
+                         proxy.anchor, rect)
+    return contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, float(size[0] * size[1]))
 
 
 # --- one class over one band -----------------------------------------------------------------
@@ -292,24 +314,46 @@ def _best(r, delta, polarity: int):
     return a, np.take_along_axis(z, take, -1)[..., 0], np.take_along_axis(delta, take, -1)[..., 0]
 
 
+def tile_backgrounds(deltas: list[np.ndarray], rect, tiles: list[TileClass], trials: float
+                     ) -> list[contrast.Background | None]:
+    """Each tile's Background of a class: the median and robust spread (1.4826 x the median
+    absolute deviation) of the class's proxy contrasts over the tile's window centres (every
+    other row and column), the proxies pooled. None for a tile with too few centres."""
+    out = []
+    for tile in tiles:
+        r0, r1, c0, c1 = tile.rect
+        sub = np.concatenate([d[r0 - rect[0]:r1 - rect[0]:2, c0 - rect[2]:c1 - rect[2]:2].ravel() for d in deltas])
+        if sub.size < 64:
+            out.append(None)
+            continue
+        centre = float(np.median(sub))
+        scale = 1.4826 * float(np.median(np.abs(sub - centre)))
+        out.append(contrast.Background(centre, max(scale, 1e-4), trials))
+    return out
+
+
 def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: float, polarities,
-                 backgrounds: list, mode: str) -> dict[int, S1]:
-    """S1 of one class in the tiles of one band, per polarity (module docstring); `backgrounds`
-    holds each tile's Background (or None: no significance floor there)."""
+                 mode: str, trials: float):
+    """S1 of one class in the tiles of one band, per polarity (module docstring), and each tile's
+    Background (`tile_backgrounds`, from the class's proxies in both modes)."""
     parts: dict[int, list[S1]] = {p: [] for p in polarities}
+    rect = (min(t.rect[0] for t in tiles), max(t.rect[1] for t in tiles),
+            min(t.rect[2] for t in tiles), max(t.rect[3] for t in tiles))
+    stats = [proxy_statistic(img, proxy, rect) for proxy in proxies_of(tiles[central].prep)]
+    backgrounds = tile_backgrounds([d for _, d in stats], rect, tiles, trials)
     if mode == "fast":
-        rect = (min(t.rect[0] for t in tiles), max(t.rect[1] for t in tiles),
-                min(t.rect[2] for t in tiles), max(t.rect[3] for t in tiles))
-        band = img.crop(*rect)
         passed = np.zeros((rect[1] - rect[0], rect[3] - rect[2]), bool)
-        for proxy in proxies_of(tiles[central].prep):
-            pr, pd = proxy_statistic(img, proxy, rect)
-            pb = contrast.sample_background(band, proxy.mask, proxy.anchor, proxy.margin, 1.0)
-            centre, scale = (pb.centre, pb.scale) if pb is not None else (float(np.median(pd)), float(pd.std()) + 1e-9)
-            k = (pd - centre) / scale
-            for p in polarities:
-                sign = 1.0 if p == 0 else -1.0
-                passed |= (sign * k >= SCREEN_SIGNIFICANCE) & (sign * pr >= t1 - SCREEN_FIT_SLACK)
+        for pr, pd in stats:
+            for tile, bg in zip(tiles, backgrounds):
+                r0, r1, c0, c1 = tile.rect
+                sub = np.s_[r0 - rect[0]:r1 - rect[0], c0 - rect[2]:c1 - rect[2]]
+                if bg is None:
+                    passed[sub] = True
+                    continue
+                for p in polarities:
+                    sign = 1.0 if p == 0 else -1.0
+                    passed[sub] |= (bg.significance(pd[sub], p) >= SCREEN_SIGNIFICANCE) & \
+                        (sign * pr[sub] >= t1 - SCREEN_FIT_SLACK)
     for ti, tile in enumerate(tiles):
         r0, r1, c0, c1 = tile.rect
         if mode == "fast":
@@ -332,7 +376,7 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
             idx = np.flatnonzero(ok)
             parts[p].append(S1(rows[idx], cols[idx], np.full(len(idx), ti), a[idx], z1[idx].astype(np.float32),
                                d[idx]))
-    return {p: S1.concat(v) for p, v in parts.items()}
+    return {p: S1.concat(v) for p, v in parts.items()}, backgrounds
 
 
 def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, class_id: int, t2: float,

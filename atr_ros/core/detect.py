@@ -365,15 +365,6 @@ def contrast_pad(preps) -> int:
     return int(max(max(p.layout.full.extent) + int(p.margins.max()) for p in preps)) + 1
 
 
-def class_background(X, prep, frame_pixels: float):
-    """The Background of a class in image X (its first template's contrast at a lattice of window
-    centres), with the frame's trials: the frame's area in template footprints times the class's
-    azimuth groups."""
-    J0, K0 = prep.shapes[0]
-    return contrast.sample_background(X, prep.masks[0], tuple(int(v) for v in prep.centres[0]), int(prep.margins[0]),
-                                      len(prep.layout.groups) * frame_pixels / float(J0 * K0))
-
-
 def cluster_s1(s1, tiles, radius_factor: float) -> np.ndarray:
     """Indices of the S1 centres the thesis' clustering keeps (section 3.1.2), placed at their
     footprint centres, visited by decreasing z1 (ties: raster order)."""
@@ -395,8 +386,8 @@ def _contrast_candidates(X, classes, preps, config, frame_pixels):
     M, N = X.shape
     for ct, prep in zip(classes, preps):
         tiles = [cs.TileClass((0, M, 0, N), prep)]
-        background = class_background(X, prep, frame_pixels)
-        s1 = cs.search_class(img, tiles, 0, ct.t1, config.polarity_codes, [background], config.mode)
+        trials = len(prep.layout.groups) * frame_pixels / float(prep.shapes[0].prod())
+        s1, (background,) = cs.search_class(img, tiles, 0, ct.t1, config.polarity_codes, config.mode, trials)
         for polarity, s in s1.items():
             keep = cluster_s1(s, tiles, config.cluster_factor)
             expected = background.expected_false_alarms(s.delta[keep], polarity) if background is not None \

@@ -31,7 +31,7 @@ from atr_ros.core.bands import SearchTile, search_tiles, tiles_at
 from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
 from atr_ros.core import contrast_search as cs
 from atr_ros.core import search
-from atr_ros.core.detect import class_background, cluster_s1, compete, competition_rank, contrast_pad, detect
+from atr_ros.core.detect import cluster_s1, compete, competition_rank, contrast_pad, detect
 from atr_ros.core.detector_params import BANK_FIELDS, SPECS, DetectorParams, class_thresholds
 from atr_ros.core.models import TargetModel
 from atr_ros.core.records import DETECTION_DTYPE, empty
@@ -182,8 +182,9 @@ class DetectorPipeline:
                        for i in own]
                 central = int(np.argmin([abs((t.rect[0] + t.rect[1]) / 2 - gray.shape[0] / 2) +
                                          abs((t.rect[2] + t.rect[3]) / 2 - gray.shape[1] / 2) for t in tcs]))
-                backgrounds = [class_background(img.crop(*tile_reach(t, img.pad)), t.prep, gray.size) for t in tcs]
-                found_band = cs.search_class(img, tcs, central, t1, pol, backgrounds, config.mode)
+                prep0 = tcs[central].prep
+                trials = len(prep0.layout.groups) * gray.size / float(prep0.shapes[0].prod())
+                found_band, backgrounds = cs.search_class(img, tcs, central, t1, pol, config.mode, trials)
                 for p, s1 in found_band.items():
                     exp = np.zeros(len(s1.rows))
                     for ti, bg in enumerate(backgrounds):
@@ -350,12 +351,6 @@ class _HeldView:
     camera: PinholeCamera
     geo: ViewGeometry
     classes: list[ClassTemplates]
-
-
-def tile_reach(t, reach: int) -> tuple[int, int, int, int]:
-    """A tile's rectangle widened by `reach` pixels each way: the pixels its windows see."""
-    r0, r1, c0, c1 = t.rect
-    return r0 - reach, r1 + reach, c0 - reach, c1 + reach
 
 
 def _close(a: ViewGeometry, b: ViewGeometry, params: DetectorParams) -> bool:
