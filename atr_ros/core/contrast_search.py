@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft as sfft
+from scipy.ndimage import maximum_filter
 from numpy.lib.stride_tricks import sliding_window_view
 
 from atr_ros.core import contrast, search
@@ -46,6 +47,10 @@ SCREEN_SIGNIFICANCE = 2.0
 #: ... and whose proxy correlation reaches t1 less this (the proxy, smaller than a box's or a
 #: truck's silhouette, fits a little worse than the best template does).
 SCREEN_FIT_SLACK = 0.25
+#: Local maxima of the proxy's correlation over (2 r + 1)^2 neighbourhoods seed the exact
+#: evaluation, with the centres within PEAK_REACH of them.
+PEAK_RADIUS = 2
+PEAK_REACH = 2
 #: Bytes of gathered windows evaluated at once (bounds memory whatever the number of survivors).
 GATHER_BYTES = 8 << 20
 
@@ -158,24 +163,38 @@ def _mask_integral(prep: PreparedClass, a: int) -> np.ndarray:
     return hit
 
 
-def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np.ndarray):
-    """r (evidence-weighted) and Delta of every template at window centres (rows, cols): two
-    (n, A) arrays. The sums inside the silhouettes come from gathered windows of the zero-padded
-    frame (one matrix product per chunk), the window sums from the integral images."""
-    full_layout = prep.layout.full
-    (ur, uc), (ju, ku) = full_layout.anchor, full_layout.canvas
-    n, A = len(rows), prep.count
+def _sub_layout(prep: PreparedClass, templates: tuple[int, ...]):
+    """The search.Layout of some of a class's templates (their own, smaller canvas), cached on
+    the class's layout by the templates' indices."""
+    cache = prep.layout.sub_layouts
+    hit = cache.get(templates)
+    if hit is None:
+        hit = search.layout_of([prep.masks[a] for a in templates])
+        cache[templates] = hit
+    return hit
+
+
+def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np.ndarray,
+                templates: tuple[int, ...] | None = None):
+    """r (evidence-weighted) and Delta of the class's templates (all, or those indexed by
+    `templates`) at window centres (rows, cols): two (n, len) arrays. The sums inside the
+    silhouettes come from gathered windows of the zero-padded frame (one matrix product per
+    chunk), the window sums from the integral images."""
+    idx = np.arange(prep.count) if templates is None else np.asarray(templates, np.int64)
+    layout = prep.layout.full if templates is None else _sub_layout(prep, tuple(templates))
+    (ur, uc), (ju, ku) = layout.anchor, layout.canvas
+    n, A = len(rows), len(idx)
     s_in = np.zeros((n, A), np.float64)
     view = sliding_window_view(img.padded, (ju, ku))
     step = max(1, GATHER_BYTES // (4 * ju * ku))
     for s in range(0, n, step):
         rr, cc = rows[s:s + step], cols[s:s + step]
         win = view[rr + (img.pad - ur), cc + (img.pad - uc)].reshape(len(rr), ju * ku)
-        s_in[s:s + step] = win @ full_layout.matrix
+        s_in[s:s + step] = win @ layout.matrix
     # every template's window at once: (n, A) corners into the integral images
-    m = prep.margins
-    size = prep.shapes + 2 * m[:, None]                       # (A, 2)
-    wanchor = prep.centres + m[:, None]
+    m = prep.margins[idx]
+    size = prep.shapes[idx] + 2 * m[:, None]                  # (A, 2)
+    wanchor = prep.centres[idx] + m[:, None]
     rr, cc = rows[:, None], cols[:, None]
     M, N = img.shape
     top, left = rr - wanchor[None, :, 0], cc - wanchor[None, :, 1]
@@ -186,11 +205,11 @@ def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np
     q_w = I2[a1, b1] - I2[a0, b1] - I2[a1, b0] + I2[a0, b0]
     n_w = (np.clip(top + size[None, :, 0], 0, M) - np.clip(top, 0, M)) * \
           (np.clip(left + size[None, :, 1], 0, N) - np.clip(left, 0, N))
-    n_in = np.broadcast_to(prep.inside[None, :], (n, A)).copy()
+    n_in = np.broadcast_to(prep.inside[idx][None, :], (n, A)).copy()
     clipped = np.flatnonzero((n_w < size.prod(axis=1)[None, :]).any(axis=1))
     if len(clipped):        # windows that reach past the frame: count the silhouette's pixels inside it
-        for a in range(A):
-            n_in[clipped, a] = contrast.valid_counts(img.shape, _mask_integral(prep, a),
+        for j, a in enumerate(idx):
+            n_in[clipped, j] = contrast.valid_counts(img.shape, _mask_integral(prep, int(a)),
                                                      (int(prep.centres[a, 0]), int(prep.centres[a, 1])),
                                                      rows[clipped], cols[clipped])
     return contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, size.prod(axis=1)[None, :].astype(np.float64))
@@ -259,14 +278,12 @@ def _proxy(full, members, margin: int) -> Proxy:
     return Proxy(common[r0:r1, c0:c1].astype(np.float32), (int(ur - r0), int(uc - c0)), margin)
 
 
-def proxies_of(prep: PreparedClass) -> list[Proxy]:
-    """The class's proxies: its azimuths (in order, the period wrapping round) cut into runs
-    whose silhouettes' intersection keeps at least PROXY_OVERLAP of the largest of them, one
-    proxy (the run's intersection, the largest surround ring) per run (module docstring)."""
+def azimuth_runs(prep: PreparedClass) -> list[list[int]]:
+    """The class's azimuths (in order, the period wrapping round) cut into runs whose
+    silhouettes' intersection keeps at least PROXY_OVERLAP of the largest of them."""
     full = prep.layout.full
     inside = full.matrix > 0
     A = prep.count
-    margin = int(prep.margins.max())
     runs, start = [], 0
     while start < A:
         stop = start + 1
@@ -282,7 +299,23 @@ def proxies_of(prep: PreparedClass) -> list[Proxy]:
         joined = runs[-1] + runs[0]
         if inside[:, joined].all(axis=1).sum() >= PROXY_OVERLAP * full.inside[joined].max():
             runs = [joined] + runs[1:-1]
-    return [_proxy(full, run, margin) for run in runs]
+    return runs
+
+
+def proxies_of(prep: PreparedClass) -> list[Proxy]:
+    """One proxy per azimuth run (`azimuth_runs`): the run's intersection, with the class's
+    largest surround ring (module docstring)."""
+    margin = int(prep.margins.max())
+    return [_proxy(prep.layout.full, run, margin) for run in azimuth_runs(prep)]
+
+
+def run_templates(prep: PreparedClass, run_azimuths: np.ndarray, period: float, tolerance: float) -> tuple:
+    """The templates of `prep` (another tile's) whose azimuth lies within `tolerance` of one of
+    a run's azimuths, modulo the class's symmetry period (0: every template)."""
+    if period <= 0 or prep.count == 1:
+        return tuple(range(prep.count))
+    diff = np.abs(np.remainder(prep.azimuths[:, None] - run_azimuths[None, :] + period / 2, period) - period / 2)
+    return tuple(int(a) for a in np.flatnonzero((diff <= tolerance).any(axis=1)))
 
 
 def proxy_statistic(img: FrameImage, proxy: Proxy, rect):
@@ -314,6 +347,18 @@ def _best(r, delta, polarity: int):
     return a, np.take_along_axis(z, take, -1)[..., 0], np.take_along_axis(delta, take, -1)[..., 0]
 
 
+def near_peaks(score: np.ndarray) -> np.ndarray:
+    """Centres within PEAK_REACH pixels of a local maximum of `score` over its
+    (2 PEAK_RADIUS + 1)^2 neighbourhood (-inf: not screened in). A target's best template
+    peaks within a pixel or two of its proxy's peak; the rest of the proxy's blob around it
+    cannot hold the cluster maximum the thesis' clustering keeps."""
+    finite = np.isfinite(score)
+    if not finite.any():
+        return finite
+    peaks = finite & (score >= maximum_filter(score, size=2 * PEAK_RADIUS + 1, mode="constant", cval=-np.inf))
+    return maximum_filter(peaks, size=2 * PEAK_REACH + 1) & finite
+
+
 def tile_backgrounds(deltas: list[np.ndarray], rect, tiles: list[TileClass], trials: float
                      ) -> list[contrast.Background | None]:
     """Each tile's Background of a class: the median and robust spread (1.4826 x the median
@@ -333,48 +378,76 @@ def tile_backgrounds(deltas: list[np.ndarray], rect, tiles: list[TileClass], tri
 
 
 def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: float, polarities,
-                 mode: str, trials: float):
+                 mode: str, trials: float, period: float = 0.0, tolerance: float = 0.0):
     """S1 of one class in the tiles of one band, per polarity (module docstring), and each tile's
-    Background (`tile_backgrounds`, from the class's proxies in both modes)."""
+    Background (`tile_backgrounds`, from the class's proxies in both modes). `period` is the
+    class's yaw symmetry and `tolerance` how far apart (radians) a tile's template azimuths may
+    lie from the central tile's and still belong to the same run (the fast mode evaluates each
+    survivor with the templates of the runs whose proxy passed it)."""
     parts: dict[int, list[S1]] = {p: [] for p in polarities}
     rect = (min(t.rect[0] for t in tiles), max(t.rect[1] for t in tiles),
             min(t.rect[2] for t in tiles), max(t.rect[3] for t in tiles))
-    stats = [proxy_statistic(img, proxy, rect) for proxy in proxies_of(tiles[central].prep)]
+    cprep = tiles[central].prep
+    runs = azimuth_runs(cprep)
+    margin = int(cprep.margins.max())
+    stats = [proxy_statistic(img, _proxy(cprep.layout.full, run, margin), rect) for run in runs]
     backgrounds = tile_backgrounds([d for _, d in stats], rect, tiles, trials)
-    if mode == "fast":
-        passed = np.zeros((rect[1] - rect[0], rect[3] - rect[2]), bool)
+    subs = [np.s_[t.rect[0] - rect[0]:t.rect[1] - rect[0], t.rect[2] - rect[2]:t.rect[3] - rect[2]] for t in tiles]
+    seeds = []
+    if mode == "fast":          # per run, the centres near the peaks of its proxy's screened fit
         for pr, pd in stats:
-            for tile, bg in zip(tiles, backgrounds):
-                r0, r1, c0, c1 = tile.rect
-                sub = np.s_[r0 - rect[0]:r1 - rect[0], c0 - rect[2]:c1 - rect[2]]
-                if bg is None:
-                    passed[sub] = True
-                    continue
-                for p in polarities:
-                    sign = 1.0 if p == 0 else -1.0
-                    passed[sub] |= (bg.significance(pd[sub], p) >= SCREEN_SIGNIFICANCE) & \
-                        (sign * pr[sub] >= t1 - SCREEN_FIT_SLACK)
+            keep = np.zeros(pr.shape, bool)
+            for p in polarities:
+                sign = 1.0 if p == 0 else -1.0
+                score = np.full(pr.shape, -np.inf)
+                for sub, bg in zip(subs, backgrounds):
+                    passed = sign * pr[sub] >= t1 - SCREEN_FIT_SLACK
+                    if bg is not None:
+                        passed &= bg.significance(pd[sub], p) >= SCREEN_SIGNIFICANCE
+                    score[sub] = np.where(passed, sign * pr[sub], -np.inf)
+                keep |= near_peaks(score)
+            seeds.append(keep)
     for ti, tile in enumerate(tiles):
         r0, r1, c0, c1 = tile.rect
+        bg = backgrounds[ti]
         if mode == "fast":
-            keep = passed[r0 - rect[0]:r1 - rect[0], c0 - rect[2]:c1 - rect[2]]
-            rr, cc = np.nonzero(keep)
-            rows, cols = rr + r0, cc + c0
-            if not len(rows):
-                continue
-            r, delta = evaluate_at(img, tile.prep, rows, cols)
-        else:
-            r, delta = dense_tile(img, tile.prep, tile.rect)
-            r, delta = np.moveaxis(r, 0, -1).reshape(-1, tile.prep.count), np.moveaxis(delta, 0, -1).reshape(-1, tile.prep.count)
-            rr, cc = np.divmod(np.arange((r1 - r0) * (c1 - c0)), c1 - c0)
-            rows, cols = rr + r0, cc + c0
+            shape = (r1 - r0, c1 - c0)
+            best = {p: (np.full(shape, -np.inf), np.zeros(shape, np.int64), np.zeros(shape)) for p in polarities}
+            for run, keep in zip(runs, seeds):
+                rr, cc = np.nonzero(keep[subs[ti]])
+                if not len(rr):
+                    continue
+                own = run_templates(tile.prep, cprep.azimuths[run], period, tolerance) if ti != central else tuple(run)
+                if not own:
+                    continue
+                r, delta = evaluate_at(img, tile.prep, rr + r0, cc + c0, own)
+                for p in polarities:
+                    a, z, d = _best(r, delta, p)
+                    val, arg, dd = best[p]
+                    better = z > val[rr, cc]
+                    val[rr[better], cc[better]] = z[better]
+                    arg[rr[better], cc[better]] = np.asarray(own)[a[better]]
+                    dd[rr[better], cc[better]] = d[better]
+            for p in polarities:
+                val, arg, dd = best[p]
+                ok = val >= t1
+                if bg is not None:
+                    ok &= bg.significance(dd, p) >= SIGNIFICANCE_FLOOR
+                rr, cc = np.nonzero(ok)
+                parts[p].append(S1(rr + r0, cc + c0, np.full(len(rr), ti), arg[rr, cc], val[rr, cc].astype(np.float32),
+                                   dd[rr, cc]))
+            continue
+        r, delta = dense_tile(img, tile.prep, tile.rect)
+        A = tile.prep.count
+        r, delta = np.moveaxis(r, 0, -1).reshape(-1, A), np.moveaxis(delta, 0, -1).reshape(-1, A)
+        rr, cc = np.divmod(np.arange((r1 - r0) * (c1 - c0)), c1 - c0)
         for p in polarities:
             a, z1, d = _best(r, delta, p)
             ok = z1 >= t1
-            if backgrounds[ti] is not None:
-                ok &= backgrounds[ti].significance(d, p) >= SIGNIFICANCE_FLOOR
+            if bg is not None:
+                ok &= bg.significance(d, p) >= SIGNIFICANCE_FLOOR
             idx = np.flatnonzero(ok)
-            parts[p].append(S1(rows[idx], cols[idx], np.full(len(idx), ti), a[idx], z1[idx].astype(np.float32),
+            parts[p].append(S1(rr[idx] + r0, cc[idx] + c0, np.full(len(idx), ti), a[idx], z1[idx].astype(np.float32),
                                d[idx]))
     return {p: S1.concat(v) for p, v in parts.items()}, backgrounds
 

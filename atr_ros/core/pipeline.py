@@ -184,7 +184,8 @@ class DetectorPipeline:
                                          abs((t.rect[2] + t.rect[3]) / 2 - gray.shape[1] / 2) for t in tcs]))
                 prep0 = tcs[central].prep
                 trials = len(prep0.layout.groups) * gray.size / float(prep0.shapes[0].prod())
-                found_band, backgrounds = cs.search_class(img, tcs, central, t1, pol, config.mode, trials)
+                found_band, backgrounds = cs.search_class(img, tcs, central, t1, pol, config.mode, trials,
+                                                          self.models[cid].symmetry, self.bank.azimuth_step)
                 for p, s1 in found_band.items():
                     exp = np.zeros(len(s1.rows))
                     for ti, bg in enumerate(backgrounds):

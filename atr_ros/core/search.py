@@ -159,10 +159,12 @@ class Group:
 
 @dataclass
 class ClassLayout:
-    """All of a class's templates (`full`) and their azimuth groups."""
+    """All of a class's templates (`full`), their azimuth groups, and layouts of subsets of them
+    (by template indices: the contrast search's azimuth runs), made on first use."""
 
     full: Layout
     groups: list
+    sub_layouts: dict = field(default_factory=dict)
 
 
 def anchored_spectrum(mask: np.ndarray, anchor: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:
@@ -180,7 +182,7 @@ def anchored_spectrum(mask: np.ndarray, anchor: tuple[int, int], shape: tuple[in
     return np.conj(sfft.rfft2(placed))
 
 
-def _layout(masks) -> Layout:
+def layout_of(masks) -> Layout:
     masks = [np.ascontiguousarray(m, dtype=np.float32) for m in masks]
     shapes = np.array([m.shape for m in masks], dtype=np.int64)
     centres = np.array([window_centre(J, K) for J, K in shapes], dtype=np.int64).reshape(-1, 2)
@@ -222,10 +224,10 @@ def azimuth_groups(layout: Layout, ratio: float = GROUP_RATIO) -> list[list[int]
 
 
 def _class_layout(masks) -> ClassLayout:
-    full = _layout(masks)
+    full = layout_of(masks)
     groups = []
     for idx in azimuth_groups(full, GROUP_RATIO):
-        sub = _layout([full.masks[a] for a in idx])
+        sub = layout_of([full.masks[a] for a in idx])
         groups.append(Group(indices=np.array(idx, np.int64), layout=sub, min_inside=float(sub.inside.min())))
     return ClassLayout(full=full, groups=groups)
 
