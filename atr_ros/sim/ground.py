@@ -15,6 +15,7 @@ import numpy as np
 
 from atr_ros.sim import materials as mat
 from atr_ros.sim.noise import fractal_noise
+from atr_ros.sim.photos import PhotoTexture, mean_level
 from atr_ros.sim.scenario import GroundSpec, Layer, RunwaySpec
 from atr_ros.sim.trajectory import bearing_vector
 
@@ -72,6 +73,17 @@ class Ground:
             self.patch_threshold = NormalDist().inv_cdf(1.0 - spec.coverage)
         else:
             self.patch_threshold = None
+        self.photo = None
+        if spec.photo is not None:
+            p = spec.photo
+            self.photo = PhotoTexture(p.image, p.metres_per_pixel, p.rotation_deg)
+            self.photo_mean = np.float32(mean_level(p.image))
+            self.photo_albedo = np.float32(self.photo_mean if p.albedo is None else p.albedo)
+
+    @property
+    def mean_albedo(self) -> float:
+        """The base material's mean reflectance (what the appearance's contrast is relative to)."""
+        return float(self.photo_albedo) if self.photo is not None else self.spec.base.albedo
 
     @property
     def has_markings(self) -> bool:
@@ -93,11 +105,15 @@ class Ground:
         resolution with `markings`, over a texture it evaluates at half resolution).
         """
         spec = self.spec
-        albedo = self._layer(spec.base, x, y, footprint, self.seed * 16 + 1)
+        if self.photo is not None:
+            grey = self.photo.sample(x, y, footprint)
+            albedo = self.photo_albedo + np.float32(spec.photo.contrast) * (grey - self.photo_mean)
+        else:
+            albedo = self._layer(spec.base, x, y, footprint, self.seed * 16 + 1)
         tint = None
         if with_tint:
             tint = np.empty(x.shape + (3,), np.float32)
-            tint[:] = mat.MATERIALS[spec.base.material].tint
+            tint[:] = mat.PHOTO_TINT if self.photo is not None else mat.MATERIALS[spec.base.material].tint
         if spec.patches is not None and spec.coverage > 0:
             if spec.coverage >= 1.0:
                 weight = np.ones(x.shape, np.float32)

@@ -45,6 +45,7 @@ BUILDING_TINT = unit_luma((0.78, 0.74, 0.68))
 TARGET_TINT = unit_luma((0.70, 0.72, 0.66))
 STRIPE_TINT = (1.0, 1.0, 1.0)
 SKY_TINT = unit_luma((0.65, 0.75, 0.95))
+PHOTO_TINT = (1.0, 1.0, 1.0)          # the ground photographs are grey
 
 TREE_ALBEDO = 0.08
 TRUNK_ALBEDO = 0.10

@@ -7,6 +7,9 @@
   a z-buffer (`raster`), so a canopy hides what is under it, whatever the drawing order.
 - Shading is Lambertian: radiance = albedo * (ambient + intensity * max(0, n . s)) with s the
   unit vector towards the sun; flat per face, or Gouraud from vertex normals for round parts.
+  Parts with a specular strength k add a white Blinn-Phong highlight,
+  k * intensity * max(0, n . h)^shininess with h the unit half-vector of s and the direction to
+  the camera (normals interpolated per pixel), on faces the sun lights.
 - Visibility: each target is also rasterised on its own over a plane three times the image in
   each direction, so `visible` = (its pixels that won the z-buffer inside the image) /
   (pixels its silhouette covers alone): occlusion and the frame edge both count.
@@ -87,6 +90,7 @@ class Renderer:
         self.scene = scene
         self.n_objects = len(scene.objects)
         verts, faces, f_obj, f_alb, f_tint, f_camo, f_cull, c_norm, c_local = ([] for _ in range(9))
+        f_spec, f_shin = [], []
         centers, radii = [], []
         nv = 0
         for oi, obj in enumerate(scene.objects):
@@ -111,6 +115,8 @@ class Renderer:
                 f_alb.append(np.full(n, part.albedo, np.float32))
                 f_tint.append(np.tile(np.asarray(part.tint, np.float32), (n, 1)))
                 f_camo.append(np.full(n, part.camouflage, np.float32))
+                f_spec.append(np.full(n, part.specular, np.float32))
+                f_shin.append(np.full(n, part.shininess, np.float32))
                 # Back faces can be skipped only on closed, consistently wound meshes.
                 f_cull.append(np.full(n, bool(m.is_watertight and m.is_winding_consistent)))
                 c_norm.append(cn)
@@ -127,6 +133,8 @@ class Renderer:
             self.face_albedo = np.concatenate(f_alb)
             self.face_tint = np.concatenate(f_tint)
             self.face_camo = np.concatenate(f_camo)
+            self.face_specular = np.concatenate(f_spec)
+            self.face_shininess = np.concatenate(f_shin)
             self.face_cullable = np.concatenate(f_cull)
             self.corner_normals = np.concatenate(c_norm)
             self.corner_local = np.concatenate(c_local)
@@ -137,6 +145,8 @@ class Renderer:
             self.face_albedo = np.zeros(0, np.float32)
             self.face_tint = np.zeros((0, 3), np.float32)
             self.face_camo = np.zeros(0, np.float32)
+            self.face_specular = np.zeros(0, np.float32)
+            self.face_shininess = np.zeros(0, np.float32)
             self.face_cullable = np.zeros(0, bool)
             self.corner_normals = np.zeros((0, 3, 3))
             self.corner_local = np.zeros((0, 3, 3))
@@ -277,6 +287,10 @@ class Renderer:
             if len(hit):
                 ft = faces[zbuf.tri[hit]]
                 radiance[hit] = self._shade_objects(ft, zbuf.b[hit], w[zbuf.tri[hit]], light)
+                shiny = self.face_specular[ft] > 0
+                if shiny.any():
+                    view = -transform(rays[hit[shiny]], pose.R.T)     # towards the camera, world frame
+                    radiance[hit[shiny]] += self._highlight(ft[shiny], zbuf.b[hit[shiny]], view, light)
                 object_index[hit] = self.face_obj[ft]
                 if with_tint:
                     tint[hit] = self.face_tint[ft]
@@ -344,6 +358,19 @@ class Renderer:
         if camo.any():
             alb[camo] = self._camouflage(ft[camo], b[camo], w[camo], alb[camo])
         return alb * shade
+
+    def _highlight(self, ft: np.ndarray, b: np.ndarray, view: np.ndarray, light: Lighting) -> np.ndarray:
+        """Blinn-Phong highlight of object pixels: face ft, barycentrics b, view (P, 3) towards
+        the camera; the normal interpolated from the corners' and renormalised."""
+        n = np.einsum("ij,ijk->ik", b, self.corner_normals[ft])
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        v = view / np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-12)
+        h = v + light.sun[None, :]
+        h /= np.maximum(np.linalg.norm(h, axis=1, keepdims=True), 1e-12)
+        lit = dot3(n, light.sun) > 0
+        nh = np.clip(np.einsum("ij,ij->i", n, h), 0.0, 1.0)
+        spec = self.face_specular[ft] * np.float32(light.intensity) * nh ** self.face_shininess[ft]
+        return np.where(lit, spec, 0.0).astype(np.float32)
 
     def _camouflage(self, ft, b, w, albedo):
         """Albedo with dark blotches in object-local coordinates (perspective-correct)."""

@@ -7,15 +7,16 @@ The keys are documented in docs/scenarios.md; in short:
 
     name, description, seed, start_time_s, frames | duration_s, ground_height, frame_id,
     targets_file | classes,           # the class list (order = class_id); default config/targets.yaml
-    ground: {material, albedo, variation, scale_m, patches: {material, ..., coverage, patch_scale_m}},
+    ground: {material, albedo, variation, scale_m, patches: {material, ..., coverage, patch_scale_m},
+             photo: {image, metres_per_pixel, albedo, contrast, rotation_deg}},
     runways: [{center, length, width, heading_deg, albedo, stripes, stripe_albedo, key_width}],
-    targets: [{class, position | count + area, yaw_deg, albedo, camouflage, color}],
+    targets: [{class, position | count + area, yaw_deg, albedo, camouflage, color, specular, shininess}],
     distractors: [{model: {shape, ...}, position | count + area, yaw_deg, albedo, ...}],
     trees: [{position | count + area, radius, height, shape, albedo, avoid_runways}],
     buildings: [{position | count + area, size, yaw_deg, albedo, avoid_runways}],
-    appearance: {polarity, contrast, camouflage, target_albedo},
+    appearance: {polarity, contrast, camouflage, target_albedo, specular, shininess},
     lighting: {sun_azimuth_deg, sun_elevation_deg, intensity, ambient, shadows, flicker_std, drift: {...}},
-    sensor: {noise_std, blur_sigma_px, gain, encoding},
+    sensor: {noise_std, blur_sigma_px, gain, gamma, vignetting, encoding},
     uavs: [{name, camera: {width, height, hfov_deg, rate_hz, depression_deg, yaw_offset_deg | heading_deg},
             trajectory: {type: straight | lawnmower | orbit, ...}, pose_noise: {...}, time_offset_s}]
 
@@ -35,6 +36,7 @@ import yaml
 from atr_ros.core.models import TargetModel, build_model, load_targets
 from atr_ros.paths import config_path
 from atr_ros.sim import materials as mat
+from atr_ros.sim.photos import PHOTOS
 from atr_ros.sim.trajectory import Lawnmower, Orbit, Straight, Trajectory
 from atr_ros.sim.validate import Node, ScenarioError
 
@@ -65,6 +67,8 @@ class TargetSpec:
     albedo: float | None = None   # None: from the appearance settings
     camouflage: float | None = None
     color: tuple[float, float, float] | None = None
+    specular: float | None = None     # Blinn-Phong highlight strength; None: the appearance's
+    shininess: float | None = None    # Blinn-Phong exponent; None: the appearance's
 
 
 @dataclass(frozen=True)
@@ -94,11 +98,24 @@ class Layer:
 
 
 @dataclass(frozen=True)
+class PhotoSpec:
+    """A real photograph as the ground (`atr_ros.sim.photos`): reflectance = albedo +
+    contrast * (grey level - the photo's mean grey level)."""
+
+    image: str                    # gravel | grass | brick (scikit-image's bundled photographs)
+    metres_per_pixel: float
+    albedo: float | None = None   # mean reflectance; None: the photo's own mean grey level
+    contrast: float = 1.0
+    rotation_deg: float = 0.0     # counter-clockwise, about the world origin
+
+
+@dataclass(frozen=True)
 class GroundSpec:
     base: Layer
     patches: Layer | None = None
     coverage: float = 0.0         # fraction of the ground the patches cover
     patch_scale_m: float = 40.0   # size of the patches
+    photo: PhotoSpec | None = None  # replaces the base layer's procedural texture
 
 
 @dataclass(frozen=True)
@@ -119,6 +136,8 @@ class AppearanceSpec:
     contrast: float = 0.8         # target albedo - ground albedo (bright) or the reverse (dark)
     camouflage: float = 0.0       # relative amplitude of the targets' albedo texture
     target_albedo: float | None = None
+    specular: float = 0.0         # Blinn-Phong highlight strength of the targets (0: Lambertian only)
+    shininess: float = 20.0       # Blinn-Phong exponent (higher: a smaller, sharper highlight)
 
     def target_albedo_for(self, ground_albedo: float) -> float:
         if self.target_albedo is not None:
@@ -148,6 +167,8 @@ class SensorSpec:
     noise_std: float = 0.01               # Gaussian read noise, grey levels / 255
     blur_sigma_px: float = 0.6            # Gaussian optics blur
     gain: float = 1.0
+    gamma: float = 1.0                    # response curve: grey = x ** gamma (x the exposed signal in [0, 1])
+    vignetting: float = 0.0               # relative darkening at the image corners (quadratic in radius)
     encoding: str = "mono8"
 
 
@@ -320,7 +341,25 @@ def _layer(n: Node, default_material: str) -> Layer:
                  scale_m=n.number("scale_m", d.scale_m, lo=0.0, lo_open=True))
 
 
+def _photo(n: Node) -> PhotoSpec:
+    spec = PhotoSpec(image=n.string("image", choices=PHOTOS),
+                     metres_per_pixel=n.number("metres_per_pixel", 0.02, lo=0.0, lo_open=True, hi=1.0),
+                     albedo=n.number("albedo", None, lo=0.0, hi=1.0),
+                     contrast=n.number("contrast", 1.0, lo=0.0, hi=5.0),
+                     rotation_deg=n.number("rotation_deg", 0.0))
+    n.finish()
+    return spec
+
+
 def _ground(n: Node) -> GroundSpec:
+    photo = None
+    if n.has("photo"):
+        for key in ("material", "variation", "scale_m", "albedo"):
+            if n.has(key):
+                raise n.key_error("photo", f"replaces the procedural base texture: give 'photo' or '{key}', not both")
+        photo = _photo(n.child("photo"))
+    else:
+        n.raw("photo", None)
     base = _layer(n, "grass")
     patches = None
     coverage, patch_scale = 0.0, 40.0
@@ -333,14 +372,16 @@ def _ground(n: Node) -> GroundSpec:
     else:
         n.raw("patches", None)
     n.finish()
-    return GroundSpec(base=base, patches=patches, coverage=coverage, patch_scale_m=patch_scale)
+    return GroundSpec(base=base, patches=patches, coverage=coverage, patch_scale_m=patch_scale, photo=photo)
 
 
 def _appearance(n: Node) -> AppearanceSpec:
     a = AppearanceSpec(polarity=n.string("polarity", "bright", choices=("bright", "dark")),
                        contrast=n.number("contrast", 0.8, lo=0.0, hi=1.0),
                        camouflage=n.number("camouflage", 0.0, lo=0.0, hi=1.0),
-                       target_albedo=n.number("target_albedo", None, lo=0.0, hi=1.0))
+                       target_albedo=n.number("target_albedo", None, lo=0.0, hi=1.0),
+                       specular=n.number("specular", 0.0, lo=0.0, hi=1.0),
+                       shininess=n.number("shininess", 20.0, lo=1.0, hi=1000.0))
     n.finish()
     return a
 
@@ -366,6 +407,8 @@ def _sensor(n: Node) -> SensorSpec:
     s = SensorSpec(noise_std=n.number("noise_std", 0.01, lo=0.0, hi=0.5),
                    blur_sigma_px=n.number("blur_sigma_px", 0.6, lo=0.0, hi=10.0),
                    gain=n.number("gain", 1.0, lo=0.0, lo_open=True, hi=10.0),
+                   gamma=n.number("gamma", 1.0, lo=0.2, hi=5.0),
+                   vignetting=n.number("vignetting", 0.0, lo=0.0, hi=0.9),
                    encoding=n.string("encoding", "mono8", choices=ENCODINGS))
     n.finish()
     return s
@@ -405,6 +448,11 @@ def _color(n: Node):
     return None if c is None else mat.unit_luma(c)
 
 
+def _highlight(n: Node) -> dict:
+    return {"specular": n.number("specular", None, lo=0.0, hi=1.0),
+            "shininess": n.number("shininess", None, lo=1.0, hi=1000.0)}
+
+
 def _target(n: Node, models, by_name) -> TargetSpec:
     cls = n.string("class")
     if cls not in by_name:
@@ -412,7 +460,7 @@ def _target(n: Node, models, by_name) -> TargetSpec:
     spec = TargetSpec(model=models[by_name[cls]], class_id=by_name[cls], placement=_placement(n),
                       albedo=n.number("albedo", None, lo=0.0, hi=1.0),
                       camouflage=n.number("camouflage", None, lo=0.0, hi=1.0),
-                      color=_color(n))
+                      color=_color(n), **_highlight(n))
     n.finish()
     return spec
 
@@ -428,7 +476,7 @@ def _distractor(n: Node, base_dir: str, i: int) -> TargetSpec:
     spec = TargetSpec(model=model, class_id=-1, placement=_placement(n),
                       albedo=n.number("albedo", None, lo=0.0, hi=1.0),
                       camouflage=n.number("camouflage", None, lo=0.0, hi=1.0),
-                      color=_color(n))
+                      color=_color(n), **_highlight(n))
     n.finish()
     return spec
 

@@ -33,6 +33,8 @@ class Part:
     tint: tuple[float, float, float]
     smooth: bool = False        # Gouraud shading from vertex normals (canopies, spheres)
     camouflage: float = 0.0     # relative depth of the dark camouflage blotches
+    specular: float = 0.0       # Blinn-Phong highlight strength (0: Lambertian only)
+    shininess: float = 20.0     # Blinn-Phong exponent
 
 
 @dataclass
@@ -79,15 +81,19 @@ def _footprint_radius(mesh: trimesh.Trimesh) -> float:
 
 
 def target_object(spec: TargetSpec, appearance_albedo: float, camouflage: float,
-                  position, yaw: float, seed: int, kind: str) -> SceneObject:
+                  position, yaw: float, seed: int, kind: str,
+                  specular: float = 0.0, shininess: float = 20.0) -> SceneObject:
     mesh = spec.model.mesh
     albedo = spec.albedo if spec.albedo is not None else appearance_albedo
     camo = spec.camouflage if spec.camouflage is not None else camouflage
+    ks = spec.specular if spec.specular is not None else specular
+    shin = spec.shininess if spec.shininess is not None else shininess
     smooth = spec.model.shape == "sphere"
     tint = spec.color if spec.color is not None else mat.TARGET_TINT
     r = _footprint_radius(mesh)
     return SceneObject(kind=kind, name=spec.model.name, position=tuple(position), yaw=float(yaw),
-                       parts=[Part(mesh, float(albedo), tint, smooth=smooth, camouflage=float(camo))],
+                       parts=[Part(mesh, float(albedo), tint, smooth=smooth, camouflage=float(camo),
+                                   specular=float(ks), shininess=float(shin))],
                        class_id=spec.class_id, solid_radius=r, crown_radius=r,
                        top=float(mesh.bounds[1][2]), seed=seed)
 
@@ -181,7 +187,7 @@ def build_scene(scenario: Scenario, seed: int | None = None) -> Scene:
     rng = np.random.default_rng([seed, 1])
     ground = Ground(scenario.ground, scenario.runways, seed)
     app = scenario.appearance
-    target_albedo = app.target_albedo_for(scenario.ground.base.albedo)
+    target_albedo = app.target_albedo_for(ground.mean_albedo)
     objects: list[SceneObject] = []
     placer = _Placer(ground, rng, objects)
 
@@ -189,7 +195,8 @@ def build_scene(scenario: Scenario, seed: int | None = None) -> Scene:
         return int(rng.integers(0, 2**31 - 1))
 
     def tgt(spec: TargetSpec, pos, yaw, kind):
-        return target_object(spec, target_albedo, app.camouflage, pos, yaw, tex_seed(), kind)
+        return target_object(spec, target_albedo, app.camouflage, pos, yaw, tex_seed(), kind,
+                             app.specular, app.shininess)
 
     def tree_maker(spec: TreeSpec):
         def make(pos):

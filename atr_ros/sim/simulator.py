@@ -50,6 +50,23 @@ class SimulationSummary:
     seconds: float
 
 
+def _write_frames(bag: BagWriter, scenario: Scenario, sim: Simulator, schedule, bar: Progress) -> None:
+    enc = scenario.sensor.encoding
+    for stamp, ui, k in schedule:
+        f = sim.frame(ui, k)
+        name = f.uav.name
+        tp = topics_of(name)
+        cam_header = make_header(stamp, f"{name}/camera_optical")
+        map_header = make_header(stamp, scenario.frame_id)
+        bag.write(tp["image"], array_to_image(f.image, enc, cam_header), stamp,
+                  qos=qos_profile_sensor_data)
+        bag.write(tp["camera_info"], camera_to_camera_info(f.camera, cam_header), stamp, qos=reliable_qos())
+        bag.write(tp["pose"], camera_pose_to_pose(f.pose, map_header), stamp, qos=reliable_qos())
+        bag.write(tp["ground_truth"], records_to_pointcloud2(f.ground_truth, map_header), stamp,
+                  qos=reliable_qos())
+        bar.update()
+
+
 def simulate(scenario: Scenario, out_path: str, seed: int | None = None,
              progress: bool = True) -> SimulationSummary:
     """Render every frame of `scenario` into the bag `out_path` (written to a temporary file
@@ -59,28 +76,52 @@ def simulate(scenario: Scenario, out_path: str, seed: int | None = None,
     t0 = time.monotonic()
     sim = Simulator(scenario, seed)
     schedule = sim.schedule()
-    enc = scenario.sensor.encoding
     bar = Progress(len(schedule), label=f"simulate {scenario.name}", enabled=progress)
     truth = sim.scene_truth()
     with BagWriter(out_path) as bag:
         start = schedule[0][0] if schedule else scenario.start_time_ns
         bag.write(SCENE_TOPIC, records_to_pointcloud2(truth, make_header(start, scenario.frame_id)),
                   start, qos=latched_qos())
-        for stamp, ui, k in schedule:
-            f = sim.frame(ui, k)
-            name = f.uav.name
-            tp = topics_of(name)
-            cam_header = make_header(stamp, f"{name}/camera_optical")
-            map_header = make_header(stamp, scenario.frame_id)
-            bag.write(tp["image"], array_to_image(f.image, enc, cam_header), stamp,
-                      qos=qos_profile_sensor_data)
-            bag.write(tp["camera_info"], camera_to_camera_info(f.camera, cam_header), stamp, qos=reliable_qos())
-            bag.write(tp["pose"], camera_pose_to_pose(f.pose, map_header), stamp, qos=reliable_qos())
-            bag.write(tp["ground_truth"], records_to_pointcloud2(f.ground_truth, map_header), stamp,
-                      qos=reliable_qos())
-            bar.update()
+        _write_frames(bag, scenario, sim, schedule, bar)
         messages = bag.message_count
     bar.close()
     return SimulationSummary(path=os.fspath(out_path), frames=len(schedule), messages=messages,
                              targets=len(truth), uavs=[u.name for u in scenario.uavs],
                              seconds=time.monotonic() - t0)
+
+
+def simulate_scenes(scenarios: list[Scenario], out_path: str, progress: bool = True,
+                    label: str = "simulate") -> SimulationSummary:
+    """Render several scenarios (each a scene of its own, with its own seed) into one bag, one
+    after the other: their UAV names must differ (each UAV keeps its namespace) and each
+    scenario's frames must start after the previous one's last frame, so the bag stays in time
+    order. There is no /scenario/targets (the scenes do not share a world); per-frame ground
+    truth is as `simulate` writes it. Same scenarios, same bytes."""
+    import time
+    t0 = time.monotonic()
+    names: set[str] = set()
+    sims, schedules, last = [], [], None
+    for sc in scenarios:
+        own = [u.name for u in sc.uavs]
+        if names & set(own):
+            raise ValueError(f"{sc.source}: UAV name(s) {', '.join(sorted(names & set(own)))} used by "
+                             "another scenario of the same bag")
+        names |= set(own)
+        sim = Simulator(sc)
+        schedule = sim.schedule()
+        if schedule and last is not None and schedule[0][0] <= last:
+            raise ValueError(f"{sc.source}: its first frame ({schedule[0][0]} ns) is not after the previous "
+                             f"scenario's last ({last} ns); give it a later start_time_s")
+        if schedule:
+            last = schedule[-1][0]
+        sims.append(sim)
+        schedules.append(schedule)
+    bar = Progress(sum(len(s) for s in schedules), label=label, enabled=progress)
+    with BagWriter(out_path) as bag:
+        for sc, sim, schedule in zip(scenarios, sims, schedules):
+            _write_frames(bag, sc, sim, schedule, bar)
+        messages = bag.message_count
+    bar.close()
+    return SimulationSummary(path=os.fspath(out_path), frames=sum(len(s) for s in schedules),
+                             messages=messages, targets=sum(len(sim.scene.targets) for sim in sims),
+                             uavs=sorted(names), seconds=time.monotonic() - t0)
