@@ -165,11 +165,11 @@ def test_table31_ranges(report):
 
 
 def test_report_files(report):
-    for name in ("roc.png", "roc_normalised.png", "roc_thresholds.png", "thresholds.png",
+    for name in ("roc.png", "roc_normalised.png", "roc_thresholds.png", "thresholds.png", "confusion.png",
                  "summary.md", "summary.html", "points.csv", "table31.csv", "summary.json"):
         assert (report / name).stat().st_size > 0, name
     html = (report / "summary.html").read_text()
-    assert html.count("data:image/png;base64,") == 4
+    assert html.count("data:image/png;base64,") == 5
     md = (report / "summary.md").read_text()
     assert "![" in md and "Table 3.1" in md
     s = json.loads((report / "summary.json").read_text())
@@ -235,3 +235,25 @@ def test_truncated_truth_bag_is_a_clear_error(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 1 and len(err) == 1 and "cut.mcap" in err[0]
     assert not (tmp_path / "r").exists()
+
+
+def test_class_agnostic_pd_and_confusion_of_the_declared_detections(report):
+    """The hand-made frames above, matched without the class (declared detections only):
+    frame 1 the box on sphere C (0.95) takes C, the 0.90 box takes A, the box on B is don't
+    care, the second box on A is a false alarm; frame 2 the pixel detection takes A; frame 3's
+    sphere is missed."""
+    s = json.loads((report / "summary.json").read_text())
+    d = s["methods"]["dual"]
+    assert d["operating"]["hits"] == 2 and d["operating"]["false_alarms"] == 2
+    agn = d["operating_agnostic"]
+    assert (agn["hits"], agn["present"], agn["false_alarms"]) == (3, 4, 1)
+    c = d["confusion"]
+    assert c["at"] == "declared" and c["classes"][:3] == ["box", "sphere", "truck"]
+    assert c["matrix"][0][:3] == [2, 0, 0] and c["matrix"][1][:3] == [1, 0, 0]
+    assert c["missed"][:3] == [0, 1, 0] and c["false_alarms"][:3] == [1, 0, 0]
+    assert c["pd_class_correct"] == pytest.approx(0.5) and c["pd_class_agnostic"] == pytest.approx(0.75)
+    # the best-scoring detection (0.95, the box on sphere C) is a false alarm: no threshold keeps a
+    # hit without it, and 0.1 false alarms per frame over 3 frames allow none
+    assert d["pd_at_fa"] == {"0.05": 0.0, "0.1": 0.0}
+    md = (report / "summary.md").read_text()
+    assert "| true \\ declared | box | sphere | truck | tank | tractor | missed |" in md

@@ -165,3 +165,66 @@ def test_fused_frames_count_targets_once_seen():
     assert early.n_present == 1 and ev.match(early).tolist() == [ev.HIT, ev.DONT_CARE]
     late = ev.fused_frame(25, fused, targets, MODELS)
     assert late.n_present == 2 and ev.match(late).tolist() == [ev.HIT, ev.HIT]
+
+
+# --- class-agnostic matching and the confusion matrix --------------------------------------------
+
+SPHERE = build_model({"name": "sphere", "shape": "sphere", "radius": 0.8})
+THREE = [BOX, SPHERE, TRUCK]
+B, S, T = 0, 1, 2
+
+
+def frame3(truth, cands, agnostic=True):
+    t = gt(truth)
+    return ev.prepare_frame("/uav1", 0, t, det(cands), ev.ground_gates(t["class_id"], THREE),
+                            ev.pixel_gates(t, THREE, pixel_gate=5.0), class_agnostic=agnostic)
+
+
+def test_class_agnostic_matching_lets_any_class_take_a_target():
+    truth, cands = [(0, 0, S, 1.0)], [(0.2, 0, B, 0.9)]
+    assert ev.match(frame3(truth, cands, agnostic=False)).tolist() == [ev.FALSE_ALARM]
+    assert ev.match(frame3(truth, cands)).tolist() == [ev.HIT]
+    out, took = ev.assign(frame3(truth, cands))
+    assert out.tolist() == [ev.HIT] and took.tolist() == [0]
+
+
+def test_confusion_matrix_counts_a_hand_made_case():
+    # frame 1: a box found as a box, a sphere found as a box (the better score takes it), a
+    # truck missed, a duplicate box on the first box, a sphere detection on nothing, a truck
+    # detection on a half-hidden truck (don't care)
+    f1 = frame3([(0, 0, B, 1.0), (10, 0, S, 1.0), (20, 0, T, 1.0), (30, 0, T, 0.3)],
+                [(0.3, 0, B, 0.9), (10.1, 0, B, 0.8), (10, 0.1, S, 0.7), (-0.4, 0, B, 0.6),
+                 (-20, -20, S, 0.5), (30.5, 0, T, 0.4)])
+    # frame 2: a sphere found as a sphere, a box missed; a truck detection not kept (score 0.1)
+    f2 = frame3([(0, 0, S, 1.0), (8, 8, B, 0.9)], [(0, 0.2, S, 0.95), (50, 50, T, 0.1)])
+    c = ev.confusion([f1, f2], 3, keep=lambda fr: fr.candidates["score"] >= 0.3)
+    assert c.matrix.tolist() == [[1, 0, 0],     # true box: found as box once
+                                 [1, 1, 0],     # true sphere: once as box, once as sphere
+                                 [0, 0, 0]]
+    assert c.missed.tolist() == [1, 0, 1]       # the box of frame 2, the truck of frame 1
+    # false alarms by declared class: the second sphere detection of frame 1 (10, 0.1) lost the
+    # sphere to the box detection, the duplicate box, the sphere on nothing
+    assert c.false_alarms.tolist() == [1, 2, 0]
+    assert c.present.tolist() == [2, 2, 1] and c.frames == 2
+    assert c.pd_class_correct == pytest.approx(2 / 5) and c.pd_class_agnostic == pytest.approx(3 / 5)
+    assert c.fa_per_frame == pytest.approx(1.5)
+    # everything kept: the low truck detection on nothing adds a truck false alarm
+    assert ev.confusion([f1, f2], 3).false_alarms.tolist() == [1, 2, 1]
+
+
+def test_confusion_needs_class_agnostic_frames_and_known_classes():
+    with pytest.raises(ValueError, match="class-agnostic frames"):
+        ev.confusion([frame3([(0, 0, B, 1.0)], [], agnostic=False)], 3)
+    with pytest.raises(ValueError, match="class_id 2 is not one of the 2 classes"):
+        ev.confusion([frame3([(0, 0, T, 1.0)], [])], 2)
+
+
+def test_pd_within_a_false_alarm_budget():
+    pts = [ev.SweepPoint(0.9, 2, 10, 0, 4, 100.0), ev.SweepPoint(0.7, 5, 10, 1, 4, 100.0),
+           ev.SweepPoint(0.5, 8, 10, 4, 4, 100.0), ev.SweepPoint(0.3, 8, 10, 9, 4, 100.0)]
+    assert ev.pd_at(pts, 0.0) == pytest.approx(0.2)
+    assert ev.pd_at(pts, 0.25) == pytest.approx(0.5)
+    assert ev.pd_at(pts, 1.0) == pytest.approx(0.8)
+    assert ev.point_at(pts, 0.3).threshold == 0.7
+    assert ev.point_at(pts, 5.0).threshold == 0.5        # the same Pd with fewer false alarms
+    assert ev.point_at([ev.SweepPoint(0.5, 1, 2, 9, 1, 10.0)], 0.5) is None

@@ -13,6 +13,10 @@ Matching (one frame)
     present target it can match (a hit); if it can match none, it is "don't care" when it lies in
     the gate of a don't-care target of its class, else a false alarm -- a second detection on an
     already matched target, and a detection of the wrong class, are false alarms.
+    Class-agnostic matching (`prepare_frame(class_agnostic=True)`) drops the class condition: a
+    detection of any class may take a target (within that target's gate), which measures
+    localisation apart from classification; `confusion` counts, on such frames, which declared
+    class took which true class.
 
 Sweeps and ROC
     A sweep keeps, for each threshold t, the candidates whose swept statistic is >= t (and that
@@ -138,6 +142,7 @@ class ScoredFrame:
     distance: np.ndarray
     n_max_fa: float = float("nan")
     meta: dict = field(default_factory=dict)
+    class_agnostic: bool = False
 
     @property
     def n_present(self) -> int:
@@ -146,8 +151,9 @@ class ScoredFrame:
 
 def prepare_frame(source: str, stamp_ns: int, truth: np.ndarray, candidates: np.ndarray,
                   ground_gate: np.ndarray, pixel_gate: np.ndarray, n_max_fa: float = float("nan"),
-                  min_visible: float = PRESENT_MIN_VISIBLE) -> ScoredFrame:
-    """Gate every candidate against every target of the frame (see the module's matching rule).
+                  min_visible: float = PRESENT_MIN_VISIBLE, class_agnostic: bool = False) -> ScoredFrame:
+    """Gate every candidate against every target of the frame (see the module's matching rule;
+    with `class_agnostic` a candidate of any class may match any target).
 
     Raises ValueError when a candidate without world coordinates meets targets whose pixel gate
     is unknown (give a pixel gate, or a camera and pose for the frame).
@@ -173,6 +179,8 @@ def prepare_frame(source: str, stamp_ns: int, truth: np.ndarray, candidates: np.
         pdist = np.hypot(cands["u"][:, None].astype(float) - truth["u"][None, :],
                          cands["v"][:, None].astype(float) - truth["v"][None, :])
         same = cands["class_id"][:, None].astype(int) == truth["class_id"][None, :].astype(int)
+        if class_agnostic:
+            same = np.ones_like(same)
         if (~world).any():
             unknown = same[~world] & ~np.isfinite(np.asarray(pixel_gate, float))[None, :]
             if unknown.any():
@@ -185,7 +193,7 @@ def prepare_frame(source: str, stamp_ns: int, truth: np.ndarray, candidates: np.
         dist = np.where(ok, np.where(world[:, None], gdist, pdist), np.inf)
     return ScoredFrame(source=source, stamp_ns=int(stamp_ns), truth=truth, candidates=cands,
                        present=present, can_match=np.isfinite(dist), distance=dist,
-                       n_max_fa=float(n_max_fa))
+                       n_max_fa=float(n_max_fa), class_agnostic=bool(class_agnostic))
 
 
 def match(frame: ScoredFrame, keep: np.ndarray | None = None,
@@ -193,10 +201,18 @@ def match(frame: ScoredFrame, keep: np.ndarray | None = None,
     """Outcome per candidate (HIT, FALSE_ALARM, DONT_CARE, or NOT_KEPT): greedy by `order`
     (default: the candidates' score), each kept candidate taking the nearest unmatched present
     target it may match."""
+    return assign(frame, keep, order)[0]
+
+
+def assign(frame: ScoredFrame, keep: np.ndarray | None = None,
+           order: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """`match`'s outcome per candidate, and the index of the target each HIT took (-1 for the
+    others)."""
     nd = len(frame.candidates)
     out = np.full(nd, NOT_KEPT, dtype=np.int8)
+    took = np.full(nd, -1, dtype=np.int64)
     if nd == 0:
-        return out
+        return out, took
     keep = np.ones(nd, bool) if keep is None else np.asarray(keep, bool)
     key = frame.candidates["score"] if order is None else np.asarray(order)
     idx = np.flatnonzero(keep)
@@ -210,11 +226,12 @@ def match(frame: ScoredFrame, keep: np.ndarray | None = None,
         if t >= 0 and np.isfinite(free[t]):
             taken[t] = True
             out[d] = HIT
+            took[d] = t
         elif len(row) and np.any(np.isfinite(row) & dont_care):
             out[d] = DONT_CARE
         else:
             out[d] = FALSE_ALARM
-    return out
+    return out, took
 
 
 # --- sweeps --------------------------------------------------------------------------------------
@@ -323,6 +340,79 @@ def operating_point(frames: Sequence[ScoredFrame], flag: str = "declared") -> Sw
     return SweepPoint(float("nan"), hits, sum(f.n_present for f in frames), fas, len(frames), n_max)
 
 
+# --- class confusion -------------------------------------------------------------------------
+
+@dataclass
+class Confusion:
+    """Which declared class took which true class, over class-agnostic frames.
+
+    `matrix[t, d]`: present targets of true class t matched by a kept detection of class d;
+    `missed[t]`: present targets of class t no kept detection matched; `false_alarms[d]`: kept
+    detections of class d that matched no target and lie in no don't-care target's gate.
+    """
+
+    matrix: np.ndarray
+    missed: np.ndarray
+    false_alarms: np.ndarray
+    frames: int
+
+    @property
+    def present(self) -> np.ndarray:
+        return self.matrix.sum(axis=1) + self.missed
+
+    @property
+    def pd_class_correct(self) -> float:
+        """Targets found by a detection of their own class / present (the diagonal's share)."""
+        n = int(self.present.sum())
+        return float(np.trace(self.matrix)) / n if n else float("nan")
+
+    @property
+    def pd_class_agnostic(self) -> float:
+        """Targets found by a detection of any class / present."""
+        n = int(self.present.sum())
+        return float(self.matrix.sum()) / n if n else float("nan")
+
+    @property
+    def fa_per_frame(self) -> float:
+        return float(self.false_alarms.sum()) / self.frames if self.frames else float("nan")
+
+
+def confusion(frames: Sequence[ScoredFrame], n_classes: int,
+              keep: Statistic | None = None) -> Confusion:
+    """The confusion of the candidates `keep` selects (default: all) on class-agnostic frames
+    (`prepare_frame(class_agnostic=True)`), matched greedily by score as `match` does.
+
+    Note that the diagonal can differ from the class-aware Pd: there a target whose best-scoring
+    detection has the wrong class can still be taken by a lower-scoring one of its own class,
+    while here the better detection takes it (and the class error is counted)."""
+    if n_classes < 1:
+        raise ValueError(f"n_classes must be at least 1, got {n_classes}")
+    matrix = np.zeros((n_classes, n_classes), np.int64)
+    missed = np.zeros(n_classes, np.int64)
+    fas = np.zeros(n_classes, np.int64)
+    for fr in frames:
+        if not fr.class_agnostic:
+            raise ValueError(f"{fr.source} @ {fr.stamp_ns}: confusion needs class-agnostic frames "
+                             "(prepare_frame(class_agnostic=True))")
+        true_ids = np.asarray(fr.truth["class_id"], int)
+        bad = [c for c in true_ids.tolist() + np.asarray(fr.candidates["class_id"], int).tolist()
+               if not 0 <= c < n_classes]
+        if bad:
+            raise ValueError(f"{fr.source} @ {fr.stamp_ns}: class_id {bad[0]} is not one of the "
+                             f"{n_classes} classes")
+        k = None if keep is None or not len(fr.candidates) else np.asarray(keep(fr), bool)
+        out, took = assign(fr, k)
+        found = np.zeros(len(fr.truth), bool)
+        for d in np.flatnonzero(out == HIT):
+            matrix[true_ids[took[d]], int(fr.candidates["class_id"][d])] += 1
+            found[took[d]] = True
+        for t in np.flatnonzero(fr.present & ~found):
+            missed[true_ids[t]] += 1
+        for d in np.flatnonzero(out == FALSE_ALARM):
+            fas[int(fr.candidates["class_id"][d])] += 1
+    return Confusion(matrix, missed, fas, len(frames))
+
+
 # --- ROC area ----------------------------------------------------------------------------------
 
 def best_pd_at(fa: np.ndarray, pd: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -355,6 +445,20 @@ def roc_auc(fa: Sequence[float], pd: Sequence[float], fa_max: float) -> float:
 def points_auc(points: Sequence[SweepPoint], fa_max: float, normalised: bool = False) -> float:
     fa = [p.fa_rate if normalised else p.fa_per_frame for p in points]
     return roc_auc(fa, [p.pd for p in points], fa_max)
+
+
+def pd_at(points: Sequence[SweepPoint], fa_per_frame: float) -> float:
+    """The best Pd of a sweep with at most `fa_per_frame` false alarms per frame (0 if none)."""
+    return float(best_pd_at([p.fa_per_frame for p in points], [p.pd for p in points], fa_per_frame))
+
+
+def point_at(points: Sequence[SweepPoint], fa_per_frame: float) -> SweepPoint | None:
+    """The sweep point of `pd_at`: the best Pd within the false-alarm budget, then the fewest
+    false alarms, then the highest threshold; None when no point is within the budget."""
+    ok = [p for p in points if p.fa_per_frame <= fa_per_frame and p.pd == p.pd]
+    if not ok:
+        return None
+    return max(ok, key=lambda p: (p.pd, -p.false_alarms, p.threshold))
 
 
 # --- Table 3.1 -----------------------------------------------------------------------------------
@@ -454,8 +558,9 @@ def fused_frame(stamp_ns: int, fused: np.ndarray, targets: Sequence[TruthTarget]
 
 __all__ = [
     "PRESENT_MIN_VISIBLE", "GROUND_GATE_MARGIN_M", "NOT_KEPT", "FALSE_ALARM", "HIT", "DONT_CARE",
-    "ground_gates", "pixel_gates", "max_false_alarms", "ScoredFrame", "prepare_frame", "match",
+    "ground_gates", "pixel_gates", "max_false_alarms", "ScoredFrame", "prepare_frame", "match", "assign",
+    "Confusion", "confusion",
     "SweepPoint", "field_of", "fixed_threshold", "threshold_grid", "sweep", "operating_point",
-    "best_pd_at", "roc_auc", "points_auc", "threshold_range", "TruthTarget", "truth_targets",
+    "best_pd_at", "roc_auc", "points_auc", "pd_at", "point_at", "threshold_range", "TruthTarget", "truth_targets",
     "fused_frame",
 ]

@@ -30,6 +30,10 @@ from atr_ros.sim.progress import Progress
 from atr_ros.tools import report
 
 COMPARISONS = ("single", "matchtemplate", "haar")
+#: false-alarm budgets (per frame) at which each sweep's best Pd is reported
+PD_AT_FA = (0.05, 0.1)
+#: a method without declared detections has its confusion matrix at its best Pd within this budget
+CONFUSION_FA = 0.1
 DESCRIPTIONS = {
     "dual": "dual complementary statistic a*z1 + (1-a)*z2 (eqs. 2.4, 3.2-3.3), from the detections bag",
     "single": "single decision statistic S = C(X-hat, T-hat), normalised (S/JK+1)/2 (Figs. 3.1-3.2)",
@@ -77,6 +81,11 @@ class MethodResult:
     sweeps: dict = field(default_factory=dict)     # extra sweeps: label -> points
     per_source: dict = field(default_factory=dict)
     final: ev.SweepPoint | None = None             # fused: the last fused map alone
+    pd_at_fa: dict = field(default_factory=dict)   # budget (FA/frame) -> best Pd of the score sweep
+    agnostic: ev.SweepPoint | None = None          # class-agnostic matching at the confusion's selection
+    confusion: ev.Confusion | None = None
+    confusion_at: str = ""                         # which detections the confusion counts
+    confusion_threshold: float | None = None
 
 
 def _check_args(args) -> None:
@@ -119,7 +128,8 @@ def _pipeline(args):
     return step_from_params_file_values(load_params_file(path, "detector"), path, args.targets, warn=warn).pipeline
 
 
-def _score_frames(frames: list[Frame], records: dict, models, args) -> list[ev.ScoredFrame]:
+def _score_frames(frames: list[Frame], records: dict, models, args,
+                  class_agnostic: bool = False) -> list[ev.ScoredFrame]:
     out = []
     for fr in frames:
         cands = records.get(fr.key)
@@ -127,8 +137,27 @@ def _score_frames(frames: list[Frame], records: dict, models, args) -> list[ev.S
         out.append(ev.prepare_frame(fr.source, fr.stamp_ns, fr.truth, cands,
                                     ev.ground_gates(fr.truth["class_id"], models),
                                     ev.pixel_gates(fr.truth, models, fr.camera, fr.pose, args.pixel_gate),
-                                    ev.max_false_alarms(fr.camera, fr.pose, models, args.spacing)))
+                                    ev.max_false_alarms(fr.camera, fr.pose, models, args.spacing),
+                                    class_agnostic=class_agnostic))
     return out
+
+
+def _class_figures(m: MethodResult, agnostic: list[ev.ScoredFrame], n_classes: int) -> None:
+    """Class-agnostic Pd and the confusion matrix of a method: of its declared detections when it
+    declares (an operating point), else of those above the threshold of its best Pd within
+    CONFUSION_FA false alarms per frame."""
+    if m.operating is not None:
+        m.confusion_at, keep = "declared", (lambda fr: fr.candidates["declared"].astype(bool))
+        m.agnostic = ev.operating_point(agnostic)
+    else:
+        best = ev.point_at(m.points, CONFUSION_FA)
+        if best is None:
+            return
+        t = best.threshold
+        m.confusion_at, m.confusion_threshold = f"score >= {t:.4g} (best Pd at <= {CONFUSION_FA:g} FA/frame)", t
+        keep = lambda fr: np.asarray(fr.candidates["score"], float) >= t
+        m.agnostic = ev.sweep(agnostic, ev.field_of("score"), [t])[0]
+    m.confusion = ev.confusion(agnostic, n_classes, keep)
 
 
 def _method(name, scored, args, lo=None, hi=None, operating=True, unit="frame") -> MethodResult:
@@ -141,7 +170,7 @@ def _method(name, scored, args, lo=None, hi=None, operating=True, unit="frame") 
             per_source[src] = ev.operating_point([f for f in scored if f.source == src])
     return MethodResult(name, pts, op, ev.points_auc(pts, args.fa_max),
                         ev.points_auc(pts, args.fa_rate_max, normalised=True) if unit == "frame" else float("nan"),
-                        unit, per_source=per_source)
+                        unit, per_source=per_source, pd_at_fa={f: ev.pd_at(pts, f) for f in PD_AT_FA})
 
 
 def _run_comparisons(truth: TruthBag, frames: list[Frame], pipeline, args, models,
@@ -239,6 +268,8 @@ def evaluate(args) -> dict:
     methods: dict[str, MethodResult] = {}
     dual = _score_frames(frames, detections, models, args)
     methods["dual"] = _method("dual", dual, args, 0.0, 1.0)
+    _class_figures(methods["dual"], _score_frames(frames, detections, models, args, class_agnostic=True),
+                   len(models))
     grid = np.append(np.linspace(0, 1, args.steps), np.inf)
     methods["dual"].sweeps = {
         "t1 (t2 fixed)": ev.sweep(dual, ev.field_of("z1"), grid, base_keep=ev.fixed_threshold("z2", t2s)),
@@ -253,6 +284,8 @@ def evaluate(args) -> dict:
             # (atr thesis-report); the cascade's score (last-stage sum - threshold) / vote is in [-2, 2]
             lo_hi = {"single": (0.0, 1.0), "matchtemplate": (-1.0, 1.0), "haar": (-2.0, 2.0)}[name]
             methods[name] = _method(name, scored, args, *lo_hi, operating=(name == "haar"))
+            _class_figures(methods[name], _score_frames(frames, recs, models, args, class_agnostic=True),
+                           len(models))
     haar_meta = None
     if "haar" in methods:
         with open(os.path.join(args.haar_model, "model.json")) as f:
@@ -289,17 +322,27 @@ def _point_dict(p: ev.SweepPoint | None) -> dict | None:
             "frames": p.frames, "pd": p.pd, "fa_per_frame": p.fa_per_frame, "fa_rate": p.fa_rate}
 
 
-def _plain(v):
+def json_safe(v):
     """JSON-safe copy: NaN and infinities as null, numpy scalars as Python numbers."""
     if isinstance(v, dict):
-        return {str(k): _plain(x) for k, x in v.items()}
+        return {str(k): json_safe(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
+        return [json_safe(x) for x in v]
     if isinstance(v, (np.integer,)):
         return int(v)
     if isinstance(v, (float, np.floating)):
         return float(v) if np.isfinite(v) else None
     return v
+
+
+def _confusion_dict(m: MethodResult, classes: list[str]) -> dict | None:
+    c = m.confusion
+    if c is None:
+        return None
+    return {"at": m.confusion_at, "threshold": m.confusion_threshold, "classes": list(classes),
+            "matrix": c.matrix.tolist(), "missed": c.missed.tolist(), "false_alarms": c.false_alarms.tolist(),
+            "present": c.present.tolist(), "frames": c.frames, "pd_class_correct": c.pd_class_correct,
+            "pd_class_agnostic": c.pd_class_agnostic, "fa_per_frame": c.fa_per_frame}
 
 
 def write_report(res: dict, folder: str) -> None:
@@ -345,15 +388,23 @@ def write_report(res: dict, folder: str) -> None:
         report.roc_figure(os.path.join(folder, "roc_fused.png"), curves, False, res["fa_max"], ops,
                           "Single frame against fused", aucs,
                           xlabel="false alarms per frame (fused: per fused map)")
-    summary = {k: v for k, v in res.items() if k != "methods"}
+    res["confusion"] = {n: _confusion_dict(m, res["classes"]) for n, m in methods.items() if m.confusion is not None}
+    if res["confusion"]:
+        report.confusion_figure(os.path.join(folder, "confusion.png"),
+                                [(f"{n} ({methods[n].confusion_at.split(' (')[0]})", c)
+                                 for n, c in res["confusion"].items()])
+    summary = {k: v for k, v in res.items() if k not in ("methods", "confusion")}
     summary["methods"] = {n: {"auc": m.auc, "auc_normalised": m.auc_norm, "unit": m.unit,
                               "operating": _point_dict(m.operating),
                               "per_source": {s: _point_dict(p) for s, p in m.per_source.items()},
                               "sweep_aucs": {k: ev.points_auc(v, res["fa_max"]) for k, v in m.sweeps.items()},
-                              "final_map": _point_dict(getattr(m, "final", None))}
+                              "final_map": _point_dict(getattr(m, "final", None)),
+                              "pd_at_fa": {f"{f:g}": v for f, v in m.pd_at_fa.items()},
+                              "operating_agnostic": _point_dict(m.agnostic),
+                              "confusion": _confusion_dict(m, res["classes"])}
                           for n, m in methods.items()}
     with open(os.path.join(folder, "summary.json"), "w") as f:
-        json.dump(_plain(summary), f, indent=1, allow_nan=False)
+        json.dump(json_safe(summary), f, indent=1, allow_nan=False)
     report.write_summary(folder, report.summary_blocks(res, DESCRIPTIONS), "atr evaluate")
 
 

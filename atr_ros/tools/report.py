@@ -92,6 +92,61 @@ def threshold_figure(path: str, sweeps: dict[str, Sequence[SweepPoint]], title: 
     plt.close(fig)
 
 
+def confusion_grid(matrix, missed, false_alarms) -> "np.ndarray":
+    """The confusion as one (n + 1) x (n + 1) table: rows the true classes then 'false alarm',
+    columns the declared classes then 'missed'; the corner is empty (0)."""
+    import numpy as np
+    m = np.asarray(matrix, dtype=np.int64)
+    n = len(m)
+    grid = np.zeros((n + 1, n + 1), np.int64)
+    grid[:n, :n] = m
+    grid[:n, n] = np.asarray(missed, np.int64)
+    grid[n, :n] = np.asarray(false_alarms, np.int64)
+    return grid
+
+
+def confusion_figure(path: str, panels: list[tuple[str, dict]], title: str = "") -> None:
+    """One panel per (label, confusion) -- a confusion as atr evaluate's summary.json writes it
+    (classes, matrix, missed, false_alarms): true class (rows) against declared class (columns),
+    plus the missed targets and the false alarms; colour = share of the row."""
+    import numpy as np
+    n = max(1, len(panels))
+    fig, axes = plt.subplots(1, n, figsize=(3.3 * n + 0.4, 3.6), dpi=110, squeeze=False)
+    for ax, (label, c) in zip(axes[0], panels):
+        grid = confusion_grid(c["matrix"], c["missed"], c["false_alarms"])
+        k = len(c["classes"])
+        rows = grid.sum(axis=1, keepdims=True)
+        share = np.where(rows > 0, grid / np.maximum(rows, 1), 0.0)
+        ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
+        for (i, j), v in np.ndenumerate(grid):
+            if i == k and j == k:
+                continue
+            ax.text(j, i, str(v), ha="center", va="center", fontsize=8,
+                    color="white" if share[i, j] > 0.6 else "black")
+        ax.set_xticks(range(k + 1), list(c["classes"]) + ["missed"], rotation=35, ha="right", fontsize=7)
+        ax.set_yticks(range(k + 1), list(c["classes"]) + ["false alarm"], fontsize=7)
+        ax.set_xlabel("declared class", fontsize=8)
+        ax.set_ylabel("true class", fontsize=8)
+        pc, pa = c.get("pd_class_correct"), c.get("pd_class_agnostic")
+        sub = f"Pd {pc:.2f} class-correct, {pa:.2f} any class" if pc is not None and pa is not None else ""
+        ax.set_title(f"{label}\n{sub}", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def confusion_table(c: dict) -> tuple[list[str], list[list]]:
+    """Headers and rows of a confusion (summary.json layout) as a Markdown table."""
+    grid = confusion_grid(c["matrix"], c["missed"], c["false_alarms"])
+    k = len(c["classes"])
+    headers = ["true \\ declared"] + list(c["classes"]) + ["missed"]
+    rows = [[name] + [str(v) for v in grid[i]] for i, name in enumerate(c["classes"])]
+    rows.append(["false alarm"] + [str(v) for v in grid[k, :k]] + [""])
+    return headers, rows
+
+
 # --- the summary -------------------------------------------------------------------------------
 
 def _md_cell(v) -> str:
@@ -194,6 +249,33 @@ def summary_blocks(res: dict, descriptions: dict) -> list[tuple]:
            _f(r.operating.fa_rate if r.operating else None, ".2e")] for n, r in m.items()]),
         ("img", "roc.png", "Pd against false alarms per frame; stars: the configured thresholds"),
         ("img", "roc_normalised.png", "Pd against the thesis' normalised false-alarm rate"),
+    ]
+    budgets = sorted({f for r in m.values() for f in r.pd_at_fa})
+    confused = {n: r for n, r in m.items() if r.confusion is not None}
+    blocks += [
+        ("h2", "Within a false-alarm budget, and by class"),
+        ("p", "Best Pd of each method's score sweep with at most the given false alarms per frame; Pd with "
+              "class-agnostic matching (a detection of any class may take a target) against the class-correct "
+              "Pd, and the class confusion, for the declared detections (dual, haar) or, for a method that "
+              "declares nothing, for those above the threshold of its best Pd within the larger budget."),
+        ("table", ["method"] + [f"Pd at ≤ {f:g} FA/frame" for f in budgets]
+         + ["counted at", "Pd class-correct", "Pd any class", "FA/frame"],
+         [[n] + [_f(r.pd_at_fa.get(f)) for f in budgets]
+          + [r.confusion_at or "N/A", _f(r.confusion.pd_class_correct if r.confusion else None),
+             _f(r.agnostic.pd if r.agnostic else None), _f(r.agnostic.fa_per_frame if r.agnostic else None)]
+          for n, r in m.items() if r.unit == "frame"]),
+    ]
+    for n, r in confused.items():
+        c = res.get("confusion", {}).get(n)
+        if c is None:
+            continue
+        blocks += [("p", f"**{n}** confusion ({r.confusion_at}): rows the true class, columns the declared "
+                         "class; 'missed' = present targets nothing matched, 'false alarm' = detections that "
+                         "matched no target."),
+                   ("table", *confusion_table(c))]
+    if confused:
+        blocks.append(("img", "confusion.png", "Class confusion: true class against declared class"))
+    blocks += [
         ("h2", "Dual statistic: one threshold varied, the other fixed"),
         ("p", "As in the thesis (section 3.4): t1 swept with each class's t2 fixed, and t2 swept with t1 "
               "fixed, next to the sweep over the dual score. The detections bag holds only candidates "
