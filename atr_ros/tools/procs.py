@@ -13,6 +13,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 
+def run_logged(cmd: list[str], log: str) -> None:
+    """Run a command to completion with its output in `log`; ValueError naming the command, its
+    exit status, the log and the log's last lines when it fails."""
+    with open(log, "w") as f:
+        rc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT).returncode
+    if rc != 0:
+        with open(log) as f:
+            tail = f.read().strip().splitlines()[-3:]
+        raise ValueError(f"{' '.join(os.path.basename(c) if i == 0 else c for i, c in enumerate(cmd[:2]))} "
+                         f"failed (exit {rc}, log {log}): " + " / ".join(tail))
+
+
 def venv_bin(name: str) -> str:
     """An executable installed beside this Python (the venv's bin), else from PATH."""
     cand = Path(sys.executable).parent / name

@@ -28,7 +28,6 @@ import argparse
 import csv
 import json
 import os
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -37,7 +36,7 @@ import yaml
 
 from atr_ros.core.evaluate import SweepPoint, points_auc
 from atr_ros.paths import config_path
-from atr_ros.tools.procs import venv_bin
+from atr_ros.tools.procs import run_logged, venv_bin
 
 DEFAULT_SCENARIOS = ("single_box", "boxes_stripe", "spheres_truck", "tank_tree", "ch5_four_frames:sphere")
 #: the curves compared: name -> (method, sweep) in atr evaluate's points.csv. The thesis' dual
@@ -118,16 +117,6 @@ def _subset_targets(classes: list[str], out_path: str) -> str:
     return out_path
 
 
-def _run(cmd: list[str], log: str) -> None:
-    with open(log, "w") as f:
-        rc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT).returncode
-    if rc != 0:
-        with open(log) as f:
-            tail = f.read().strip().splitlines()[-3:]
-        raise ValueError(f"{' '.join(os.path.basename(c) if i == 0 else c for i, c in enumerate(cmd[:2]))} "
-                         f"failed (exit {rc}, log {log}): " + " / ".join(tail))
-
-
 def run_scenario(run: ScenarioRun, args, say) -> dict[str, float]:
     """simulate, detect, fuse, evaluate into run.folder (skipping what exists with --reuse);
     returns the wall seconds of each step run."""
@@ -165,7 +154,7 @@ def run_scenario(run: ScenarioRun, args, say) -> dict[str, float]:
             continue           # kept, unless an earlier step was just redone (its input changed)
         t = time.monotonic()
         say(f"{run.label}: {name}")
-        _run(cmd, os.path.join(run.folder, f"{name}.log"))
+        run_logged(cmd, os.path.join(run.folder, f"{name}.log"))
         times[name] = time.monotonic() - t
     return times
 
