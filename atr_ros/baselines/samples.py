@@ -54,7 +54,7 @@ class SampleSet:
     positives: dict
     negatives: np.ndarray
     sizes: dict            # class name -> list of expected sizes (px) seen
-    backgrounds: list      # (uint8 image, [(u, v, side) to keep clear]) for hard-negative mining
+    backgrounds: list      # (uint8 image, [(u, v, side, class_id) of its targets]) for hard-negative mining
 
 
 class SampleCollector:
@@ -71,7 +71,7 @@ class SampleCollector:
         self.pos: dict[str, list[np.ndarray]] = {m.name: [] for m in models}
         self.sizes: dict[str, list[float]] = {m.name: [] for m in models}
         self.neg: list[np.ndarray] = []
-        #: (image, blocked) of up to `keep_backgrounds` frames, for mining hard negatives
+        #: (image, targets (u, v, side, class_id)) of up to `keep_backgrounds` frames, for mining hard negatives
         self.backgrounds: list[tuple[np.ndarray, list]] = []
         self.keep_backgrounds, self._seen_backgrounds = int(keep_backgrounds), 0
 
@@ -82,7 +82,7 @@ class SampleCollector:
         if camera is None or pose is None:
             return
         H, W = image.shape
-        blocked = []                                   # (u, v, radius) no negative may touch
+        blocked = []                                   # (u, v, side, class_id) no negative may touch
         for row in truth:
             cid = int(row["class_id"])
             if not 0 <= cid < len(self.models) or not np.isfinite(row["u"]):
@@ -92,7 +92,7 @@ class SampleCollector:
             if not np.isfinite(s):
                 continue
             side = MARGIN * s
-            blocked.append((float(row["u"]), float(row["v"]), side))
+            blocked.append((float(row["u"]), float(row["v"]), side, cid))
             inside = side / 2 <= row["u"] <= W - 1 - side / 2 and side / 2 <= row["v"] <= H - 1 - side / 2
             if row["visible"] < self.min_visible or s < MIN_TARGET_PX or not inside:
                 continue
@@ -107,7 +107,8 @@ class SampleCollector:
         self.add_background(image, blocked)
 
     def add_background(self, image: np.ndarray, blocked=()) -> None:
-        """Negative windows from `image`, none closer to a blocked (u, v, side) than a crop."""
+        """Negative windows from `image`, none closer to a blocked (u, v, side, class_id) target
+        than a crop."""
         self._keep_background(image, list(blocked))
         H, W = image.shape
         seen = [s for v in self.sizes.values() for s in v]
@@ -122,7 +123,7 @@ class SampleCollector:
                 continue
             u = float(self.rng.uniform(side / 2, W - 1 - side / 2))
             v = float(self.rng.uniform(side / 2, H - 1 - side / 2))
-            if any(math.hypot(u - bu, v - bv) < (side + bs) / 2 for bu, bv, bs in blocked):
+            if any(math.hypot(u - bu, v - bv) < (side + bs) / 2 for bu, bv, bs, _ in blocked):
                 continue
             self.neg.append(crop(image, u, v, side, self.window))
             taken += 1
@@ -148,34 +149,52 @@ class SampleCollector:
 class BackgroundMiner:
     """Hard negatives for the next stage (`train_cascade(miner=...)`): the windows the cascade
     trained so far accepts in background images, found by OpenCV's own detector
-    (detectMultiScale, no grouping) at the training crop sizes, away from every target, cut
-    and resized to the window. `last_rate` is how many windows per image it accepted."""
+    (detectMultiScale, no grouping) at the training crop sizes, away from the targets of class
+    `class_id` (every target when None; another class's target is a negative for this class),
+    cut and resized to the window. `last_rate` is how many windows per image it accepted."""
 
     def __init__(self, backgrounds: list, window: int, side_range: tuple[float, float],
-                 max_per_image: int = 40, seed: int = 0):
+                 max_per_image: int = 40, seed: int = 0, class_id: int | None = None):
         self.backgrounds, self.window = backgrounds, int(window)
         self.lo = max(int(window), int(side_range[0]))
         self.hi = max(self.lo, int(math.ceil(side_range[1])))
         self.max_per_image = int(max_per_image)
         self.rng = np.random.default_rng(seed)
+        self.class_id = class_id
         self.last_rate = float("nan")
 
-    def __call__(self, cascade, n: int) -> np.ndarray:
+    def _accepted(self, clf, image, blocked) -> list:
+        rects = clf.detectMultiScale(image, scaleFactor=1.1, minNeighbors=0,
+                                     minSize=(self.lo, self.lo), maxSize=(self.hi, self.hi))
+        rects = np.asarray(rects, dtype=int).reshape(-1, 4)
+        own = [b for b in blocked if self.class_id is None or b[3] == self.class_id]
+        return [r for r in rects if not any(
+            math.hypot(r[0] + r[2] / 2 - bu, r[1] + r[3] / 2 - bv) < (r[2] + bs) / 2 for bu, bv, bs, _ in own)]
+
+    @staticmethod
+    def _classifier(cascade):
         with tempfile.TemporaryDirectory() as tmp:
             path = os.path.join(tmp, "stage.xml")
             cascade.to_xml(path)
-            clf = cv2.CascadeClassifier(path)
+            return cv2.CascadeClassifier(path)
+
+    def rate(self, cascade) -> float:
+        """Windows per background image the cascade accepts away from the class's targets, over
+        every background image."""
+        clf = self._classifier(cascade)
+        counts = [len(self._accepted(clf, img, blocked)) for img, blocked in self.backgrounds
+                  if min(img.shape) > self.lo]
+        return float(np.mean(counts)) if counts else float("nan")
+
+    def __call__(self, cascade, n: int) -> np.ndarray:
+        clf = self._classifier(cascade)
         out, accepted, images = [], 0, 0
         for i in self.rng.permutation(len(self.backgrounds)):
             image, blocked = self.backgrounds[i]
             if min(image.shape) <= self.lo:
                 continue
             images += 1
-            rects = clf.detectMultiScale(image, scaleFactor=1.1, minNeighbors=0,
-                                         minSize=(self.lo, self.lo), maxSize=(self.hi, self.hi))
-            rects = np.asarray(rects, dtype=int).reshape(-1, 4)
-            keep = [r for r in rects if not any(
-                math.hypot(r[0] + r[2] / 2 - bu, r[1] + r[3] / 2 - bv) < (r[2] + bs) / 2 for bu, bv, bs in blocked)]
+            keep = self._accepted(clf, image, blocked)
             accepted += len(keep)
             for j in self.rng.permutation(len(keep))[: self.max_per_image]:
                 x, y, w, h = keep[j]

@@ -3,7 +3,11 @@ the thesis' chapter 4, one cascade per target class, from simulated bags.
 
 Positives are crops around the ground-truth targets of `--bags` (rotated, contrast-varied,
 mirrored: `atr_ros.baselines.samples`); negatives come from the same frames away from every
-target and from the target-free scenes of `--negatives`. Each class with enough positives gets
+target, from the target-free scenes of `--negatives`, and, for each class, the other classes'
+positives (so that a cascade learns its class, not "a target"). From the second stage on, hard
+negatives are mined: the windows the cascade so far accepts in the training frames away from the
+class's own targets (other classes' targets included). With `--max-windows-per-image` stages are
+added until at most that many background windows per frame get through. Each class with enough positives gets
 a cascade (`atr_ros.baselines.haar.train_cascade`), written as OpenCV cascade XML
 (MODEL_DIR/<class>.xml, loadable by cv2.CascadeClassifier) with MODEL_DIR/model.json (classes,
 window, training time and size, per-stage statistics). Use bags simulated with other seeds than
@@ -47,6 +51,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--classes", nargs="+", metavar="NAME", help="only these classes")
     p.add_argument("--window", type=int, default=20, help="cascade window side, pixels (default 20)")
     p.add_argument("--stages", type=int, default=12, help="most stages per cascade (default 12)")
+    p.add_argument("--max-windows-per-image", type=float, default=None, metavar="W",
+                   help="stop adding stages once the cascade accepts at most W background windows per "
+                        "training frame (default: train all --stages)")
     p.add_argument("--min-hit-rate", type=float, default=0.995, help="per stage (default 0.995)")
     p.add_argument("--max-false-alarm", type=float, default=0.5, help="per stage (default 0.5)")
     p.add_argument("--max-weak", type=int, default=40, help="most stumps per stage (default 40)")
@@ -57,7 +64,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def _check(args) -> None:
+def check_args(args) -> None:
     for name, v, lo, hi in (("--window", args.window, 8, 64), ("--stages", args.stages, 1, 50),
                             ("--max-weak", args.max_weak, 1, 1000), ("--features", args.features, 10, 10 ** 6),
                             ("--augment", args.augment, 1, 100)):
@@ -65,6 +72,8 @@ def _check(args) -> None:
             raise ValueError(f"{name} must be in [{lo}, {hi}], got {v}")
     if not 0 < args.min_hit_rate <= 1 or not 0 < args.max_false_alarm < 1:
         raise ValueError("--min-hit-rate must be in (0, 1] and --max-false-alarm in (0, 1)")
+    if args.max_windows_per_image is not None and not args.max_windows_per_image >= 0:
+        raise ValueError(f"--max-windows-per-image must be >= 0, got {args.max_windows_per_image}")
 
 
 def _negative_images(path: str):
@@ -102,7 +111,7 @@ def collect(args, models) -> tuple:
 
 
 def train(args) -> dict:
-    _check(args)
+    check_args(args)
     targets = args.targets or config_path("targets.yaml")
     models = load_targets(targets)
     if args.classes:
@@ -124,7 +133,7 @@ def train(args) -> dict:
                 "negative_bags": [os.path.abspath(b) for b in args.negatives], "frames": frames,
                 "negatives": int(len(samples.negatives)), "sample_seconds": t_samples, "classes": {},
                 "skipped": {}}
-        for m in models:
+        for cid, m in enumerate(models):
             if args.classes and m.name not in args.classes:
                 continue
             views = len(samples.sizes[m.name])
@@ -140,11 +149,13 @@ def train(args) -> dict:
                                          file=sys.stderr)) if not args.quiet else None
             sizes = np.asarray(samples.sizes[m.name]) * MARGIN
             miner = BackgroundMiner(samples.backgrounds, args.window, (0.8 * sizes.min(), 1.25 * sizes.max()),
-                                    seed=args.seed)
-            c = train_cascade(samples.positives[m.name], samples.negatives, n_stages=args.stages,
+                                    seed=args.seed, class_id=cid)
+            others = [samples.positives[o.name] for o in models if o.name != m.name and len(samples.positives[o.name])]
+            pool = np.concatenate([samples.negatives, *others]) if others else samples.negatives
+            c = train_cascade(samples.positives[m.name], pool, n_stages=args.stages,
                               min_hit_rate=args.min_hit_rate, max_false_alarm=args.max_false_alarm,
                               max_weak=args.max_weak, n_features=args.features, seed=args.seed,
-                              progress=report, miner=miner)
+                              progress=report, miner=miner, max_windows_per_image=args.max_windows_per_image)
             xml = f"{m.name}.xml"
             c.to_xml(os.path.join(tmp, xml))
             meta["classes"][m.name] = {
@@ -152,6 +163,8 @@ def train(args) -> dict:
                 "positives": int(len(samples.positives[m.name])), "views": views,
                 "train_seconds": c.meta["train_seconds"], "hit_rate": c.meta["hit_rate"],
                 "pool_false_alarm": c.meta["pool_false_alarm"], "stopped": c.meta.get("stopped", ""),
+                "cross_class_negatives": int(sum(len(o) for o in others)),
+                "windows_per_image": c.meta.get("windows_per_image"),
                 "size_bytes": os.path.getsize(os.path.join(tmp, xml)),
                 "stage_stats": [s.stats for s in c.stages]}
         if not meta["classes"]:
