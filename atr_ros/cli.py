@@ -16,6 +16,7 @@ SUBCOMMANDS = {
     "fuse": ("atr_ros.tools.fuse", "run the fusion pipeline offline over detection bags"),
     "evaluate": ("atr_ros.tools.evaluate", "ROC curves, tables and a summary against ground truth"),
     "thesis-report": ("atr_ros.tools.thesis_report", "dual vs single statistic vs matchTemplate over the thesis scenarios"),
+    "suite": ("atr_ros.tools.suite", "the detector's robustness suite: randomised conditions, every method, one report"),
     "train-baseline": ("atr_ros.baselines.train", "train the Haar-feature boosted cascade baseline"),
     "bench": ("atr_ros.tools.bench", "time the detector's search modes against the FFT floor"),
     "demo": ("atr_ros.tools.demo", "the main job: simulated 3-UAV swarm over DDS, end to end, with a report"),
