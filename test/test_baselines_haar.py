@@ -197,3 +197,34 @@ def test_bad_training_input_is_refused():
         integrals(np.zeros((1, 4, 4), np.float32))
     with pytest.raises(ValueError, match="at least 4x4"):
         haar_features(3, 8)
+
+
+def test_each_boosting_round_takes_the_stump_of_least_weighted_error():
+    """StumpBooster against a brute force over every feature, threshold and side, with the
+    booster's own weights, for several rounds; and the SAMME weight update."""
+    from atr_ros.baselines.haar import StumpBooster
+    rng = np.random.default_rng(4)
+    X = rng.normal(size=(80, 6)).astype(np.float32)
+    X[:, 2] = np.round(X[:, 2])                           # ties: only thresholds between distinct values
+    y = (X[:, 0] + 0.5 * X[:, 1] + rng.normal(0, 0.7, 80) > 0).astype(int)
+    b = StumpBooster(X, y, chunk=4)                       # features split across chunks too
+    for _ in range(5):
+        w = b.w.copy()
+        brute = np.inf
+        for f in range(X.shape[1]):
+            vals = np.unique(X[:, f])
+            for t in (vals[:-1] + vals[1:]) / 2:
+                left = X[:, f] < np.float32(t)
+                for left_positive in (True, False):
+                    said = left if left_positive else ~left
+                    brute = min(brute, float(w[said != (y == 1)].sum()))
+        st = b.round()
+        assert b.errors[-1] == pytest.approx(brute, abs=1e-12)
+        said = np.where(X[:, st.feature] < st.threshold, st.left, st.right) > 0
+        err = float(w[said != (y == 1)].sum())
+        assert err == pytest.approx(brute, abs=1e-12)
+        alpha = abs(st.left)
+        assert alpha == pytest.approx(np.log((1 - err) / err)) and st.right == -st.left
+        new = w * np.exp(alpha * (said != (y == 1)))
+        assert np.allclose(b.w, new / new.sum())
+    assert StumpBooster(np.zeros((4, 2), np.float32), np.array([0, 1, 0, 1])).round() is None

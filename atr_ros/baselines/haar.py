@@ -13,11 +13,13 @@ exports the result to OpenCV's cascade XML, so `cv2.CascadeClassifier.detectMult
 * A feature's value is computed exactly as OpenCV's HaarEvaluator does: the weighted sum of its
   rectangle sums over raw 8-bit pixels, divided by sqrt(A * sum(x^2) - sum(x)^2) over the window
   less a one-pixel border (A its area), i.e. by A times the window's standard deviation.
-* Each stage is scikit-learn's AdaBoost (SAMME, i.e. discrete AdaBoost) of decision stumps,
-  grown until the stage, with its threshold set to keep `min_hit_rate` of the positives, passes
-  at most `max_false_alarm` of the negatives; the next stage trains on the positives and the
-  negatives the cascade so far still accepts (hard negatives mined from background images,
-  topped up from a pool of random target-free windows), as haartraining does.
+* Each stage is discrete AdaBoost (SAMME with two classes, as haartraining's DAB) of decision
+  stumps, each round's stump the one of least weighted error over every feature and threshold,
+  found on features sorted once per stage (Viola and Jones' search, `StumpBooster`), grown one
+  stump at a time until the stage, with its threshold set to keep `min_hit_rate` of the
+  positives, passes at most `max_false_alarm` of the negatives; the next stage trains on the
+  positives and the negatives the cascade so far still accepts (hard negatives mined from
+  background images, topped up from a pool of random target-free windows), as haartraining does.
 """
 from __future__ import annotations
 
@@ -374,24 +376,77 @@ class HaarCascade:
 
 # --- training --------------------------------------------------------------------------------------
 
-def _stumps_of(ada, features_used: np.ndarray) -> list[Stump]:
-    """Stumps (OpenCV's `value < threshold -> left`) from a fitted AdaBoost of depth-1 trees:
-    each votes +alpha for the class its leaf predicts as positive, -alpha otherwise."""
-    out = []
-    for est, alpha in zip(ada.estimators_, ada.estimator_weights_):
-        tree = est.tree_
-        if alpha <= 0 or tree.node_count < 3:
-            continue
-        f, thr = int(tree.feature[0]), float(tree.threshold[0])
-        l, r = int(tree.children_left[0]), int(tree.children_right[0])
-        vote = lambda node: alpha if est.classes_[int(np.argmax(tree.value[node][0]))] == 1 else -alpha
-        # scikit-learn sends x <= thr left; on float32 values that is x < the next float32 above it
-        t32 = np.float32(thr)
-        if float(t32) > thr:
-            t32 = np.nextafter(t32, np.float32(-np.inf))
-        out.append(Stump(int(features_used[f]), float(np.nextafter(t32, np.float32(np.inf))),
-                         float(vote(l)), float(vote(r))))
-    return out
+class StumpBooster:
+    """Discrete AdaBoost (SAMME, two classes) of decision stumps, one round at a time.
+
+    Samples start with equal weights; a round picks the stump (feature, threshold, which side
+    votes positive) of least weighted error, found from cumulative weight sums along each
+    feature's values sorted once (every threshold between two distinct values is tried),
+    gives it alpha = log((1 - err) / err), multiplies the weights of the samples it gets wrong
+    by exp(alpha) and renormalises. The stump votes +alpha on its positive side and -alpha on
+    the other, and sends a value to its left leaf when value < threshold (OpenCV's rule) with
+    the threshold a float32 between the two values it separates. `round()` returns None once no
+    stump beats chance (err >= 0.5); a perfect stump (err = 0) gets alpha of err = 1e-10 and ends
+    the boosting.
+    """
+
+    def __init__(self, X: np.ndarray, y: np.ndarray, chunk: int = 512):
+        self.X = np.asarray(X, np.float32)
+        self.y = np.asarray(y).astype(bool)
+        n = len(self.y)
+        if self.X.ndim != 2 or len(self.X) != n or n < 2:
+            raise ValueError(f"need (N, F) feature values for N >= 2 labelled samples, got {self.X.shape}")
+        self.order = np.argsort(self.X, axis=0, kind="stable")
+        self.sorted = np.take_along_axis(self.X, self.order, axis=0)
+        self.pos_sorted = self.y[self.order]
+        self.w = np.full(n, 1.0 / n)
+        self.chunk = int(chunk)
+        self.finished = False
+        self.errors: list[float] = []
+
+    def best(self) -> tuple[float, int, int, bool]:
+        """(weighted error, feature, sorted index i, positive side left?) of the best stump: the
+        threshold lies between sorted values i and i + 1 of that feature."""
+        best = (np.inf, -1, -1, False)
+        total_pos = float(self.w[self.y].sum())
+        total_neg = float(self.w[~self.y].sum())
+        for f0 in range(0, self.X.shape[1], self.chunk):
+            sl = slice(f0, f0 + self.chunk)
+            ws = self.w[self.order[:, sl]]
+            pos = self.pos_sorted[:, sl]
+            cpos = np.cumsum(np.where(pos, ws, 0.0), axis=0)[:-1]      # positives at or left of i
+            cneg = np.cumsum(np.where(pos, 0.0, ws), axis=0)[:-1]
+            split = self.sorted[1:, sl] > self.sorted[:-1, sl]
+            right_pos = cpos + (total_neg - cneg)                      # left votes -, right votes +
+            left_pos = cneg + (total_pos - cpos)                       # left votes +, right votes -
+            err = np.where(split, np.minimum(right_pos, left_pos), np.inf)
+            i, f = np.unravel_index(int(np.argmin(err)), err.shape)
+            if err[i, f] < best[0]:
+                best = (float(err[i, f]), f0 + int(f), int(i), bool(left_pos[i, f] < right_pos[i, f]))
+        return best
+
+    def round(self) -> Stump | None:
+        if self.finished:
+            return None
+        err, f, i, left_positive = self.best()
+        if f < 0 or err >= 0.5:
+            self.finished = True
+            return None
+        lo, hi = self.sorted[i, f], self.sorted[i + 1, f]
+        thr = np.float32((float(lo) + float(hi)) / 2.0)
+        if not lo < thr <= hi:
+            thr = hi
+        e = max(err, 1e-10)
+        alpha = math.log((1.0 - e) / e)
+        stump = Stump(int(f), float(thr), alpha if left_positive else -alpha, -alpha if left_positive else alpha)
+        said_positive = np.where(self.X[:, f] < thr, stump.left, stump.right) > 0
+        wrong = said_positive != self.y
+        self.w = self.w * np.exp(alpha * wrong)
+        self.w /= self.w.sum()
+        self.errors.append(err)
+        if err <= 0:
+            self.finished = True
+        return stump
 
 
 def _stage_threshold(pos_sums: np.ndarray, min_hit_rate: float) -> float:
@@ -417,9 +472,6 @@ def train_cascade(positives: np.ndarray, negative_pool: np.ndarray, n_stages: in
     (`miner.last_rate`); with a miner, `meta["windows_per_image"]` is the finished cascade's rate
     over all the miner's images (`miner.rate`). `progress(stage, stats)` is called per stage.
     """
-    from sklearn.ensemble import AdaBoostClassifier
-    from sklearn.tree import DecisionTreeClassifier
-
     pos = np.asarray(positives)
     pool = np.asarray(negative_pool)
     if pos.ndim != 3 or pos.dtype != np.uint8 or len(pos) < 4:
@@ -460,30 +512,27 @@ def train_cascade(positives: np.ndarray, negative_pool: np.ndarray, n_stages: in
         Xp = pos_vals[pos_alive]
         X = np.vstack([Xp, neg_vals])
         y = np.concatenate([np.ones(len(Xp), int), np.zeros(len(neg_vals), int)])
-        # grow the stage until its false-alarm rate is low enough: boost 4, 8, 16, ... stumps
-        # (scikit-learn's AdaBoost cannot warm-start) and keep the shortest prefix that passes
-        n_est, found = min(4, int(max_weak)), False
-        while True:
-            ada = AdaBoostClassifier(DecisionTreeClassifier(max_depth=1), n_estimators=n_est,
-                                     random_state=int(rng.integers(1 << 31)))
-            ada.fit(X, y)
-            all_stumps = _stumps_of(ada, np.arange(len(features)))
-            ps, ns = np.zeros(len(Xp)), np.zeros(len(neg_vals))
-            for m, st in enumerate(all_stumps, start=1):
-                ps += np.where(Xp[:, st.feature] < st.threshold, st.left, st.right)
-                ns += np.where(neg_vals[:, st.feature] < st.threshold, st.left, st.right)
-                thr = _stage_threshold(ps, min_hit_rate)
-                fa = float(np.mean(ns >= thr))
-                if fa <= max_false_alarm:
-                    found = True
-                    break
-            if found or n_est >= max_weak or len(all_stumps) < n_est:
-                break                      # fewer stumps than asked: boosting converged
-            n_est = min(2 * n_est, int(max_weak))
+        # grow the stage one stump at a time until its false-alarm rate is low enough
+        booster = StumpBooster(X, y)
+        all_stumps = []
+        ps, ns = np.zeros(len(Xp)), np.zeros(len(neg_vals))
+        thr, fa = 0.0, 1.0
+        while len(all_stumps) < max_weak:
+            st = booster.round()
+            if st is None:
+                break                      # no stump beats chance: the stage stays as it is
+            all_stumps.append(st)
+            ps += np.where(Xp[:, st.feature] < st.threshold, st.left, st.right)
+            ns += np.where(neg_vals[:, st.feature] < st.threshold, st.left, st.right)
+            thr = _stage_threshold(ps, min_hit_rate)
+            fa = float(np.mean(ns >= thr))
+            if fa <= max_false_alarm:
+                break
         if not all_stumps:
             cascade.meta["stopped"] = f"after {k} stages: boosting found no useful stump"
             break
-        stage = Stage(all_stumps[:m], thr)
+        m = len(all_stumps)
+        stage = Stage(all_stumps, thr)
         stage.stats = {"weak": m, "hit_rate": float(np.mean(ps >= thr)), "false_alarm": fa,
                        "negatives": int(len(neg_vals)), "seconds": time.perf_counter() - t0}
         if miner is not None and k > 0 and hasattr(miner, "last_rate"):

@@ -163,13 +163,19 @@ class BackgroundMiner:
         self.class_id = class_id
         self.last_rate = float("nan")
 
-    def _accepted(self, clf, image, blocked) -> list:
+    def _accepted(self, clf, image, blocked) -> np.ndarray:
+        """Rectangles (x, y, w, h) the classifier accepts in `image`, none overlapping a
+        blocked target of this class."""
         rects = clf.detectMultiScale(image, scaleFactor=1.1, minNeighbors=0,
                                      minSize=(self.lo, self.lo), maxSize=(self.hi, self.hi))
         rects = np.asarray(rects, dtype=int).reshape(-1, 4)
-        own = [b for b in blocked if self.class_id is None or b[3] == self.class_id]
-        return [r for r in rects if not any(
-            math.hypot(r[0] + r[2] / 2 - bu, r[1] + r[3] / 2 - bv) < (r[2] + bs) / 2 for bu, bv, bs, _ in own)]
+        own = np.array([b[:3] for b in blocked if self.class_id is None or b[3] == self.class_id],
+                       float).reshape(-1, 3)
+        if not len(rects) or not len(own):
+            return rects
+        cu, cv = rects[:, 0] + rects[:, 2] / 2.0, rects[:, 1] + rects[:, 3] / 2.0
+        d = np.hypot(cu[:, None] - own[None, :, 0], cv[:, None] - own[None, :, 1])
+        return rects[~np.any(d < (rects[:, 2:3] + own[None, :, 2]) / 2.0, axis=1)]
 
     @staticmethod
     def _classifier(cascade):
