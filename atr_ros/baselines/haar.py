@@ -396,9 +396,13 @@ class StumpBooster:
         n = len(self.y)
         if self.X.ndim != 2 or len(self.X) != n or n < 2:
             raise ValueError(f"need (N, F) feature values for N >= 2 labelled samples, got {self.X.shape}")
-        self.order = np.argsort(self.X, axis=0, kind="stable")
-        self.sorted = np.take_along_axis(self.X, self.order, axis=0)
-        self.pos_sorted = self.y[self.order]
+        # one row per feature (contiguous along the samples): its sample order, sorted values,
+        # the +1 / -1 label of each sorted sample, and where a threshold fits between neighbours
+        xt = np.ascontiguousarray(self.X.T)
+        self.order = np.argsort(xt, axis=1, kind="stable")
+        self.sorted = np.take_along_axis(xt, self.order, axis=1)
+        self.sign = np.where(self.y[self.order], 1.0, -1.0)
+        self.split = self.sorted[:, 1:] > self.sorted[:, :-1]
         self.w = np.full(n, 1.0 / n)
         self.chunk = int(chunk)
         self.finished = False
@@ -412,17 +416,16 @@ class StumpBooster:
         total_neg = float(self.w[~self.y].sum())
         for f0 in range(0, self.X.shape[1], self.chunk):
             sl = slice(f0, f0 + self.chunk)
-            ws = self.w[self.order[:, sl]]
-            pos = self.pos_sorted[:, sl]
-            cpos = np.cumsum(np.where(pos, ws, 0.0), axis=0)[:-1]      # positives at or left of i
-            cneg = np.cumsum(np.where(pos, 0.0, ws), axis=0)[:-1]
-            split = self.sorted[1:, sl] > self.sorted[:-1, sl]
-            right_pos = cpos + (total_neg - cneg)                      # left votes -, right votes +
-            left_pos = cneg + (total_pos - cpos)                       # left votes +, right votes -
-            err = np.where(split, np.minimum(right_pos, left_pos), np.inf)
-            i, f = np.unravel_index(int(np.argmin(err)), err.shape)
-            if err[i, f] < best[0]:
-                best = (float(err[i, f]), f0 + int(f), int(i), bool(left_pos[i, f] < right_pos[i, f]))
+            # d = (positive - negative) weight at or left of sorted index i; the error of voting
+            # - on the left and + on the right is (positives left) + (negatives right) = total_neg + d,
+            # of the opposite stump total_pos - d
+            d = np.cumsum(self.w[self.order[sl]] * self.sign[sl], axis=1)[:, :-1]
+            right_pos = total_neg + d
+            left_pos = total_pos - d
+            err = np.where(self.split[sl], np.minimum(right_pos, left_pos), np.inf)
+            f, i = np.unravel_index(int(np.argmin(err)), err.shape)
+            if err[f, i] < best[0]:
+                best = (float(err[f, i]), f0 + int(f), int(i), bool(left_pos[f, i] < right_pos[f, i]))
         return best
 
     def round(self) -> Stump | None:
@@ -432,7 +435,7 @@ class StumpBooster:
         if f < 0 or err >= 0.5:
             self.finished = True
             return None
-        lo, hi = self.sorted[i, f], self.sorted[i + 1, f]
+        lo, hi = self.sorted[f, i], self.sorted[f, i + 1]
         thr = np.float32((float(lo) + float(hi)) / 2.0)
         if not lo < thr <= hi:
             thr = hi
