@@ -315,7 +315,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 
 def _variants(args, cfg: SuiteConfig) -> dict[str, str | None]:
     import re
-    from atr_ros.nodes.params import load_params_file
+    from atr_ros.core.params import load_params_file
     out: dict[str, str | None] = {DEFAULT_VARIANT: None}
     taken = {DEFAULT_VARIANT, PROBE_VARIANT}
     for spec in args.variant:
