@@ -359,11 +359,19 @@ def near_peaks(score: np.ndarray) -> np.ndarray:
     return maximum_filter(peaks, size=2 * PEAK_REACH + 1) & finite
 
 
+#: The background's spread is measured on the quantile SPREAD_QUANTILE of |Delta - median|,
+#: divided by that quantile of |N(0, 1)|: it ignores the largest three quarters of deviations,
+#: as a runway's lines or a building's edges make a large share of a tile's windows contrasty
+#: without being the ground a target stands out of.
+SPREAD_QUANTILE = 0.25
+SPREAD_NORMAL = 0.31864
+
+
 def tile_backgrounds(deltas: list[np.ndarray], rect, tiles: list[TileClass], trials: float
                      ) -> list[contrast.Background | None]:
-    """Each tile's Background of a class: the median and robust spread (1.4826 x the median
-    absolute deviation) of the class's proxy contrasts over the tile's window centres (every
-    other row and column), the proxies pooled. None for a tile with too few centres."""
+    """Each tile's Background of a class: the median and a robust spread (SPREAD_QUANTILE) of
+    the class's proxy contrasts over the tile's window centres (every other row and column), the
+    proxies pooled. None for a tile with too few centres."""
     out = []
     for tile in tiles:
         r0, r1, c0, c1 = tile.rect
@@ -372,7 +380,8 @@ def tile_backgrounds(deltas: list[np.ndarray], rect, tiles: list[TileClass], tri
             out.append(None)
             continue
         centre = float(np.median(sub))
-        scale = 1.4826 * float(np.median(np.abs(sub - centre)))
+        scale = float(np.quantile(np.abs(sub - centre), SPREAD_QUANTILE)) / SPREAD_NORMAL
+
         out.append(contrast.Background(centre, max(scale, 1e-4), trials))
     return out
 
