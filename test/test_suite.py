@@ -147,7 +147,10 @@ def test_tiny_split_end_to_end_and_reuse(tmp_path):
     fm = cond["failures"]["default"]
     assert sum(e["count"] for r in fm["missed"].values() for e in r.values()) == d["present"] - d["hits"]
     assert sum(e["count"] for r in fm["false_alarms"].values() for e in r.values()) == d["false_alarms"]
-    assert "probe" not in cond["failures"] and fm["thresholds"]["box"] == [0.8, 0.7]
+    from atr_ros.core.detector_params import SPECS
+    # no params file: the detector's own defaults (the suite's targets file gives no thresholds)
+    assert "probe" not in cond["failures"]
+    assert fm["thresholds"]["box"] == [SPECS["default_t1"].default, SPECS["default_t2"].default]
     md = (rep / "summary.md").read_text()
     assert "| thesis | dual: default |" in md and "tuning / thesis" in md
     again = subprocess.run(cmd + ["--reuse"], capture_output=True, text=True, env=env, timeout=60)
