@@ -32,6 +32,7 @@ SCENARIOS = {
     "ch5_four_frames": (["box", "sphere"], "bright", (0, 1)),     # box: the chapter's distractor
     "dark_targets": (["box", "sphere", "tractor"], "dark", (0, 1)),
 }
+#: "the same pixel, within one": the eight neighbours count (chessboard distance)
 PIXEL_TOLERANCE = 1.0
 
 
@@ -59,7 +60,7 @@ def matched(reference: np.ndarray, other: np.ndarray, tol: float) -> int:
     used = np.zeros(len(other), bool)
     n = 0
     for d in reference:
-        dist = np.hypot(other["u"] - d["u"], other["v"] - d["v"])
+        dist = np.maximum(np.abs(other["u"] - d["u"]), np.abs(other["v"] - d["v"]))
         dist[(other["class_id"] != d["class_id"]) | used] = np.inf
         if len(dist) and dist.min() <= tol:
             used[int(np.argmin(dist))] = True
@@ -104,18 +105,20 @@ def test_fast_declares_what_exhaustive_declares_at_the_same_pixel(comparison):
           f"{extra} declared by fast only")
     assert total >= 20            # the scenes hold targets, and the detector declares them
     assert found >= 0.99 * total, f"fast finds {found} of {total}"
+    assert extra == 0, f"fast declares {extra} of its own"
 
 
 def test_matched_declarations_have_the_same_scores(comparison):
-    """Beyond the ±1 px of the issue: a declaration both modes make has the same z1 and z2 (to
-    float rounding: the modes sum the same windows in a different order) and azimuth."""
+    """A declaration both modes make at the same pixel has the same z1 and z2 (to float
+    rounding: the exhaustive mode sums the windows by FFT, the fast one gathers them) and
+    azimuth: two independent computations of one statistic."""
     pairs = 0
     for name, k, fast, exhaustive in comparison:
         f, e = fast[fast["declared"] == 1], exhaustive[exhaustive["declared"] == 1]
         for d in e:
-            dist = np.hypot(f["u"] - d["u"], f["v"] - d["v"])
+            dist = np.maximum(np.abs(f["u"] - d["u"]), np.abs(f["v"] - d["v"]))
             dist[f["class_id"] != d["class_id"]] = np.inf
-            if not len(dist) or dist.min() > PIXEL_TOLERANCE:
+            if not len(dist) or dist.min() > 0:
                 continue
             g = f[int(np.argmin(dist))]
             pairs += 1

@@ -70,13 +70,19 @@ def valid_counts(shape: tuple[int, int], mask_integral: np.ndarray, anchor: tupl
     return I[r1, c1] - I[r0, c1] - I[r1, c0] + I[r0, c0]
 
 
-def statistic_from_sums(s_in, n_in, s_w, q_w, n_w, full):
-    """(r weighted by the evidence seen, Delta) from window sums (module docstring): s_in, n_in
+def statistic_from_sums(s_in, n_in, s_w, q_w, n_w, full, s_top=None, n_top=None):
+    """(z weighted by the evidence seen, Delta) from window sums (module docstring): s_in, n_in
     the sum and count inside the silhouette, s_w, q_w, n_w the window's sums of X, X^2 and its
-    count, all over pixels inside the image, `full` the window's size. With
-    d = s_in - n_in mean_W, r = d / sqrt(n_in n_out var_W) (= sqrt(p (1 - p)) (mu_in - mu_out)
-    / sigma_W) and Delta = mu_in - mu_out = d n_W / (n_in n_out). r = Delta = 0 where the
-    window is flat or a part is empty."""
+    count, all over pixels inside the image, `full` the window's size. With d = s_in - n_in
+    mean_W, the one-region fit is r = d / sqrt(n_in n_out var_W) (= sqrt(p (1 - p))
+    (mu_in - mu_out) / sigma_W) and Delta = mu_in - mu_out = d n_W / (n_in n_out).
+
+    With a top region (s_top, n_top: the sum and count of the silhouette's upward-facing part),
+    the inside is fitted as two regions of their own brightness (a lit top above a side in shade,
+    a sphere's cap within its limb): z = sign sqrt(SS_between / SS_total), SS_between gaining
+    n_top n_rest / n_in (mu_top - mu_rest)^2 over the one-region fit, the sign that of the top's
+    contrast with the surround. Where n_top is 0 (none, or a window cut by the image border) the
+    one-region fit stands. z = Delta = 0 where the window is flat or a part is empty."""
     n_w = np.asarray(n_w, np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = s_w / n_w
@@ -84,9 +90,18 @@ def statistic_from_sums(s_in, n_in, s_w, q_w, n_w, full):
         n_out = n_w - n_in
         d = s_in - n_in * mean
         ok = (n_in > 0) & (n_out > 0) & (var > FLAT_VARIANCE)
-        r = np.where(ok, d / np.sqrt(n_in * n_out * var), 0.0)
+        between = d * d * n_w / (n_in * n_out)
         delta = np.where(ok, d * n_w / (n_in * n_out), 0.0)
-    np.clip(r, -1.0, 1.0, out=r)
+        sign = np.sign(d)
+        if s_top is not None:
+            n_rest = n_in - n_top
+            split = (n_top > 0) & (n_rest > 0)
+            mu_top = s_top / n_top
+            mu_rest = (s_in - s_top) / n_rest
+            mu_out = (s_w - s_in) / n_out
+            between = np.where(split, between + n_top * n_rest / n_in * (mu_top - mu_rest) ** 2, between)
+            sign = np.where(split, np.sign(mu_top - mu_out), sign)
+        r = np.where(ok, sign * np.sqrt(np.clip(between / (n_w * var), 0.0, 1.0)), 0.0)
     if np.any(n_w < full):
         r *= evidence_weight(n_w / full)
     return r, delta
@@ -113,9 +128,12 @@ def evidence_weight(seen: np.ndarray) -> np.ndarray:
     return np.sqrt(np.clip(np.asarray(seen) / FULL_EVIDENCE, 0.0, 1.0))
 
 
-def window_pixels(X: np.ndarray, mask: np.ndarray, anchor: tuple[int, int], margin: int, row: int, col: int):
+def window_pixels(X: np.ndarray, mask: np.ndarray, anchor: tuple[int, int], margin: int, row: int, col: int,
+                  top: np.ndarray | None = None):
     """The pixels of one candidate's window inside the image: (inside values, surround values,
-    surround pixels in the image / surround pixels of the whole window)."""
+    surround pixels in the image / surround pixels of the whole window). With a top region
+    (Template.top), the inside values are the top's: the lit face the second metric judges, a
+    side in shade being no hole in the target."""
     M, N = X.shape
     J, K = mask.shape
     r0, c0 = row - anchor[0] - margin, col - anchor[1] - margin
@@ -125,9 +143,14 @@ def window_pixels(X: np.ndarray, mask: np.ndarray, anchor: tuple[int, int], marg
     win = X[a0:a1, b0:b1]
     widened = np.zeros((H, W), bool)
     widened[margin:margin + J, margin:margin + K] = mask > 0
-    inside = widened[a0 - r0:a1 - r0, b0 - c0:b1 - c0]
+    sel = np.s_[a0 - r0:a1 - r0, b0 - c0:b1 - c0]
+    inside = widened[sel]
     surround_total = H * W - int(mask.sum())
     surround = win[~inside]
+    if top is not None:
+        lit = np.zeros((H, W), bool)
+        lit[margin:margin + J, margin:margin + K] = top > 0
+        inside = lit[sel]
     return win[inside], surround, (surround.size / surround_total if surround_total else 1.0)
 
 

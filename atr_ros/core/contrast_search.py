@@ -51,6 +51,9 @@ SCREEN_FIT_SLACK = 0.25
 #: evaluation, with the centres within PEAK_REACH of them.
 PEAK_RADIUS = 2
 PEAK_REACH = 2
+#: A class with at most this many templates evaluates all of them at every seed; one with more,
+#: each azimuth run's templates at that run's seeds.
+ALL_TEMPLATES_UP_TO = 12
 #: Bytes of gathered windows evaluated at once (bounds memory whatever the number of survivors).
 GATHER_BYTES = 8 << 20
 
@@ -169,7 +172,8 @@ def _sub_layout(prep: PreparedClass, templates: tuple[int, ...]):
     cache = prep.layout.sub_layouts
     hit = cache.get(templates)
     if hit is None:
-        hit = search.layout_of([prep.masks[a] for a in templates])
+        hit = search.layout_of([prep.masks[a] for a in templates],
+                               [_top_mask(prep, a) if prep.layout.full.top_inside[a] > 0 else None for a in templates])
         cache[templates] = hit
     return hit
 
@@ -187,10 +191,14 @@ def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np
     s_in = np.zeros((n, A), np.float64)
     view = sliding_window_view(img.padded, (ju, ku))
     step = max(1, GATHER_BYTES // (4 * ju * ku))
+    s_top = np.zeros((n, A), np.float64)
+    has_top = bool(layout.top_inside.any())
     for s in range(0, n, step):
         rr, cc = rows[s:s + step], cols[s:s + step]
         win = view[rr + (img.pad - ur), cc + (img.pad - uc)].reshape(len(rr), ju * ku)
         s_in[s:s + step] = win @ layout.matrix
+        if has_top:
+            s_top[s:s + step] = win @ layout.top_matrix
     # every template's window at once: (n, A) corners into the integral images
     m = prep.margins[idx]
     size = prep.shapes[idx] + 2 * m[:, None]                  # (A, 2)
@@ -207,12 +215,15 @@ def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np
           (np.clip(left + size[None, :, 1], 0, N) - np.clip(left, 0, N))
     n_in = np.broadcast_to(prep.inside[idx][None, :], (n, A)).copy()
     clipped = np.flatnonzero((n_w < size.prod(axis=1)[None, :]).any(axis=1))
+    n_top = np.broadcast_to(layout.top_inside[None, :], (n, A)).copy()
     if len(clipped):        # windows that reach past the frame: count the silhouette's pixels inside it
         for j, a in enumerate(idx):
             n_in[clipped, j] = contrast.valid_counts(img.shape, _mask_integral(prep, int(a)),
                                                      (int(prep.centres[a, 0]), int(prep.centres[a, 1])),
                                                      rows[clipped], cols[clipped])
-    return contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, size.prod(axis=1)[None, :].astype(np.float64))
+        n_top[n_in < prep.inside[idx][None, :]] = 0     # a silhouette cut by the border: one region
+    return contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, size.prod(axis=1)[None, :].astype(np.float64),
+                                        s_top if has_top else None, n_top if has_top else None)
 
 
 def dense_tile(img: FrameImage, prep: PreparedClass, rect):
@@ -238,8 +249,24 @@ def dense_tile(img: FrameImage, prep: PreparedClass, rect):
         size = (int(prep.shapes[a, 0]) + 2 * m, int(prep.shapes[a, 1]) + 2 * m)
         s_w, q_w, n_w = img.window_sums(size, (anchor[0] + m, anchor[1] + m), rect)
         n_in = inside_counts(img, prep.inside[a], _mask_integral(prep, a), mask.shape, anchor, rect)
-        r_all[a], d_all[a] = contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, float(size[0] * size[1]))
+        s_top = n_top = None
+        top_pixels = float(prep.layout.full.top_inside[a])
+        if top_pixels > 0:
+            top = _top_mask(prep, a)
+            corr = sfft.irfft2(spectra[shape] * search.anchored_spectrum(top, anchor, shape), s=shape)
+            s_top = corr[r0 - cr0:r1 - cr0, c0 - cc0:c1 - cc0]
+            n_top = np.where(n_in == prep.inside[a], top_pixels, 0.0)     # one region where cut by the border
+        r_all[a], d_all[a] = contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, float(size[0] * size[1]),
+                                                          s_top, n_top)
     return r_all, d_all
+
+
+def _top_mask(prep: PreparedClass, a: int) -> np.ndarray:
+    """Template a's top region on its own J x K grid (from the layout's embedded column)."""
+    full = prep.layout.full
+    J, K = prep.shapes[a]
+    r0, c0 = full.anchor[0] - int(prep.centres[a, 0]), full.anchor[1] - int(prep.centres[a, 1])
+    return full.top_matrix[:, a].reshape(full.canvas)[r0:r0 + J, c0:c0 + K]
 
 
 def _spectrum(prep: PreparedClass, a: int, shape):
@@ -356,7 +383,7 @@ def near_peaks(score: np.ndarray) -> np.ndarray:
     if not finite.any():
         return finite
     peaks = finite & (score >= maximum_filter(score, size=2 * PEAK_RADIUS + 1, mode="constant", cval=-np.inf))
-    return maximum_filter(peaks, size=2 * PEAK_REACH + 1) & finite
+    return maximum_filter(peaks, size=2 * PEAK_REACH + 1)     # screened in or not: the best may lie beside
 
 
 #: The background's spread is measured on the quantile SPREAD_QUANTILE of |Delta - median|,
@@ -422,12 +449,19 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
         if mode == "fast":
             shape = (r1 - r0, c1 - c0)
             best = {p: (np.full(shape, -np.inf), np.zeros(shape, np.int64), np.zeros(shape)) for p in polarities}
-            for run, keep in zip(runs, seeds):
-                rr, cc = np.nonzero(keep[subs[ti]])
-                if not len(rr):
-                    continue
-                own = run_templates(tile.prep, cprep.azimuths[run], period, tolerance) if ti != central else tuple(run)
-                if not own:
+            few = tile.prep.count <= ALL_TEMPLATES_UP_TO
+            if few:     # a class of few azimuths: every template at the union of the runs' seeds
+                union = np.zeros(shape, bool)
+                for keep in seeds:
+                    union |= keep[subs[ti]]
+                work = [(union, tuple(range(tile.prep.count)))]
+            else:
+                work = [(keep[subs[ti]],
+                         run_templates(tile.prep, cprep.azimuths[run], period, tolerance) if ti != central
+                         else tuple(run)) for run, keep in zip(runs, seeds)]
+            for keep, own in work:
+                rr, cc = np.nonzero(keep)
+                if not len(rr) or not own:
                     continue
                 r, delta = evaluate_at(img, tile.prep, rr + r0, cc + c0, own)
                 for p in polarities:
@@ -475,8 +509,9 @@ def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, c
     for j, i in enumerate(idx):
         prep = tiles[int(s1.tile[i])].prep
         a = int(s1.template[i])
+        top = _top_mask(prep, a) if prep.layout.full.top_inside[a] > 0 else None
         inside, surround, frac = contrast.window_pixels(img.X, prep.masks[a], tuple(int(v) for v in prep.centres[a]),
-                                                        int(prep.margins[a]), int(s1.rows[i]), int(s1.cols[i]))
+                                                        int(prep.margins[a]), int(s1.rows[i]), int(s1.cols[i]), top)
         z2 = contrast.second_metric(inside, surround, dark=polarity == 1, seen=frac)
         z1 = float(s1.z1[i])
         e = float(expected[j])

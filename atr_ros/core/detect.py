@@ -373,7 +373,10 @@ def cluster_s1(s1, tiles, radius_factor: float) -> np.ndarray:
     off = np.array([tiles[t].prep.offsets[a] for t, a in zip(s1.tile, s1.template)])
     size = np.array([tiles[t].prep.shapes[a].sum() for t, a in zip(s1.tile, s1.template)], np.float64)
     order_key = s1.rows * (1 << 20) + s1.cols
-    return cluster_maxima(s1.rows + off[:, 0], s1.cols + off[:, 1], s1.z1, radius_factor * size, order_key=order_key)
+    # z1 to 1e-4: the FFT (exhaustive) and the gathered (fast) sums differ in their last float
+    # digits, which must not decide between two neighbouring centres of one target
+    return cluster_maxima(s1.rows + off[:, 0], s1.cols + off[:, 1], np.round(s1.z1, 4), radius_factor * size,
+                          order_key=order_key)
 
 
 def _contrast_candidates(X, classes, preps, config, frame_pixels):

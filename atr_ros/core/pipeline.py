@@ -256,7 +256,7 @@ class DetectorPipeline:
             classes = held.classes
             turn = geo.beta - held.geo.beta
             if turn:
-                classes = [replace(c, templates=[Template(mask=t.mask, offset=t.offset,
+                classes = [replace(c, templates=[Template(mask=t.mask, offset=t.offset, top=t.top,
                                                           azimuth=wrap_azimuth(t.azimuth + turn, self.models[c.class_id].symmetry))
                                                  for t in c.templates]) for c in classes]
             self.held_views += 1

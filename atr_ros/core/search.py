@@ -92,6 +92,10 @@ class Layout:
     canvas: tuple[int, int]     # Ju, Ku
     union: np.ndarray           # Ju x Ku float32 0/1
     matrix: np.ndarray          # (Ju*Ku, A) float32
+    #: (Ju*Ku, A) float32: each template's top region (Template.top) embedded like its mask;
+    #: zero columns for templates without one (or whose top is the whole silhouette)
+    top_matrix: np.ndarray | None = None
+    top_inside: np.ndarray | None = None    # (A,) pixels of each top region (0: none)
 
     @property
     def extent(self) -> tuple[int, int, int, int]:
@@ -182,21 +186,29 @@ def anchored_spectrum(mask: np.ndarray, anchor: tuple[int, int], shape: tuple[in
     return np.conj(sfft.rfft2(placed))
 
 
-def layout_of(masks) -> Layout:
+def layout_of(masks, tops=None) -> Layout:
+    """The Layout of these template masks (and their top regions: Template.top, or None)."""
     masks = [np.ascontiguousarray(m, dtype=np.float32) for m in masks]
+    tops = [None] * len(masks) if tops is None else list(tops)
     shapes = np.array([m.shape for m in masks], dtype=np.int64)
     centres = np.array([window_centre(J, K) for J, K in shapes], dtype=np.int64).reshape(-1, 2)
     up, left = centres.max(axis=0)
     down, right = (shapes - 1 - centres).max(axis=0)
     ju, ku = int(up + down + 1), int(left + right + 1)
     matrix = np.zeros((len(masks), ju, ku), np.float32)
+    top_matrix = np.zeros_like(matrix)
     for a, m in enumerate(masks):
         r0, c0 = up - centres[a, 0], left - centres[a, 1]
         matrix[a, r0:r0 + m.shape[0], c0:c0 + m.shape[1]] = m
+        t = tops[a]
+        if t is not None and t.sum() < m.sum():
+            top_matrix[a, r0:r0 + m.shape[0], c0:c0 + m.shape[1]] = t
     return Layout(masks=masks, shapes=shapes, centres=centres,
                   inside=np.array([m.sum(dtype=np.float64) for m in masks]),
                   anchor=(int(up), int(left)), canvas=(ju, ku), union=matrix.max(axis=0),
-                  matrix=np.ascontiguousarray(matrix.reshape(len(masks), -1).T))
+                  matrix=np.ascontiguousarray(matrix.reshape(len(masks), -1).T),
+                  top_matrix=np.ascontiguousarray(top_matrix.reshape(len(masks), -1).T),
+                  top_inside=top_matrix.reshape(len(masks), -1).sum(axis=1, dtype=np.float64))
 
 
 def azimuth_groups(layout: Layout, ratio: float = GROUP_RATIO) -> list[list[int]]:
@@ -223,8 +235,8 @@ def azimuth_groups(layout: Layout, ratio: float = GROUP_RATIO) -> list[list[int]
     return sorted(groups)
 
 
-def _class_layout(masks) -> ClassLayout:
-    full = layout_of(masks)
+def _class_layout(masks, tops=None) -> ClassLayout:
+    full = layout_of(masks, tops)
     groups = []
     for idx in azimuth_groups(full, GROUP_RATIO):
         sub = layout_of([full.masks[a] for a in idx])
@@ -242,7 +254,9 @@ class _LayoutCache:
         self.capacity = capacity
         self._items: OrderedDict = OrderedDict()
 
-    def get(self, masks: list) -> ClassLayout:
+    def get(self, masks: list, tops: list | None = None) -> ClassLayout:
+        """The ClassLayout of these masks; `tops` (their templates' top regions) come with the
+        masks they were rendered with, so the masks' identity keys both."""
         key = tuple(id(m) for m in masks)
         hit = self._items.get(key)
         if hit is not None:
@@ -250,7 +264,7 @@ class _LayoutCache:
             if all(r() is m for r, m in zip(refs, masks)):
                 self._items.move_to_end(key)
                 return layout
-        layout = _class_layout(masks)
+        layout = _class_layout(masks, tops)
         try:
             refs = [weakref.ref(m) for m in masks]
         except TypeError:           # objects that cannot be weakly referenced: do not cache
@@ -310,7 +324,7 @@ class PreparedClass:
 def prepare(ct: ClassTemplates, margin: float = 0.0) -> PreparedClass:
     """A class ready to search; `margin` = border of the second metric's window as a fraction of
     the silhouette box's mean side (J + K) / 2, rounded up (0: the template as given)."""
-    layout = LAYOUTS.get([t.mask for t in ct.templates])
+    layout = LAYOUTS.get([t.mask for t in ct.templates], [t.top for t in ct.templates])
     half_sides = layout.full.shapes.sum(axis=1) / 2.0
     margins = np.ceil(margin * half_sides - 1e-9).astype(np.int64) if margin > 0 \
         else np.zeros(len(half_sides), np.int64)

@@ -23,7 +23,7 @@ convention of `PinholeCamera` (principal point (W-1)/2 for a centred camera) and
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -42,6 +42,10 @@ MAX_EXTENT = 4096
 SUPERSAMPLE = 4
 #: Under lens distortion, polygon edges are sampled at most this many pixels apart.
 EDGE_SAMPLE_PX = 8.0
+#: Faces whose outward normal lies within this angle of +z make a template's top region.
+UP_CONE_DEG = 30.0
+#: A top region smaller than this share of its silhouette is dropped (it cannot be told apart).
+MIN_TOP_SHARE = 0.15
 
 
 class SilhouetteRefused(ValueError):
@@ -73,6 +77,8 @@ class RenderModel:
     name: str
     vertices: np.ndarray
     parts: tuple[MeshPart, ...]
+    #: (F, 3) vertex indices of the faces whose outward normal is within UP_CONE_DEG of +z
+    up_faces: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.int64))
 
     @classmethod
     def from_model(cls, model: TargetModel) -> "RenderModel":
@@ -92,7 +98,13 @@ class RenderModel:
                                   convex=bool(comp.is_convex),
                                   closed=bool(comp.is_watertight and comp.is_winding_consistent)))
             n += len(comp.vertices)
-        return cls(name=name, vertices=np.concatenate(verts), parts=tuple(parts))
+        up = np.asarray(mesh.face_normals)[:, 2] >= math.cos(math.radians(UP_CONE_DEG))
+        # the split renumbers vertices: find each up face's corners among the parts' vertices
+        allv = np.concatenate(verts)
+        lookup = {tuple(np.round(v, 9)): i for i, v in enumerate(allv)}
+        up_faces = np.array([[lookup[tuple(np.round(mesh.vertices[k], 9))] for k in f]
+                             for f in np.asarray(mesh.faces)[up]], dtype=np.int64).reshape(-1, 3)
+        return cls(name=name, vertices=allv, parts=tuple(parts), up_faces=up_faces)
 
 
 def yaw_matrix(theta: float) -> np.ndarray:
@@ -204,25 +216,31 @@ def render_silhouettes(model: RenderModel, camera: PinholeCamera, pose: CameraPo
         vp = _view_polygons(model, p_cam[y], uv[y])
         polys += vp
         view += [y] * len(vp)
+    if len(model.up_faces):         # views n + y: the up-facing faces alone (the top region)
+        for y in np.flatnonzero(in_front):
+            tri = list(uv[y][model.up_faces])
+            polys += tri
+            view += [n + y] * len(tri)
     pts, lengths = flatten(polys)
     view = np.asarray(view, dtype=np.int64)
     if camera.distorted:
         pts, lengths = _distort_polygons(camera, pts, lengths)
     # refuse oversized views (in whole pixels) before the fine grid is allocated
-    u_min, u_max, v_min, v_max = view_bounds(pts, lengths, view, n)
+    u_min, u_max, v_min, v_max = view_bounds(pts, lengths, view, 2 * n)
     with np.errstate(invalid="ignore"):
         rows, cols = np.floor(v_max) - np.ceil(v_min) + 1, np.floor(u_max) - np.ceil(u_min) + 1
-    big = np.isfinite(rows) & ((rows > limit[0]) | (cols > limit[1]))
+    big = np.isfinite(rows[:n]) & ((rows[:n] > limit[0]) | (cols[:n] > limit[1]))
     for y in np.flatnonzero(big):
         out[y] = SilhouetteRefused("too_large", f"'{model.name}' silhouette spans {int(rows[y])} x "
                                    f"{int(cols[y])} px, more than the allowed {limit[0]} x {limit[1]}")
     if big.any():
+        big = np.concatenate([big, big])        # a view's top region goes with it
         keep = ~big[view]
         pts, lengths, view = pts[np.repeat(keep, lengths)], lengths[keep], view[keep]
     # sample j of pixel p sits at p - 1/2 + (j + 1/2)/S: integer S*p + j on the fine grid, and
     # canvases aligned to multiples of S pool into whole pixels
     fine = S * (pts + 0.5) - 0.5 if S > 1 else pts
-    cov = coverage(fine, lengths, view, n, align=S)
+    cov = coverage(fine, lengths, view, 2 * n, align=S)
     uv_g = camera.project(gc[None, :])[0][0]
     need = max(1, int(min_pixels))
     for y in range(n):
@@ -240,7 +258,28 @@ def render_silhouettes(model: RenderModel, camera: PinholeCamera, pose: CameraPo
         m = mask.astype(np.float32)
         m.flags.writeable = False  # templates are shared between cache hits
         out[y] = Template(mask=m, azimuth=azimuths[y],
-                          offset=(float(uv_g[1] - (row0 + wr)), float(uv_g[0] - (col0 + wc))))
+                          offset=(float(uv_g[1] - (row0 + wr)), float(uv_g[0] - (col0 + wc))),
+                          top=_top_region(cov, n + y, S, mask, row0, col0))
+    return out
+
+
+def _top_region(cov, view: int, S: int, mask: np.ndarray, row0: int, col0: int):
+    """The top region of a silhouette (`mask` at pixel (row0, col0)) from the coverage of its
+    up-facing faces, on the mask's own grid; None when it covers under MIN_TOP_SHARE of it."""
+    if not cov.live[view]:
+        return None
+    fine = pool_half_covered(cov.canvas(view), S)
+    tr0, tc0 = int(cov.r0[view]) // S, int(cov.c0[view]) // S
+    top = np.zeros(mask.shape, bool)
+    r_a, r_b = max(row0, tr0), min(row0 + mask.shape[0], tr0 + fine.shape[0])
+    c_a, c_b = max(col0, tc0), min(col0 + mask.shape[1], tc0 + fine.shape[1])
+    if r_a < r_b and c_a < c_b:
+        top[r_a - row0:r_b - row0, c_a - col0:c_b - col0] = fine[r_a - tr0:r_b - tr0, c_a - tc0:c_b - tc0]
+    top &= mask.astype(bool)
+    if top.sum() < MIN_TOP_SHARE * mask.sum():
+        return None
+    out = top.astype(np.float32)
+    out.flags.writeable = False
     return out
 
 

@@ -22,6 +22,9 @@ class Template:
     mask: np.ndarray              # float32 J x K of 0/1
     azimuth: float                # target yaw in the world frame, radians
     offset: tuple[float, float]   # (d_row, d_col), pixels
+    #: the part of the silhouette where the target's upward-facing surfaces show (a box's or a
+    #: cylinder's top, a sphere's cap), float32 0/1 like `mask`; None when none shows
+    top: np.ndarray | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
