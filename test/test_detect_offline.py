@@ -135,7 +135,7 @@ def test_bad_input_one_line_nonzero_exit_no_output(bag, case, capsys):
     elif case == "bad targets file":
         args[4], expect = _bad(tmp, "t.yaml", "targets:\n  - name: blob\n    shape: blob\n"), "t.yaml"
     elif case == "output is the input":
-        args[2], expect = path, "must not be the input"
+        args[2], expect = path, "must not be an input"
     # the command line's own entry point, in this process (a subprocess per case costs seconds)
     from atr_ros.cli import main
     rc = main(["detect", *map(str, args)])

@@ -69,7 +69,10 @@ class BagReader:
         self.library = ""
         self.truncated = False   # the file ends early (killed writer, cut copy)
         self.damaged = False     # the file has damage of any kind (truncation included)
+        self.recovered = ""      # for a damaged file read by a scan: what could be read, in words
         self._damage = ""
+        self._damage_at = 0
+        self._chunks = 0
         try:
             self._file = open(self.path, "rb")
         except FileNotFoundError:
@@ -174,6 +177,7 @@ class BagReader:
                 return
             ok_until = f.tell()
             if inner is not None:
+                self._chunks += 1
                 yield from inner
             else:
                 yield record
@@ -182,8 +186,12 @@ class BagReader:
 
     def _note_damage(self, offset: int, truncated: bool, detail: str):
         self.damaged = True
+        self._damage_at = offset
         self.truncated = self.truncated or truncated
-        if truncated:
+        if truncated and offset >= self.size:
+            self._damage = (f"truncated MCAP: the file ends after {self.size} bytes without a summary or "
+                            "footer (its writer was stopped before it closed the file)")
+        elif truncated:
             self._damage = (f"truncated MCAP: the file ends inside a record after byte {offset} "
                             f"of {self.size} (no footer)")
         else:
@@ -193,6 +201,7 @@ class BagReader:
         """Build channels, counts and times from a linear scan (no usable summary)."""
         total, last, ordered = 0, None, True
         start = end = 0
+        self._chunks = 0
         for record in self._records():
             if isinstance(record, Schema):
                 self._schemas[record.id] = record
@@ -213,7 +222,13 @@ class BagReader:
                 self.profile, self.library = record.profile, record.library
         self._message_total, self._start, self._end, self._sorted = total, start, end, ordered
         if self.damaged:
-            problem = f"{self._damage}; {total} message(s) readable before the damage"
+            topics = len({self._channels[c].topic for c, n in self._counts.items() if n})
+            span = (end - start) / 1e9 if total else 0.0
+            lost = self.size - self._damage_at
+            self.recovered = (f"{total} message(s) readable before the damage: {self._chunks} complete chunk(s), "
+                              f"{topics} topic(s), {span:.3f} s of log time"
+                              + (f"; the last {lost} of {self.size} bytes are lost" if lost > 0 else ""))
+            problem = f"{self._damage}; {self.recovered}"
             if not self.allow_truncated:
                 self._fail(problem + " (allow_truncated=True / `atr play` read them)")
             self.warnings.append(f"{self.path}: {problem}")
@@ -371,6 +386,21 @@ class BagReader:
             return message_class(c.type_name)
         except (LookupError, ValueError) as e:
             raise BagError(f"{self.path}: topic {topic}: {e}") from None
+
+
+def open_recovering(path: str | Path, warn) -> BagReader:
+    """A bag for a tool to read whole: one cut short (a recorder that was killed, a copy that
+    stopped) is read up to its last complete chunk and `warn(text)` is told how much was
+    recovered; a corrupt bag, or one with nothing readable before the damage, is refused
+    (BagError naming the file and the problem)."""
+    reader = BagReader(path, allow_truncated=True)
+    if reader.damaged:
+        problem = reader.warnings[-1] if reader.warnings else f"{reader.path}: damaged MCAP"
+        if not reader.truncated or reader.message_count() == 0:
+            reader.close()
+            raise BagError(problem)
+        warn(f"{problem}; reading what was recovered")
+    return reader
 
 
 def require_topics(reader: BagReader, topics: Iterable[str]) -> None:

@@ -4,12 +4,20 @@ Subscriptions are raw (`raw=True`: the CDR bytes as they came off the wire) and 
 written from its callback with the receive time as log time and the publisher's source
 timestamp as publish time. Every ~0.5 s the graph is polled, so topics that appear later are
 picked up; each subscription's QoS is adapted to the publishers (rosbag2's rules: reliable only
-if every publisher is), and the publishers' offered QoS goes into the channel metadata. Ctrl-C or
-SIGTERM drains what DDS has already delivered, then closes the file so it is complete.
+if every publisher is), and the publishers' offered QoS goes into the channel metadata. Ctrl-C,
+SIGTERM (or another catchable stop signal) drains what DDS has already delivered, then closes
+the file so it is complete.
+
+The bag is written at OUT itself, one chunk at a time (`BagWriter(incremental=True)`): a chunk
+is completed and handed to the operating system every `--flush-interval` seconds or
+`--chunk-size` bytes, whichever comes first, so a recorder killed without warning (SIGKILL, a
+power cut of the process) loses at most the open chunk; `atr play` and the other tools read
+such a bag up to its last complete chunk and say how much they recovered.
 """
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import sys
 import time
@@ -22,6 +30,8 @@ from atr_ros.bag.session import eprint, ros_node, split_ros_args, stop_on_signal
 from atr_ros.bag.writer import BagWriter
 
 POLL_PERIOD_S = 0.5
+FLUSH_INTERVAL_S = 1.0   # default --flush-interval
+CHUNK_SIZE = 1 << 20     # default --chunk-size
 DRAIN_QUIET_S = 0.2      # on stop: keep taking messages until none came for this long
 DRAIN_MAX_S = 2.0
 
@@ -122,6 +132,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--exclude", metavar="REGEX", help="skip topics matching REGEX (re.search)")
     p.add_argument("--depth", type=int, default=100, help="subscription queue depth (default 100)")
     p.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd")
+    p.add_argument("--chunk-size", type=int, default=CHUNK_SIZE, metavar="BYTES",
+                   help=f"complete a chunk at this many bytes (default {CHUNK_SIZE})")
+    p.add_argument("--flush-interval", type=float, default=FLUSH_INTERVAL_S, metavar="SEC",
+                   help=f"complete a chunk at least every SEC seconds (default {FLUSH_INTERVAL_S:g}): "
+                        "a killed recorder loses at most the last SEC seconds")
     p.add_argument("--use-sim-time", action="store_true",
                    help="stamp log times with /clock instead of the system clock")
     p.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
@@ -138,6 +153,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.depth < 1:
         eprint(f"atr record: --depth must be >= 1, got {args.depth}")
         return 2
+    if args.chunk_size < 1:
+        eprint(f"atr record: --chunk-size must be >= 1 byte, got {args.chunk_size}")
+        return 2
+    if not (math.isfinite(args.flush_interval) and 0 < args.flush_interval <= 3600):
+        eprint(f"atr record: --flush-interval must be a number of seconds in (0, 3600], got {args.flush_interval}")
+        return 2
     if args.exclude:
         try:
             re.compile(args.exclude)
@@ -149,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
         eprint(f"atr record: {out}: already exists (use --overwrite to replace it)")
         return 2
     try:
-        writer = BagWriter(out, compression=args.compression)
+        writer = BagWriter(out, compression=args.compression, chunk_size=args.chunk_size,
+                           incremental=True, flush_interval_s=args.flush_interval)
     except (BagError, ValueError) as e:
         eprint(f"atr record: {e}")
         return 2
@@ -173,6 +195,7 @@ def main(argv: list[str] | None = None) -> int:
                     recorder.poll_graph()
                     next_poll = now + POLL_PERIOD_S
                 executor.spin_once(timeout_sec=0.05)
+                writer.tick()        # a chunk is completed every --flush-interval, traffic or not
             # Drain: messages DDS already delivered to our readers are "received"; take them all.
             t_end = time.monotonic() + DRAIN_MAX_S
             quiet_since, seen = time.monotonic(), recorder.received

@@ -1,5 +1,6 @@
 """What `atr play` and `atr record` share: a private rclpy context and node, and a clean stop
-on Ctrl-C / SIGTERM (our own handlers, so the tools can finish their files before exiting)."""
+on Ctrl-C, SIGTERM and every other catchable signal that would end the process (our own
+handlers, so the tools can finish their files before exiting)."""
 from __future__ import annotations
 
 import signal
@@ -7,6 +8,8 @@ import sys
 import threading
 from contextlib import contextmanager
 from typing import Iterator
+
+from atr_ros.outputs import STOP_SIGNALS
 
 
 def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
@@ -19,8 +22,10 @@ def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
 
 @contextmanager
 def stop_on_signals() -> Iterator[threading.Event]:
-    """An Event set by SIGINT or SIGTERM while the block runs; the previous handlers come back
-    afterwards. Only the main thread can install handlers; elsewhere the event is just returned."""
+    """An Event set by SIGINT, SIGTERM or any other catchable signal that would end the process
+    (`atr_ros.outputs.STOP_SIGNALS`: SIGHUP when the terminal closes, SIGQUIT, ...) while the
+    block runs; the previous handlers come back afterwards. Only the main thread can install
+    handlers; elsewhere the event is just returned."""
     stop = threading.Event()
     if threading.current_thread() is not threading.main_thread():
         yield stop
@@ -30,7 +35,7 @@ def stop_on_signals() -> Iterator[threading.Event]:
     def handler(signum, frame):
         stop.set()
 
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in STOP_SIGNALS:
         old[sig] = signal.signal(sig, handler)
     try:
         yield stop

@@ -7,15 +7,25 @@ form and ``topic_type_hash``); zstd-compressed chunks with message indexes; a ``
 record holding the bag's metadata.yaml (version 9) as ``serialized_metadata``; a summary with
 Statistics, chunk/metadata indexes and summary offsets.
 
-The file is written under a temporary name beside `path` and renamed to `path` only on a clean
-close, so a crash or an exception inside the ``with`` block never leaves a partial bag.
+Where the bag goes follows `atr_ros.outputs.output_file`: `path` must be a regular file or
+absent (a FIFO or a device is refused), a symbolic link is followed, and an input of the run is
+never the output. Two ways of writing:
+
+- atomic (the default, for the tools that make a bag from other files): written under a hidden
+  temporary name beside `path` and renamed to `path` only on a clean close, so a crash or an
+  exception inside the ``with`` block never leaves a partial bag;
+- incremental (``incremental=True``, for `atr record`): written at `path` itself, each chunk
+  handed to the operating system as soon as it is complete, and a chunk completed at least
+  every `flush_interval_s` seconds (`tick()`) as well as at `chunk_size` bytes. A process that
+  is killed leaves a bag that lacks only its summary and the open chunk; `BagReader(path,
+  allow_truncated=True)` reads every complete chunk of it (what rosbag2's MCAP storage does).
 """
 from __future__ import annotations
 
 import math
 import os
-import secrets
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +37,7 @@ from atr_ros.bag import BagError
 from atr_ros.bag.cdr import pad_to_4, zero_padding
 from atr_ros.bag.msgdefs import message_definition, normalize_type_name, type_hash, type_name_of
 from atr_ros.bag.qos import as_qos_profiles, dump_qos_profiles, qos_to_dict
+from atr_ros.outputs import output_file, temp_beside
 
 try:  # the library string rosbag2 writes is "libmcap <version>"; ours says who wrote the file
     from importlib.metadata import version as _pkg_version
@@ -73,25 +84,37 @@ class BagWriter:
     Thread-safe (the recorder writes from subscription callbacks).
     """
 
-    def __init__(self, path: str | Path, compression: str = "zstd", chunk_size: int = 1 << 20):
+    def __init__(self, path: str | Path, compression: str = "zstd", chunk_size: int = 1 << 20,
+                 inputs=(), incremental: bool = False, flush_interval_s: float | None = None):
         self.path = Path(path)
         if compression not in _COMPRESSION:
             raise ValueError(f"unknown compression '{compression}' (zstd, lz4 or none)")
+        if not (isinstance(chunk_size, int) and chunk_size > 0):
+            raise ValueError(f"chunk_size must be a positive number of bytes, got {chunk_size!r}")
+        if flush_interval_s is not None and not (math.isfinite(flush_interval_s) and flush_interval_s > 0):
+            raise ValueError(f"flush_interval_s must be a positive number of seconds, got {flush_interval_s!r}")
         self.compression = "" if compression == "none" else compression
-        parent = self.path.parent
-        if not parent.is_dir():
-            raise BagError(f"{self.path}: cannot write bag: folder {parent} does not exist")
-        if self.path.is_dir():
-            raise BagError(f"{self.path}: cannot write bag: it is a folder")
-        self._tmp = parent / f".{self.path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
+        self.incremental = bool(incremental)
+        self.flush_interval_s = flush_interval_s
         try:
-            self._file = open(self._tmp, "xb")
+            real = Path(output_file(self.path, inputs, what="bag"))
+        except ValueError as e:
+            raise BagError(str(e)) from None
+        self._real = real
+        try:
+            if self.incremental:
+                self._tmp = None
+                self._file = open(real, "wb")
+            else:
+                self._tmp = Path(temp_beside(str(real)))
+                self._file = open(self._tmp, "xb")
         except OSError as e:
             raise BagError(f"{self.path}: cannot write bag: {e.strerror or e}") from None
         try:
             self._mcap = Writer(self._file, chunk_size=int(chunk_size),
                                 compression=_COMPRESSION[compression], enable_crcs=True)
             self._mcap.start(profile="ros2", library=LIBRARY)
+            self._file.flush()
         except Exception as e:
             self._discard()
             raise BagError(f"{self.path}: cannot start MCAP writer: {e}") from None
@@ -101,6 +124,9 @@ class BagWriter:
         self._start_ns: int | None = None
         self._end_ns = 0
         self._count = 0
+        self._unflushed = 0              # messages in the open chunk (incremental writing)
+        self._last_flush = time.monotonic()
+        self.chunks_flushed = 0
         self._open = True
 
     # --- context manager -------------------------------------------------------------------
@@ -113,6 +139,11 @@ class BagWriter:
         else:
             self.abort()
         return False
+
+    @property
+    def real_path(self) -> Path:
+        """Where the bag is (`path` with its symbolic links followed)."""
+        return self._real
 
     @property
     def message_count(self) -> int:
@@ -165,6 +196,11 @@ class BagWriter:
             self._count += 1
             self._start_ns = log_time if self._start_ns is None else min(self._start_ns, log_time)
             self._end_ns = max(self._end_ns, log_time)
+            if self.incremental:
+                # a chunk the size limit completed goes to the OS now, not when Python's buffer fills
+                self._file.flush()
+                self._unflushed += 1
+                self._flush_if_due()
 
     def _add_channel(self, topic, type_name, offered_qos_profiles, definition) -> _Channel:
         if not isinstance(topic, str) or len(topic) < 2 or topic[0] != "/" or topic[-1] == "/" \
@@ -219,8 +255,8 @@ class BagWriter:
                 for topic, c in self._channels.items()],
             "compression_format": "",
             "compression_mode": "",
-            "relative_file_paths": [self.path.name],
-            "files": [{"path": self.path.name,
+            "relative_file_paths": [self._real.name],
+            "files": [{"path": self._real.name,
                        "starting_time": {"nanoseconds_since_epoch": start},
                        "duration": {"nanoseconds": duration},
                        "message_count": self._count}],
@@ -230,13 +266,39 @@ class BagWriter:
         return yaml.safe_dump(info, sort_keys=False, default_flow_style=False)
 
     def flush(self):
-        """Push buffered file data to the OS (the open chunk stays in memory until it is full)."""
+        """Complete the open chunk and hand everything written so far to the operating system
+        (incremental writing; an atomic writer only pushes Python's buffer, its open chunk
+        stays in memory until it is full)."""
         with self._lock:
-            if self._open:
+            if not self._open:
+                return
+            if self.incremental:
+                self._flush_chunk()
+            else:
                 self._file.flush()
 
+    def tick(self) -> None:
+        """Complete the open chunk when it is older than `flush_interval_s` (incremental
+        writing): call it now and then when messages may stop coming."""
+        with self._lock:
+            if self._open and self.incremental:
+                self._flush_if_due()
+
+    def _flush_if_due(self) -> None:
+        if self.flush_interval_s is not None and self._unflushed \
+                and time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self._flush_chunk()
+
+    def _flush_chunk(self) -> None:
+        if self._unflushed:
+            self._mcap.flush()           # completes the chunk, writes it and its message indexes
+            self.chunks_flushed += 1
+        self._file.flush()
+        self._unflushed = 0
+        self._last_flush = time.monotonic()
+
     def close(self):
-        """Finish the summary and move the file to `path`. Idempotent."""
+        """Finish the summary and move the file to `path` (atomic writing). Idempotent."""
         with self._lock:
             if not self._open:
                 return
@@ -247,7 +309,8 @@ class BagWriter:
                 self._file.flush()
                 os.fsync(self._file.fileno())
                 self._file.close()
-                os.replace(self._tmp, self.path)
+                if self._tmp is not None:
+                    os.replace(self._tmp, self._real)
             except BaseException as e:
                 self._discard()
                 if isinstance(e, OSError):
@@ -255,7 +318,9 @@ class BagWriter:
                 raise
 
     def abort(self):
-        """Drop the bag: nothing is left at `path` or beside it. Idempotent."""
+        """Atomic writing: drop the bag, nothing is left at `path` or beside it. Incremental
+        writing: stop, keeping every chunk already written (the file stays readable with
+        allow_truncated, as after a crash). Idempotent."""
         with self._lock:
             self._open = False
             self._discard()
@@ -263,13 +328,16 @@ class BagWriter:
     def _discard(self):
         try:
             if not self._file.closed:
+                if self.incremental:
+                    self._file.flush()
                 self._file.close()
         except OSError:
             pass
-        try:
-            self._tmp.unlink()
-        except FileNotFoundError:
-            pass
+        if self._tmp is not None:
+            try:
+                self._tmp.unlink()
+            except FileNotFoundError:
+                pass
 
     def __del__(self):  # an unfinished writer that is garbage-collected leaves no temp file
         try:

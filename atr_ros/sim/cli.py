@@ -1,8 +1,12 @@
-"""`atr simulate SCENARIO.yaml -o OUT.mcap [--seed N]`: render a scenario into a bag."""
+"""`atr simulate SCENARIO.yaml -o OUT.mcap [--seed N]`: render a scenario into a bag.
+
+OUT follows `atr_ros.outputs`' rule: a regular file or absent (a FIFO or a device is refused),
+links followed, never one of the inputs (the scenario, its mesh files); it appears only when
+the run succeeds, and a signal that stops the run removes the unfinished temporary file.
+"""
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 
@@ -25,14 +29,18 @@ def main(argv: list[str]) -> int:
         print(f"atr simulate: --seed must be >= 0, got {args.seed}", file=sys.stderr)
         return 2
     # Imports here so `atr simulate --help` stays fast and works without ROS.
+    from atr_ros.outputs import Stopped, output_file, signals_raise
     from atr_ros.sim.scenario import load_scenario
     try:
-        scenario = load_scenario(args.scenario)
-        out_dir = os.path.dirname(os.path.abspath(args.output))
-        if not os.path.isdir(out_dir):
-            raise ValueError(f"{args.output}: cannot write bag: folder {out_dir} does not exist")
-        from atr_ros.sim.simulator import simulate
-        summary = simulate(scenario, args.output, seed=args.seed, progress=not args.quiet)
+        with signals_raise():
+            scenario = load_scenario(args.scenario)
+            meshes = [m.params["mesh"] for m in scenario.models if "mesh" in m.params]
+            output_file(args.output, [args.scenario, *meshes], what="bag")
+            from atr_ros.sim.simulator import simulate
+            summary = simulate(scenario, args.output, seed=args.seed, progress=not args.quiet)
+    except Stopped as e:
+        print(f"\natr simulate: {e}; no output written", file=sys.stderr)
+        return e.exit_status
     except ValueError as e:  # ScenarioError, BagError and placement errors name the file
         print(f"atr simulate: {' '.join(str(e).split())}", file=sys.stderr)
         return 1

@@ -9,22 +9,27 @@ prefix of a `.../camera/image_raw` topic) the messages go, in log-time order, th
 An image is processed once every message logged at or before its time has been read and a pose
 at or after its stamp is in (or `pose_wait` seconds of bag time have passed): the node waits the
 same way for a pose that an image overtook, so live and offline see the same inputs.
+
+A bag cut short (a recorder that was killed) is read up to its last complete chunk, with a
+warning saying how much was recovered. The output follows `atr_ros.outputs`' rule (a regular
+file or absent, links followed, never an input) and appears only when the run succeeds; a
+signal that stops the run (SIGTERM, SIGHUP, Ctrl-C, ...) removes the unfinished temporary file.
 """
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from dataclasses import dataclass, field
 
 from atr_ros.bag import BagError
-from atr_ros.bag.reader import BagReader
+from atr_ros.bag.reader import open_recovering
 from atr_ros.bag.writer import BagWriter
 from atr_ros.interfaces.convert import stamp_to_ns
 from atr_ros.nodes.detector_step import (DetectorFrameStep, RejectedInput, SkipFrame,
                                          step_from_params_file_values)
 from atr_ros.core.params import load_params_file
+from atr_ros.outputs import Stopped, signals_raise
 
 IMAGE_SUFFIX = "/camera/image_raw"
 NODE_NAME = "detector"
@@ -73,8 +78,6 @@ class DetectRun:
 
     def __init__(self, args: argparse.Namespace):
         self.args = args
-        if os.path.abspath(args.output) == os.path.abspath(args.bag):
-            raise ValueError(f"{args.output}: the output bag must not be the input bag")
         self.runs: dict[str, NamespaceRun] = {}
         self._last_progress = 0.0
         self._warned: set[str] = set()
@@ -104,7 +107,7 @@ class DetectRun:
             self.runs[ns] = NamespaceRun(ns, step, int(float(pose_wait) * 1e9))
 
     def run(self) -> int:
-        with BagReader(self.args.bag) as reader:
+        with open_recovering(self.args.bag, self._warn_once) as reader:
             bag_topics = reader.topics
             self._make_runs(bag_topics)
             route = {}
@@ -112,7 +115,8 @@ class DetectRun:
                 for kind, topic in run.topics.items():
                     if topic in bag_topics:
                         route[topic] = (run, kind)
-            with BagWriter(self.args.output) as writer:
+            inputs = [self.args.bag, self.args.params, self.args.targets]
+            with BagWriter(self.args.output, inputs=inputs) as writer:
                 for topic, msg, log_time in reader.decoded(topics=list(route)):
                     self._flush(writer, log_time)
                     run, kind = route[topic]
@@ -182,7 +186,11 @@ class DetectRun:
 def main(argv: list[str]) -> int:
     args = parse_args(argv)
     try:
-        return DetectRun(args).run()
+        with signals_raise():
+            return DetectRun(args).run()
+    except Stopped as e:
+        print(f"\natr detect: {e}; no output written", file=sys.stderr)
+        return e.exit_status
     except (BagError, ValueError) as e:
         print(f"\natr detect: {e}".replace("\n", " ").strip(), file=sys.stderr)
         return 1

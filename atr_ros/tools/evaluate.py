@@ -6,6 +6,12 @@ statistic S, OpenCV matchTemplate and (given a model) the Haar cascade, scores t
 and writes DIR: ROC figures (PNG), points.csv (every swept point), table31.csv (per frame, as the
 thesis' Table 3.1), summary.json, summary.md and summary.html (figures inline). DIR appears only
 when the run succeeds.
+
+DIR follows `atr_ros.outputs`' folder rule: it is new, empty, or an earlier report (then only
+the report's own files are replaced); a folder holding anything else is refused unless
+--force, and even then only the report's files are replaced, never the other files there
+(the input bags, say). Truth and detection bags that share no frame (no namespace, or no
+stamp in common) are refused.
 """
 from __future__ import annotations
 
@@ -13,9 +19,7 @@ import argparse
 import csv
 import json
 import os
-import shutil
 import sys
-import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,7 +28,7 @@ from atr_ros.baselines.frames import Frame, TruthBag, read_detections, read_fuse
 from atr_ros.core import evaluate as ev
 from atr_ros.core.models import load_targets
 from atr_ros.core.records import DETECTION_DTYPE, empty
-from atr_ros.outputs import publish_dir
+from atr_ros.outputs import Stopped, check_output_dir, output_dir, signals_raise
 from atr_ros.paths import config_path
 from atr_ros.sim.progress import Progress
 from atr_ros.tools import report
@@ -46,7 +50,10 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--truth", required=True, metavar="BAG", help="simulated bag with NS/ground_truth")
     p.add_argument("--detections", required=True, metavar="BAG", help="bag with NS/atr/detections (atr detect)")
     p.add_argument("--fused", metavar="BAG", help="bag with /atr/fused (atr fuse, or recorded)")
-    p.add_argument("-o", "--output", required=True, metavar="DIR", help="report folder (replaced if it exists)")
+    p.add_argument("-o", "--output", required=True, metavar="DIR",
+                   help="report folder: new, empty, or an earlier report (its files are replaced)")
+    p.add_argument("--force", action="store_true",
+                   help="write into a folder that holds other files too (only the report's files are replaced)")
     p.add_argument("--targets", help="targets file (default: the installed config/targets.yaml)")
     p.add_argument("--params", help="the detector's params file (thresholds, bands; default config/detector.yaml)")
     p.add_argument("--compare", nargs="*", default=None, metavar="METHOD",
@@ -229,6 +236,13 @@ def evaluate(args) -> dict:
     if skipped_views:
         notes.append(f"{skipped_views} frame(s) without camera_info or pose in the truth bag were not scored")
     missing = sum(1 for f in frames if f.key not in detections)
+    if missing == len(frames):
+        stamps = sorted(k[1] for k in detections if k[0] in sources)
+        truth_stamps = sorted(f.stamp_ns for f in frames)
+        raise ValueError(f"{args.detections}: no detections message has the stamp of a ground-truth frame of "
+                         f"{args.truth} ({len(stamps)} messages stamped {stamps[0] / 1e9:.3f}-{stamps[-1] / 1e9:.3f} s, "
+                         f"{len(frames)} truth frames {truth_stamps[0] / 1e9:.3f}-{truth_stamps[-1] / 1e9:.3f} s): "
+                         "the bags do not belong together")
     if missing:
         notes.append(f"{missing} scored frame(s) have no detections message (the detector skipped them): "
                      "their targets count as missed")
@@ -359,21 +373,19 @@ def write_report(res: dict, folder: str) -> None:
 
 def main(argv: list[str]) -> int:
     args = parse_args(argv)
-    parent = os.path.dirname(os.path.abspath(args.output))
-    tmp = None
+    inputs = [args.truth, args.detections, args.fused, args.targets, args.params, args.haar_model]
     try:
-        res = evaluate(args)
-        os.makedirs(parent, exist_ok=True)
-        tmp = tempfile.mkdtemp(prefix=".evaluate-", dir=parent)
-        write_report(res, tmp)
-        publish_dir(tmp, args.output)
-        tmp = None
+        with signals_raise():
+            check_output_dir(args.output, inputs, args.force, make_parents=True)   # before the work
+            res = evaluate(args)
+            with output_dir(args.output, inputs, args.force, tool="atr evaluate", make_parents=True) as tmp:
+                write_report(res, tmp)
+    except Stopped as e:
+        print(f"atr evaluate: {e}; no report written", file=sys.stderr)
+        return e.exit_status
     except (ValueError, OSError) as e:
         print(f"atr evaluate: {e}", file=sys.stderr)
         return 1
-    finally:
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
     m = res["methods"]
     parts = [f"{n}: AUC {r.auc:.3f}" for n, r in m.items()]
     op = m["dual"].operating

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from atr_ros.bag import BagError
-from atr_ros.bag.reader import BagReader
+from atr_ros.bag.reader import BagReader, open_recovering
 from atr_ros.bag.writer import BagWriter
 from atr_ros.core.footprint import FrameView
 from atr_ros.core.fusion import FusionParams, make_fuser
@@ -31,6 +31,7 @@ from atr_ros.interfaces.convert import make_header
 from atr_ros.nodes.fusion import (DETECTIONS_SUFFIX, POINTCLOUD2, UavView, detections_from_message,
                                   fused_markers, fused_message, load_classes, namespace_of)
 from atr_ros.core.params import STANDARD_PARAMETERS, load_params_file
+from atr_ros.outputs import Stopped, signals_raise
 from atr_ros.paths import config_path
 
 NODE_NAME = "fusion"
@@ -128,13 +129,18 @@ def _load_views(readers: list[BagReader], namespaces: set[str], params: FusionPa
     return views
 
 
+def _warn(text: str) -> None:
+    print(f"atr fuse: warning: {text}", file=sys.stderr)
+
+
 def load_detection_frames(bags: list[str], params: FusionParams,
-                          rejected: dict[str, int] | None = None) -> list[DetectionFrame]:
+                          rejected: dict[str, int] | None = None, warn=_warn) -> list[DetectionFrame]:
     """Every detection frame of the bags (the UAVs of `params.input_topics`, or all), in stamp
-    order, each with its FrameView. BagError / ValueError naming the bag and the problem."""
+    order, each with its FrameView. A bag cut short is read up to its last complete chunk
+    (`warn` says how much was recovered). BagError / ValueError naming the bag and the problem."""
     rejected = {} if rejected is None else rejected
     with contextlib.ExitStack() as stack:
-        readers = [stack.enter_context(BagReader(b)) for b in bags]
+        readers = [stack.enter_context(open_recovering(b, warn)) for b in bags]
         topics = _detection_topics(readers, params)
         views = _load_views(readers, {namespace_of(t) for t in topics}, params, rejected)
         frames = []
@@ -159,10 +165,6 @@ def load_detection_frames(bags: list[str], params: FusionParams,
 class FuseRun:
     def __init__(self, args: argparse.Namespace):
         self.args = args
-        out = os.path.abspath(args.output)
-        for b in args.bags:
-            if os.path.abspath(b) == out:
-                raise ValueError(f"{args.output}: the output bag must not be an input bag")
         self.params = params_from_file(args.params, args.method)
         self.classes, self.class_names, self.sizes = load_classes(self.params)
         self.fuser = make_fuser(self.params.method, self.params, self.classes)
@@ -184,7 +186,7 @@ class FuseRun:
         frames = load_detection_frames(self.args.bags, self.params, self.rejected)
         period = int(round(1e9 / self.params.publish_rate))
         tick = frames[0].stamp_ns
-        with BagWriter(self.args.output) as writer:
+        with BagWriter(self.args.output, inputs=[*self.args.bags, self.args.params]) as writer:
             for f in frames:
                 while tick < f.stamp_ns:
                     self._write(writer, tick)
@@ -255,9 +257,13 @@ def fit_evidence_main(args: argparse.Namespace) -> int:
 def main(argv: list[str]) -> int:
     args = parse_args(argv)
     try:
-        if args.fit_evidence:
-            return fit_evidence_main(args)
-        return FuseRun(args).run()
+        with signals_raise():
+            if args.fit_evidence:
+                return fit_evidence_main(args)
+            return FuseRun(args).run()
+    except Stopped as e:
+        print(f"atr fuse: {e}; no output written", file=sys.stderr)
+        return e.exit_status
     except (BagError, ValueError) as e:
         print(f"atr fuse: {e}".replace("\n", " "), file=sys.stderr)
         return 1
