@@ -419,7 +419,7 @@ def test_truncated_bag(tmp_path):
     data = path.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * 0.6)])
-    with pytest.raises(BagError, match=r"cut\.mcap: truncated MCAP.*message\(s\) readable"):
+    with pytest.raises(BagError, match=r"cut\.mcap: truncated MCAP.*recovered \d+ message\(s\) readable"):
         BagReader(cut)
     with BagReader(cut, allow_truncated=True) as r:
         assert r.truncated and r.warnings and "cut.mcap" in r.warnings[0]

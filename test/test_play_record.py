@@ -153,10 +153,39 @@ def test_play_truncated_bag_plays_up_to_the_damage(tmp_path):
     with BagReader(cut, allow_truncated=True) as r:
         readable = r.message_count()
     assert 10 < readable < 100
-    res = play(cut, "--rate", 10, "--stats", stats_file, "--no-progress")
+    res = play(cut, "--rate", 10, "--stats", stats_file, "--no-progress", "--wait-for-subscribers", 0)
     assert res.returncode == 0, res.stderr
     assert "warning" in res.stderr and "cut.mcap: truncated MCAP" in res.stderr
     assert json.loads(stats_file.read_text())["published"] == readable
+
+
+def test_killed_recorder_leaves_its_bag_readable_up_to_the_last_chunk(tmp_path):
+    """SIGKILL (no chance to close the file): OUT itself holds every chunk completed before the
+    kill, at most --flush-interval behind; `atr play` plays it and says what it recovered."""
+    bag, recorded, log = tmp_path / "in.mcap", tmp_path / "rec.mcap", tmp_path / "record.log"
+    build_bag(bag, seconds=4.0, hz=20, width=64, height=48, prefix="/uav1")
+    flush_s = 1.0                                        # the default --flush-interval
+    with background(ATR + ["record", "-o", str(recorded), "/uav1/pose", "/uav1/camera/image_raw"], log) as rec:
+        wait_for_text(log, "recording to")
+        with background(ATR + ["play", str(bag), "--topics", "/uav1/pose", "/uav1/camera/image_raw",
+                               "--wait-for-subscribers", "20", "--no-progress"], tmp_path / "play.log"):
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and sum(p.stat().st_size for p in tmp_path.glob("*rec.mcap*")) < 4096:
+                time.sleep(0.05)                         # until the first chunk is written
+            time.sleep(1.5)
+            killed_ns = time.time_ns()
+            os.killpg(rec.pid, signal.SIGKILL)
+            rec.wait(timeout=10)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.mcap", "play.log", "rec.mcap", "record.log"]
+    with BagReader(recorded, allow_truncated=True) as r:
+        assert r.truncated and set(r.topics) == {"/uav1/pose", "/uav1/camera/image_raw"}
+        n, end_ns = r.message_count(), r.end_ns
+    # log times are the recorder's receive times (system clock): the last recovered message came
+    # at most one flush interval (plus scheduling slack) before the kill
+    assert n >= 20 and killed_ns - end_ns < (flush_s + 0.6) * 1e9, (n, (killed_ns - end_ns) / 1e9)
+    res = play(recorded, "--rate", 10, "--no-progress", "--wait-for-subscribers", 0)
+    assert res.returncode == 0, res.stderr
+    assert f"recovered {n} message(s)" in res.stderr and f"published {n} messages" in res.stderr
 
 
 def test_play_loop_repeats_and_sigint_stops_cleanly(tmp_path):
@@ -165,7 +194,8 @@ def test_play_loop_repeats_and_sigint_stops_cleanly(tmp_path):
         for i in range(5):
             w.write("/chatter", String(data=str(i)), T0 + i * 20_000_000)
     log = tmp_path / "play.log"
-    with background(ATR + ["play", str(bag), "--loop", "--rate", "2", "--stats", str(stats_file)], log) as p:
+    with background(ATR + ["play", str(bag), "--loop", "--rate", "2", "--stats", str(stats_file),
+                           "--wait-for-subscribers", "0"], log) as p:
         wait_for_text(log, "loop 2")
         assert stop(p, signal.SIGINT) == 0, log.read_text()
     stats = json.loads(stats_file.read_text())
@@ -191,7 +221,7 @@ def test_bad_input_gives_one_clear_line(tmp_path):
     with BagWriter(good) as w:
         w.write("/chatter", String(data="x"), T0)
     _one_line(play(good, "--remap", "/chatter=/x"), "--remap")
-    _one_line(play(good, "--rate", 0), "--rate must be > 0")
+    _one_line(play(good, "--rate", 0), "--rate must be a finite number")
     _one_line(play(good, "--topics", "/nope", "--no-progress"), "good.mcap", "none of the requested topics")
     bad_qos = tmp_path / "qos.yaml"
     bad_qos.write_text("/chatter: [unclosed\n")
@@ -209,6 +239,47 @@ def test_bad_input_gives_one_clear_line(tmp_path):
     res = subprocess.run(ATR + ["record", "-o", str(good), "/chatter"], capture_output=True, text=True, timeout=30)
     _one_line(res, "good.mcap", "already exists")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fake.mcap", "good.mcap", "junk.mcap", "qos.yaml"]
+
+
+@pytest.mark.parametrize("args, option", [
+    (["--start", "5"], "--start 5 is past the end"),
+    (["--start", "nan"], "--start"),
+    (["--start", "-1"], "--start"),
+    (["--rate", "1e-300"], "--rate"),
+    (["--rate", "inf"], "--rate"),
+    (["--duration", "nan"], "--duration"),
+    (["--loop", "--duration", "0"], "--loop"),
+    (["--clock", "nan"], "--clock"),
+    (["--wait-for-subscribers", "nan"], "--wait-for-subscribers"),
+    (["--ack-timeout", "-1"], "--ack-timeout"),
+    (["--linger", "inf"], "--linger"),
+])
+def test_every_play_option_is_checked_with_one_line_naming_it(tmp_path, args, option, capsys):
+    """Through the command line's entry point in this process (each case is refused before any
+    node starts); the bag spans 1 s."""
+    bag = tmp_path / "two.mcap"
+    with BagWriter(bag) as w:
+        for i in range(2):
+            w.write("/chatter", String(data=str(i)), T0 + i * 1_000_000_000)
+    from atr_ros.cli import main
+    rc = main(["play", str(bag), "--no-progress", *args])
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert rc == 2 and len(lines) == 1, lines
+    assert lines[0].startswith("atr play: ") and option in lines[0], lines[0]
+
+
+def test_play_waits_for_subscribers_by_default_so_the_first_message_arrives(tmp_path):
+    bag, recorded, log = tmp_path / "three.mcap", tmp_path / "rec.mcap", tmp_path / "record.log"
+    with BagWriter(bag) as w:                 # reliable, volatile: a message sent before matching is lost
+        for i in range(3):
+            w.write("/first", String(data=f"m{i}"), T0 + i * 10_000_000)
+    with background(ATR + ["record", "-o", str(recorded), "/first"], log) as rec:
+        wait_for_text(log, "recording to")
+        res = play(bag, "--no-progress")
+        assert res.returncode == 0, res.stderr
+        time.sleep(0.3)
+        assert stop(rec, signal.SIGINT) == 0, log.read_text()
+    assert [m.data for m in by_topic(recorded).get("/first", [])] == [m.data for m in by_topic(bag)["/first"]]
 
 
 def test_simulated_bag_plays_into_record_every_message_byte_identical(tmp_path):

@@ -5,13 +5,18 @@ encode round trip). Each message's due time is an absolute deadline on the monot
 ``t0 + (log_time - start) / rate``, so timing errors never accumulate: the player sleeps until
 ~1 ms before a deadline and spins the rest. QoS per topic comes from the bag's
 `offered_qos_profiles` (rosbag2's rules, see qos.offer_for_playback) unless `--qos-overrides`
-gives one. A truncated bag plays up to the damage, with a warning.
+gives one. A truncated bag plays up to the damage, with a warning saying how much was
+recovered. Before the first message the player waits (by default up to
+`WAIT_FOR_SUBSCRIBERS_S`) for every topic to have a subscriber, so the first messages are not
+lost to DDS discovery. Every option is checked first: a bad value is refused with one line
+naming the option (`PlayOptions.check`).
 """
 from __future__ import annotations
 
 import argparse
 import itertools
 import json
+import math
 import queue
 import sys
 import threading
@@ -26,6 +31,10 @@ from atr_ros.bag.session import eprint, ros_node, split_ros_args, stop_on_signal
 
 SPIN_MARGIN_NS = 1_000_000      # busy-wait the last millisecond before a deadline
 PROGRESS_PERIOD_S = 0.5
+WAIT_FOR_SUBSCRIBERS_S = 5.0    # default --wait-for-subscribers: discovery takes ~0.1-2 s on a loaded machine
+RATE_RANGE = (1e-3, 1e3)        # --rate: slower than 1/1000 or faster than 1000x is not playback
+CLOCK_HZ_RANGE = (1e-3, 1e4)
+MAX_WAIT_S = 24 * 3600.0        # the longest any of the waiting options may be
 
 
 @dataclass
@@ -38,13 +47,34 @@ class PlayOptions:
     remap: dict[str, str] = field(default_factory=dict)
     clock_hz: float | None = None
     qos_overrides: dict = field(default_factory=dict)
-    wait_for_subscribers_s: float = 0.0
+    wait_for_subscribers_s: float = WAIT_FOR_SUBSCRIBERS_S
     ack_timeout_s: float = 5.0
     #: seconds the node stays up after the last message: Fast DDS sends asynchronously, and a
     #: best-effort sample (images, sensor-data QoS) still queued when the participant is destroyed
     #: is lost without a trace (measured: the last image lost in 4 of 28 one-frame plays)
     linger_s: float = 0.5
     progress: bool = True
+
+    def check(self) -> None:
+        """ValueError naming the first option with a bad value (NaN, infinite, out of range,
+        or a combination that cannot play)."""
+        def number(option, value, lo, hi, lo_open=False):
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) \
+                    or value < lo or value > hi or (lo_open and value == lo):
+                low = f"> {lo:g}" if lo_open else f">= {lo:g}"
+                raise ValueError(f"{option} must be a finite number {low} and <= {hi:g}, got {value!r}")
+        number("--rate", self.rate, *RATE_RANGE)
+        number("--start", self.start_s, 0.0, 1e9)
+        if self.duration_s is not None:
+            number("--duration", self.duration_s, 0.0, 1e9)
+            if self.loop and self.duration_s == 0:
+                raise ValueError("--loop with --duration 0 would replay one instant without end; "
+                                 "give a --duration > 0")
+        if self.clock_hz is not None:
+            number("--clock", self.clock_hz, *CLOCK_HZ_RANGE)
+        number("--wait-for-subscribers", self.wait_for_subscribers_s, 0.0, MAX_WAIT_S)
+        number("--ack-timeout", self.ack_timeout_s, 0.0, MAX_WAIT_S)
+        number("--linger", self.linger_s, 0.0, MAX_WAIT_S)
 
 
 @dataclass
@@ -127,13 +157,30 @@ def _sleep_until(deadline_ns: int, stop) -> bool:
             stop.wait((remaining - SPIN_MARGIN_NS) / 1e9)
 
 
+def play_window(reader: BagReader, options: PlayOptions) -> tuple[int, int]:
+    """(first, last) log time to play, from --start and --duration; ValueError naming the
+    option when the window is outside the bag or cannot be looped."""
+    options.check()
+    span_s = (reader.end_ns - reader.start_ns) / 1e9
+    if options.start_s > span_s:
+        raise ValueError(f"--start {options.start_s:g} is past the end of {reader.path} "
+                         f"(its messages span {span_s:.3f} s)")
+    start_ns = reader.start_ns + int(round(options.start_s * 1e9))
+    end_ns = reader.end_ns
+    if options.duration_s is not None:
+        end_ns = min(end_ns, start_ns + int(round(options.duration_s * 1e9)))
+    if options.loop and end_ns == start_ns:
+        raise ValueError(f"--loop: the selection of {reader.path} spans 0 s of bag time (one instant); "
+                         "it would be replayed without end")
+    return start_ns, end_ns
+
+
 class Player:
     """Publishes one bag through `node`. `run(stop)` returns PlayStats."""
 
     def __init__(self, reader: BagReader, options: PlayOptions, node):
         self.reader, self.opt, self.node = reader, options, node
-        if not options.rate > 0:
-            raise ValueError(f"--rate must be > 0, got {options.rate}")
+        self.start_ns, self.end_ns = play_window(reader, options)
         bag_topics = reader.topics
         if options.topics is not None:
             self.topics = [t for t in dict.fromkeys(options.topics) if t in bag_topics]
@@ -157,24 +204,12 @@ class Player:
             self.publishers[topic] = node.create_publisher(cls, out_topic, qos)
         self.clock_pub = None
         if options.clock_hz is not None:
-            if not options.clock_hz > 0:
-                raise ValueError(f"--clock rate must be > 0 Hz, got {options.clock_hz}")
             from rclpy.qos import QoSProfile, ReliabilityPolicy
             from rosgraph_msgs.msg import Clock
             self._Clock = Clock
             # rclcpp::ClockQoS: best effort, keep_last 1 (what rosbag2's player uses).
             self.clock_pub = node.create_publisher(
                 Clock, "/clock", QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
-        self.start_ns = reader.start_ns + int(round(options.start_s * 1e9))
-        if options.duration_s is not None:
-            if options.duration_s < 0:
-                raise ValueError("--duration must be >= 0")
-            self.end_ns = self.start_ns + int(round(options.duration_s * 1e9))
-        else:
-            self.end_ns = reader.end_ns
-        if options.start_s < 0:
-            raise ValueError("--start must be >= 0")
-
     def describe(self) -> list[str]:
         lines = []
         for topic in self.topics:
@@ -257,9 +292,10 @@ class Player:
             stats.loops += 1
             if stats.interrupted or stop.is_set() or not self.opt.loop or count_this_loop == 0:
                 break
-            # Next loop starts one mean message interval after the last message.
+            # Next loop starts one mean message interval after the last message, and never
+            # before the selected window has passed (messages bunched at one instant).
             gap = (stats.span_s / max(1, count_this_loop - 1)) if count_this_loop > 1 else 0.1
-            t0 = last_due + int(gap * 1e9 / rate)
+            t0 = max(last_due, t0 + int((self.end_ns - self.start_ns) / rate)) + int(gap * 1e9 / rate)
         stats.mean_late_ms = late_sum / stats.published if stats.published else 0.0
         stats.warnings = list(self.reader.warnings)
         return stats
@@ -290,9 +326,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="publish rosgraph_msgs/Clock on /clock at HZ (default 40) with the bag's time")
     p.add_argument("--qos-overrides", metavar="FILE",
                    help="rosbag2 QoS override YAML: topic -> profile")
-    p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="SEC",
+    p.add_argument("--wait-for-subscribers", type=float, default=WAIT_FOR_SUBSCRIBERS_S, metavar="SEC",
                    help="before the first message, wait up to SEC s for every topic to have a "
-                        "subscriber (default 0)")
+                        f"subscriber, so no message is lost to discovery (default {WAIT_FOR_SUBSCRIBERS_S:g}; 0: "
+                        "do not wait)")
     p.add_argument("--ack-timeout", type=float, default=5.0, metavar="SEC",
                    help="at the end, wait up to SEC s for reliable subscribers to acknowledge")
     p.add_argument("--linger", type=float, default=0.5, metavar="SEC",
@@ -309,14 +346,18 @@ def main(argv: list[str] | None = None) -> int:
         opts = PlayOptions(rate=args.rate, loop=args.loop, start_s=args.start,
                            duration_s=args.duration, topics=args.topics,
                            remap=parse_remaps(args.remap), clock_hz=args.clock,
-                           wait_for_subscribers_s=max(0.0, args.wait_for_subscribers),
-                           ack_timeout_s=max(0.0, args.ack_timeout), linger_s=max(0.0, args.linger),
+                           wait_for_subscribers_s=args.wait_for_subscribers,
+                           ack_timeout_s=args.ack_timeout, linger_s=args.linger,
                            progress=not args.no_progress)
+        opts.check()
         if args.qos_overrides:
             opts.qos_overrides = load_qos_overrides(args.qos_overrides)
-        if not opts.rate > 0:
-            raise ValueError(f"--rate must be > 0, got {args.rate}")
         reader = BagReader(args.bag, allow_truncated=True)
+        try:
+            play_window(reader, opts)
+        except ValueError:
+            reader.close()
+            raise
     except (BagError, ValueError) as e:
         eprint(f"atr play: {e}")
         return 2

@@ -225,8 +225,8 @@ class BagReader:
             topics = len({self._channels[c].topic for c, n in self._counts.items() if n})
             span = (end - start) / 1e9 if total else 0.0
             lost = self.size - self._damage_at
-            self.recovered = (f"{total} message(s) readable before the damage: {self._chunks} complete chunk(s), "
-                              f"{topics} topic(s), {span:.3f} s of log time"
+            self.recovered = (f"recovered {total} message(s) readable before the damage ({self._chunks} complete "
+                              f"chunk(s), {topics} topic(s), {span:.3f} s of log time)"
                               + (f"; the last {lost} of {self.size} bytes are lost" if lost > 0 else ""))
             problem = f"{self._damage}; {self.recovered}"
             if not self.allow_truncated:
