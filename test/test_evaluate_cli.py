@@ -235,3 +235,19 @@ def test_truncated_truth_bag_is_a_clear_error(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 1 and len(err) == 1 and "cut.mcap" in err[0]
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("shift_ns, ns, text", [(SEC // 2, "/uav1", "no detections message has the stamp"),
+                                                (0, "/uav7", "no namespace in common")])
+def test_bags_that_do_not_belong_together_are_refused(tmp_path, capsys, shift_ns, ns, text):
+    """Detections of other frames (stamps half a second off) or of another UAV: refused, not Pd 0."""
+    write_truth(str(tmp_path / "truth.mcap"))
+    with BagWriter(str(tmp_path / "det.mcap")) as w:
+        for k, d in DETECTIONS.items():
+            t = k * SEC + shift_ns
+            w.write(f"{ns}/atr/detections", records_to_pointcloud2(d, make_header(t, "map")), t)
+    rc = evaluate_main(["--truth", str(tmp_path / "truth.mcap"), "--detections", str(tmp_path / "det.mcap"),
+                        "-o", str(tmp_path / "r"), "--compare", "--quiet"])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert rc == 1 and len(err) == 1 and "det.mcap" in err[0] and text in err[0], err
+    assert not (tmp_path / "r").exists()

@@ -127,3 +127,20 @@ def test_mesh_file_that_trimesh_loads_is_recentred_and_scaled(tmp_path, ext):
     assert np.allclose(ell.mesh.bounds, [[-1.5, -1.0, 0.0], [1.5, 1.0, 1.5]], atol=1e-6)
     assert ell.mesh.volume == pytest.approx(4.0 * 1.5, rel=1e-6)   # 4 m^2 footprint x 1.5 m
     assert models[1].name == "drum"
+
+
+@pytest.mark.parametrize("name, content, problem", [
+    ("cut.stl", b"\x00" * 80 + (12).to_bytes(4, "little") + b"\x01" * 100, "announces 12 triangles (684 bytes) but the file has 184"),
+    ("noise.stl", bytes(range(7, 256)) * 2, "no ASCII 'solid' line"),
+    ("binary.obj", b"v 0 0 0\n" + bytes(range(128, 256)), "not a valid OBJ file (a text format): byte 8 (0x80) is not text"),
+    ("binary.off", b"OFF\n\x00\x01\x02\x03", "not a valid OFF file"),
+    ("empty.stl", b"", "the file is empty"),
+])
+def test_corrupt_mesh_is_named_with_what_is_wrong(tmp_path, name, content, problem):
+    (tmp_path / name).write_bytes(content)
+    path = write(tmp_path, f"targets:\n  - {{name: a, mesh: {name}}}")
+    with pytest.raises(ValueError) as err:
+        load_targets(path)
+    text = str(err.value)
+    assert name in text and problem in text, text
+    assert "module" not in text, text

@@ -124,6 +124,61 @@ def _thresholds(spec, where):
     return out
 
 
+#: mesh formats whose files are text (a binary byte in one means the file is not that format)
+TEXT_MESH_FORMATS = {".obj": "OBJ", ".off": "OFF", ".dae": "COLLADA", ".x3d": "X3D", ".gltf": "glTF (JSON)"}
+_STL_HEADER, _STL_TRIANGLE = 84, 50
+
+
+def mesh_file_problem(path: str, error: Exception | None = None) -> str | None:
+    """What is wrong with a mesh file, in words, for one that trimesh failed to load (`error`)
+    or loaded without a triangle: the file's own layout is checked for the formats whose
+    errors trimesh reports poorly (binary and ASCII STL, the text formats), else trimesh's
+    error is named. None when the layout shows nothing wrong and there is no error."""
+    ext = os.path.splitext(path)[1].lower()
+    try:
+        size = os.path.getsize(path)
+        with open(path, "rb") as f:
+            head = f.read(1 << 16)
+    except OSError as e:
+        return f"cannot read it: {e.strerror or e}"
+    if size == 0:
+        return "the file is empty"
+    if ext == ".stl":
+        if not head.lstrip().startswith(b"solid"):
+            if size < _STL_HEADER:
+                return (f"not an STL file: {size} bytes, shorter than a binary STL's {_STL_HEADER}-byte "
+                        "header, and no ASCII 'solid' line")
+            n = int.from_bytes(head[80:84], "little")
+            want = _STL_HEADER + _STL_TRIANGLE * n
+            if want != size:
+                return (f"not a valid STL file: as binary STL its header announces {n} triangles "
+                        f"({want} bytes) but the file has {size} bytes, and it has no ASCII 'solid' line")
+        elif _binary_byte(head) is not None:
+            return f"not a valid ASCII STL file: {_binary_byte(head)}"
+    elif ext in TEXT_MESH_FORMATS and _binary_byte(head) is not None:
+        return f"not a valid {TEXT_MESH_FORMATS[ext]} file (a text format): {_binary_byte(head)}"
+    if error is None:
+        return None
+    if isinstance(error, ImportError):    # trimesh reached for an optional decoder: not its format
+        return f"not a valid {ext.lstrip('.').upper() or 'mesh'} file (trimesh could not parse it)"
+    return f"{error}".splitlines()[0] if str(error).strip() else type(error).__name__
+
+
+def _binary_byte(data: bytes) -> str | None:
+    """Where `data` stops being text (None: it is UTF-8 text without control bytes)."""
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        if e.start >= len(data) - 3:          # a character cut by the read limit
+            text = data[:e.start].decode("utf-8", errors="ignore")
+        else:
+            return f"byte {e.start} (0x{data[e.start]:02x}) is not text"
+    for i, ch in enumerate(text):
+        if ord(ch) < 32 and ch not in "\t\n\r\f\v":
+            return f"character {i} (0x{ord(ch):02x}) is a control byte, not text"
+    return None
+
+
 def build_model(spec: dict, base_dir: str = ".", where: str = "target") -> TargetModel:
     """A TargetModel from one entry of the targets file (see the interfaces contract)."""
     if not isinstance(spec, dict):
@@ -160,9 +215,10 @@ def build_model(spec: dict, base_dir: str = ".", where: str = "target") -> Targe
             # unprocessed first: trimesh's processing would silently drop NaN vertices and their faces
             mesh = trimesh.load(full, force="mesh", process=False)
         except Exception as e:  # trimesh raises many types for bad files
-            raise ValueError(f"{where}: cannot load mesh {full}: {e}") from None
+            raise ValueError(f"{where}: cannot load mesh {full}: {mesh_file_problem(full, e)}") from None
         if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-            raise ValueError(f"{where}: {full} holds no triangles")
+            problem = mesh_file_problem(full)
+            raise ValueError(f"{where}: {full} holds no triangles" + (f": {problem}" if problem else ""))
         if not np.all(np.isfinite(mesh.vertices)):
             raise ValueError(f"{where}: {full} has non-finite vertex coordinates")
         mesh = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)  # merge duplicate vertices
