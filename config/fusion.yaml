@@ -8,6 +8,14 @@
   ros__parameters:
     method: evidence            # evidence (log-odds, default) | geometric (thesis 5.1) | relative (thesis 5.2)
     # input_topics: [/uav1/atr/detections, /uav2/atr/detections]   # absent or empty: discover */atr/detections
+    # Which inputs are taken (docs/fusion.md "Trusting the inputs"): any process on the DDS domain
+    # can publish detections, so the fusion discovers UAVs only in these namespaces, refuses frames
+    # that break the limits below (counted per UAV in /diagnostics, a throttled warning), and a
+    # detection topic with two publishers is refused until one is gone.
+    uav_namespaces: ["/uav*"]   # rcl wildcards (* one token, ** any); input_topics are fused whatever their namespace
+    max_frame_rate: 60.0        # Hz of fusion clock per UAV; more frames are refused (rate_limited)
+    max_points_per_message: 500 # a frame with more candidates is refused (too_many_points; a detector's frame holds tens)
+    stamp_tolerance: 10.0       # s: a frame stamped this far ahead of the fusion's clock, or of its UAV's newest stamp plus the clock time since, is refused
     publish_rate: 2.0           # Hz of atr/fused and atr/fused_markers (offline: in bag time)
     world_frame: map
     camera_mount: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # body->optical [x, y, z, roll, pitch, yaw] (m, rad) when NS/pose is the body pose, as the detector's; zeros: NS/pose is the optical frame
@@ -18,7 +26,8 @@
     max_pose_age: 0.2           # s between a detection frame's stamp and the pose giving its view
     reorder_window: 0.5         # s of stamp time frames wait to be fused in stamp order
     max_age: 120.0              # s (stamp time) a target may go undetected before it is pruned
-    max_tracks: 500             # cap on live targets (the weakest are pruned)
+    max_tracks: 500             # cap on live targets (the weakest of the UAV that started the most are pruned)
+    max_tracks_per_uav: 250     # budget of live targets one UAV started (its weakest are pruned, never another UAV's)
     max_range: 500.0            # m of slant range a frame is taken to have searched (the detector's max_range)
     edge_margin_px: 2.0         # px inside the image border (plus half the target) to count as seen
     publish_tentative: true     # also publish targets not (yet) declared, with declared = 0

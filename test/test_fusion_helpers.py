@@ -22,9 +22,11 @@ T1, T2 = 0.80, 0.70
 def hand_params(**changes):
     """FusionParams for the hand-made frames: their scores are on the thesis' scale (single-frame
     pair T1, T2 = 0.8, 0.7), so the fusion's threshold pairs, miss pairs and score calibration are
-    pinned to it here, whatever the shipped defaults (chosen on the real detector's output)."""
+    pinned to it here, whatever the shipped defaults (chosen on the real detector's output).
+    Any namespace is fused (the default takes /uav* only)."""
     from atr_ros.core.fusion import FusionParams
-    base = dict(geometric_t1=T1, geometric_t2=T2, geometric_miss_z1=0.6, geometric_miss_z2=0.5,
+    base = dict(uav_namespaces=("/**",),     # the node tests give each test UAV a namespace of its own
+                geometric_t1=T1, geometric_t2=T2, geometric_miss_z1=0.6, geometric_miss_z2=0.5,
                 relative_t1=T1, relative_t2=T2, relative_miss_z1=0.6, relative_miss_z2=0.5,
                 evidence_z1_weight=0.5, evidence_score_offset=0.80, evidence_score_slope=20.0, evidence_max_llr=4.0,
                 evidence_p_detect=0.7, evidence_source_correlation=0.25)

@@ -27,7 +27,9 @@ def rig(tmp_path_factory):
     with ProcessGroup(tmp / "logs", env=ros_env(tmp)) as procs:
         procs.start("fusion", [venv_bin("fusion"), "--ros-args", "--params-file", write_params_file(tmp / "hand.yaml"),
                                "-p", "publish_rate:=5.0", "-p", "stale_timeout:=1.0",
-                               "-p", "reorder_window:=0.2", "-p", "max_pose_age:=0.05"])
+                               "-p", "reorder_window:=0.2", "-p", "max_pose_age:=0.05",
+                               # each test's UAV flies at stamps of its own (1 s, 50 s, ...) in one fusion
+                               "-p", "stamp_tolerance:=1000000.0"])
         assert procs.wait_for_log("fusion", "fusion ready", 30), procs.procs["fusion"].tail()
         peer = FusionPeer()
         try:

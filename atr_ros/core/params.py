@@ -236,6 +236,12 @@ def _node_key_matches(pattern: list[str], name: list[str]) -> bool:
     return bool(name) and fnmatchcase(name[0], head) and _node_key_matches(rest, name[1:])
 
 
+def name_matches(pattern: str, name: str) -> bool:
+    """Whether a ROS name ('/uav1/detector') matches a pattern with rcl's wildcards ('/**',
+    '/uav*/detector': '**' any number of tokens, '*' one token)."""
+    return _node_key_matches([t for t in pattern.split("/") if t], [t for t in name.split("/") if t])
+
+
 def load_params_file(path: str, node_name: str, namespace: str = "/") -> dict[str, Any]:
     """The parameters a node `namespace/node_name` gets from a ROS 2 params file
     (``/**: ros__parameters: ...`` or ``node_name:`` / ``/ns/node_name:`` sections; nested

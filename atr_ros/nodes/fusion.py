@@ -3,8 +3,9 @@
     fusion --ros-args --params-file config/fusion.yaml
 
 Subscribes to the `atr/detections` topics named in `input_topics`, or, when that list is empty,
-to every PointCloud2 topic ending in `/atr/detections` as UAVs join (the graph is polled once a
-second); for each UAV namespace NS also to `NS/pose` and `NS/camera/camera_info`, so that each
+to every PointCloud2 topic ending in `/atr/detections` in a namespace `uav_namespaces` allows, as
+UAVs join (the graph is polled once a second); for each UAV namespace NS also to `NS/pose` and
+`NS/camera/camera_info`, so that each
 detection frame gets its field of view (a FrameView: negative evidence where the UAV looked and
 found nothing). Publishes `atr/fused` (PointCloud2, FUSED_DTYPE, reliable) and
 `atr/fused_markers` at `publish_rate`, and `/diagnostics` once a second: one status per UAV
@@ -15,9 +16,19 @@ Detection inputs are best effort (a late radio packet is worth less than the nex
 `input_deadline` > 0 they also request a DDS deadline, and a missed deadline marks the UAV stale
 at once — but DDS then only matches publishers that offer a deadline at least as short, so the
 default is 0 and staleness comes from the receive clock alone.
+
+Any process on the DDS domain can publish (without SROS2, see docs/fusion.md "Trusting the
+inputs"), so the node trusts no input blindly: discovery stays inside `uav_namespaces`; the
+core's admission checks refuse frames over the UAV's rate, over the point cap, with unknown class
+ids or with stamps far from the fusion's clock (`atr_ros.core.fusion.admission`); a UAV's
+detection topic with more than one publisher is contested and its frames are refused until one
+is gone (DDS does not say which publisher a message came from); each UAV's targets count against
+its own budget. Every refusal is counted per UAV in /diagnostics with a throttled warning. The
+node reports the DDS security it runs with (`security_state`) at start and in /diagnostics.
 """
 from __future__ import annotations
 
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -35,7 +46,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from atr_ros.core.camera import PinholeCamera, mount_transform
 from atr_ros.core.footprint import FrameView
-from atr_ros.core.fusion import PARAMETERS, FusionParams, class_infos, make_fuser
+from atr_ros.core.fusion import PARAMETERS, FusionParams, Refused, class_infos, make_fuser, namespace_allowed
 from atr_ros.core.models import load_targets
 from atr_ros.core.pose_buffer import PoseBuffer
 from atr_ros.core.records import DETECTION_DTYPE
@@ -139,6 +150,24 @@ class UavView:
         return FrameView(self.camera, pose, params.ground_height, params.max_range), ""
 
 
+def security_state(argv: list[str] | None = None, env=None) -> dict[str, str]:
+    """The DDS security this process runs with, from rcl's environment and the --enclave
+    argument: {'security': 'enforce' | 'permissive' | 'off', 'keystore': ..., 'enclave': ...}."""
+    env = os.environ if env is None else env
+    argv = sys.argv if argv is None else argv
+    enclave = env.get("ROS_SECURITY_ENCLAVE_OVERRIDE", "")
+    for i, a in enumerate(argv):
+        if a in ("--enclave", "-e") and i + 1 < len(argv):
+            enclave = enclave or argv[i + 1]
+        elif a.startswith("--enclave="):
+            enclave = enclave or a.split("=", 1)[1]
+    if env.get("ROS_SECURITY_ENABLE", "").lower() != "true":
+        return {"security": "off", "keystore": "", "enclave": enclave}
+    strategy = env.get("ROS_SECURITY_STRATEGY", "").lower()
+    return {"security": "enforce" if strategy == "enforce" else "permissive",
+            "keystore": env.get("ROS_SECURITY_KEYSTORE", ""), "enclave": enclave or "/"}
+
+
 # --- the node ------------------------------------------------------------------------------------
 
 @dataclass
@@ -155,6 +184,8 @@ class UavState:
     no_view: dict = field(default_factory=dict)
     rejected: dict = field(default_factory=dict)
     subscriptions: list = field(default_factory=list)
+    publishers: int = 0                            # publishers on the detection topic, last seen
+    contested_by: list = field(default_factory=list)   # their nodes, when more than one
 
 
 class FusionNode(Node):
@@ -173,6 +204,8 @@ class FusionNode(Node):
         self.pub_markers = self.create_publisher(MarkerArray, "atr/fused_markers", reliable_qos(2))
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", diagnostics_qos())
         self.uavs: dict[str, UavState] = {}
+        self._ignored: set[str] = set()            # detection topics outside uav_namespaces
+        self.security = security_state()
         self._last_frame = time.monotonic()
         for t in self.params.input_topics:
             self._subscribe(self.resolve_topic_name(t))
@@ -181,9 +214,14 @@ class FusionNode(Node):
             self.create_timer(1.0, self._discover)
         self._publish_timer = self.create_timer(1.0 / self.params.publish_rate, self._publish)
         self.create_timer(1.0, self._publish_diagnostics)
+        sec = self.security
+        self.get_logger().info(
+            f"DDS security: {sec['security']}" + (f" (keystore {sec['keystore']}, enclave {sec['enclave']})"
+                                                  if sec["security"] != "off" else
+                                                  ": any process on the domain can publish detections"))
         self.get_logger().info(
             f"fusion ready: method {self.params.method}, classes {', '.join(self.class_names)}, "
-            f"inputs {', '.join(self.params.input_topics) or 'discovered (*' + DETECTIONS_SUFFIX + ')'}")
+            f"inputs {', '.join(self.params.input_topics) or 'discovered (' + ', '.join(self.params.uav_namespaces) + ')'}")
 
     # --- parameters -------------------------------------------------------------------------------
 
@@ -206,8 +244,15 @@ class FusionNode(Node):
 
     def _discover(self) -> None:
         for name, types in self.get_topic_names_and_types():
-            if name.endswith(DETECTIONS_SUFFIX) and POINTCLOUD2 in types and namespace_of(name) not in self.uavs:
+            if not name.endswith(DETECTIONS_SUFFIX) or POINTCLOUD2 not in types or namespace_of(name) in self.uavs:
+                continue
+            if namespace_allowed(namespace_of(name), self.params.uav_namespaces):
                 self._subscribe(name)
+            elif name not in self._ignored:
+                self._ignored.add(name)
+                self.get_logger().warning(f"not fusing {name}: its namespace is not in uav_namespaces "
+                                          f"({', '.join(self.params.uav_namespaces)})")
+                self.health.set_value("ignored_topics", len(self._ignored))
 
     def _subscribe(self, topic: str) -> None:
         ns = namespace_of(topic)
@@ -232,8 +277,11 @@ class FusionNode(Node):
         ]
         self.get_logger().info(f"fusing {topic} (UAV {ns or '/'})")
 
-    def _reject(self, st: UavState, what: str, e: Exception) -> None:
-        st.rejected[what] = st.rejected.get(what, 0) + 1
+    def _reject(self, st: UavState, what: str, e: Exception, counted: bool = False) -> None:
+        """Count (unless the core counted it already: `counted`) and say, throttled, why an input
+        was not taken."""
+        if not counted:
+            st.rejected[what] = st.rejected.get(what, 0) + 1
         self.health.note_rejected(what)
         self.get_logger().warning(f"{st.ns}: rejected {what}: {e}", throttle_duration_sec=WARN_THROTTLE_S)
 
@@ -257,12 +305,21 @@ class FusionNode(Node):
         st.last_rx, st.stale = now, False
         st.messages += 1
         self.health.note_received()
+        if self._contested(st):
+            self._reject(st, "contested", ValueError(
+                f"{st.publishers} publishers on {st.topic} ({', '.join(st.contested_by)}); "
+                "its frames are refused until only one is left"))
+            return
         try:
             stamp, recs = detections_from_message(msg, self.params.world_frame)
             view, why = st.view.view_at(stamp, self.params)
-            result = self.fuser.add_frame(st.ns, stamp, recs, view)
+            clock = self.get_clock().now().nanoseconds
+            result = self.fuser.add_frame(st.ns, stamp, recs, view, clock_ns=clock if clock > 0 else None)
             if view is None and result in ("queued", "late"):
                 st.no_view[why] = st.no_view.get(why, 0) + 1
+        except Refused as e:        # counted per UAV by the core (SourceStats.refused)
+            self._reject(st, e.reason, e, counted=True)
+            return
         except ValueError as e:
             self._reject(st, "detections", e)
             return
@@ -275,6 +332,22 @@ class FusionNode(Node):
             self._last_frame = now       # a re-sent (duplicate) frame does not hold the queue back
         dt = time.perf_counter() - t0
         self.health.note_processed(dt, dt)
+
+    def _contested(self, st: UavState) -> bool:
+        """Whether more than one publisher sends on the UAV's detection topic (one of them is not
+        its detector: its frames cannot be told apart, so none is fused). The count is a local
+        graph query; the publishers' names are looked up only when it changes."""
+        n = self.count_publishers(st.topic)
+        if n != st.publishers:
+            st.publishers = n
+            infos = self.get_publishers_info_by_topic(st.topic) if n > 1 else []
+            st.contested_by = sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos)
+            if n > 1:
+                self.get_logger().warning(f"{st.ns}: {n} publishers on {st.topic} ({', '.join(st.contested_by)}): "
+                                          "its frames are refused until only one is left")
+            elif st.rejected.get("contested"):
+                self.get_logger().info(f"{st.ns}: one publisher on {st.topic} again; fusing it")
+        return n > 1
 
     def _on_deadline(self, st: UavState, event) -> None:
         st.deadline_missed = int(event.total_count)
@@ -311,18 +384,25 @@ class FusionNode(Node):
         if st.stale:
             level = DiagnosticStatus.STALE
             message = "stale: no detections received" if st.last_rx is None else f"stale: silent for {age:.1f} s"
+        elif st.publishers > 1:
+            level = DiagnosticStatus.ERROR
+            message = f"contested: {st.publishers} publishers on {st.topic}, its frames are refused"
         elif st.incompatible_qos:
             level, message = DiagnosticStatus.WARN, "a publisher offers an incompatible QoS"
         else:
             level, message = DiagnosticStatus.OK, "receiving"
         values = {"topic": st.topic, "messages": st.messages, "stale": str(st.stale).lower(),
-                  "seconds_since_last": f"{age:.2f}", "deadline_missed": st.deadline_missed}
+                  "seconds_since_last": f"{age:.2f}", "deadline_missed": st.deadline_missed,
+                  "publishers": st.publishers}
+        if st.contested_by:
+            values["contested_by"] = ", ".join(st.contested_by)
         if src is not None:
             values.update(frames_fused=src.frames, detections=src.detections, late=src.late,
                           dropped_late=src.dropped_late,
                           duplicates=src.duplicates, no_world=src.no_world, invalid=src.invalid,
                           no_view=src.no_view,
                           last_stamp=f"{src.last_stamp_ns / 1e9:.3f}" if src.last_stamp_ns is not None else "none")
+            values.update({f"refused.{k}": v for k, v in sorted(src.refused.items())})
         values.update({f"no_view.{k}": v for k, v in sorted(st.no_view.items())})
         values.update({f"rejected.{k}": v for k, v in sorted(st.rejected.items())})
         return DiagnosticStatus(level=level, name=f"atr_ros fusion: {st.ns or '/'}", message=message,
@@ -334,6 +414,9 @@ class FusionNode(Node):
         for k, v in self.fuser.stats().items():
             self.health.set_value(k, v)
         self.health.set_value("uavs", len(self.uavs))
+        for k in ("security", "keystore", "enclave"):
+            if self.security[k]:
+                self.health.set_value(k, self.security[k])
         self.health.set_value("stale_uavs", sum(st.stale for st in self.uavs.values()))
         arr = DiagnosticArray(header=Header(stamp=self.get_clock().now().to_msg()))
         arr.status = [self.health.status()] + [self._uav_status(st, now) for _, st in sorted(self.uavs.items())]

@@ -26,7 +26,7 @@ from atr_ros.bag import BagError
 from atr_ros.bag.reader import BagReader, open_recovering
 from atr_ros.bag.writer import BagWriter
 from atr_ros.core.footprint import FrameView
-from atr_ros.core.fusion import FusionParams, make_fuser
+from atr_ros.core.fusion import FusionParams, Refused, make_fuser, namespace_allowed
 from atr_ros.interfaces.convert import make_header
 from atr_ros.nodes.fusion import (DETECTIONS_SUFFIX, POINTCLOUD2, UavView, detections_from_message,
                                   fused_markers, fused_message, load_classes, namespace_of)
@@ -88,19 +88,27 @@ class DetectionFrame:
     no_view_reason: str = field(compare=False, default="")
 
 
-def _detection_topics(readers: list[BagReader], params: FusionParams) -> set[str]:
+def _detection_topics(readers: list[BagReader], params: FusionParams, warn=None) -> set[str]:
+    """The detection topics to fuse: input_topics, or every one in the namespaces uav_namespaces
+    allows (the others are left out, with a warning)."""
     found = {t for r in readers for t, ty in r.topics.items() if t.endswith(DETECTIONS_SUFFIX) and ty == POINTCLOUD2}
+    bags = ", ".join(str(r.path) for r in readers)
     if params.input_topics:
         wanted = {"/" + t.lstrip("/") for t in params.input_topics}
         missing = sorted(wanted - found)
         if missing:
-            raise ValueError(f"{', '.join(str(r.path) for r in readers)}: no topic {', '.join(missing)} "
+            raise ValueError(f"{bags}: no topic {', '.join(missing)} "
                              f"(input_topics); the bags have: {', '.join(sorted(found)) or 'none'}")
-        found = wanted
+        return wanted
     if not found:
-        raise ValueError(f"{', '.join(str(r.path) for r in readers)}: no '<ns>{DETECTIONS_SUFFIX}' topic "
-                         f"of type {POINTCLOUD2}")
-    return found
+        raise ValueError(f"{bags}: no '<ns>{DETECTIONS_SUFFIX}' topic of type {POINTCLOUD2}")
+    allowed = {t for t in found if namespace_allowed(namespace_of(t), params.uav_namespaces)}
+    if not allowed:
+        raise ValueError(f"{bags}: no detection topic in the namespaces uav_namespaces allows "
+                         f"({', '.join(params.uav_namespaces)}); the bags have: {', '.join(sorted(found))}")
+    if allowed != found and warn is not None:
+        warn(f"left out {', '.join(sorted(found - allowed))}: not in uav_namespaces ({', '.join(params.uav_namespaces)})")
+    return allowed
 
 
 def _load_views(readers: list[BagReader], namespaces: set[str], params: FusionParams,
@@ -141,7 +149,7 @@ def load_detection_frames(bags: list[str], params: FusionParams,
     rejected = {} if rejected is None else rejected
     with contextlib.ExitStack() as stack:
         readers = [stack.enter_context(open_recovering(b, warn)) for b in bags]
-        topics = _detection_topics(readers, params)
+        topics = _detection_topics(readers, params, warn)
         views = _load_views(readers, {namespace_of(t) for t in topics}, params, rejected)
         frames = []
         for r in readers:
@@ -191,9 +199,14 @@ class FuseRun:
                 while tick < f.stamp_ns:
                     self._write(writer, tick)
                     tick += period
+                try:     # the log time is the fusion's clock offline: when the frame arrived
+                    self.fuser.add_frame(f.ns, f.stamp_ns, f.records, f.view, clock_ns=f.log_time_ns)
+                except Refused as e:
+                    key = f"{f.ns} frames ({e.reason})"
+                    self.rejected[key] = self.rejected.get(key, 0) + 1
+                    continue
                 if f.view is None:
                     self.no_view[f.no_view_reason] = self.no_view.get(f.no_view_reason, 0) + 1
-                self.fuser.add_frame(f.ns, f.stamp_ns, f.records, f.view)
             self.fuser.flush()
             self._write(writer, max(tick, frames[-1].stamp_ns))
         self._summary()

@@ -1,13 +1,15 @@
 """Fusion of detections across frames and UAVs (thesis chapter 5, and beyond). Pure: no ROS.
 
     fuser = make_fuser("evidence", params, classes)       # or "geometric", "relative"
-    fuser.add_frame("/uav1", stamp_ns, detections, view)  # DETECTION_DTYPE, FrameView or None
+    fuser.add_frame("/uav1", stamp_ns, detections, view, clock_ns)  # DETECTION_DTYPE, FrameView or None;
+                                                            # Refused when the admission checks say no
     targets = fuser.fused(now_ns)                          # FUSED_DTYPE
 
 The node (`atr_ros.nodes.fusion`) and `atr fuse` (`atr_ros.tools.fuse`) both drive this API.
 """
 from __future__ import annotations
 
+from .admission import Refused, namespace_allowed
 from .common import ClassInfo, Frame, Fuser, SourceStats, class_infos
 from .evidence import EvidenceFuser, detection_probability, effective_count, hit_llr, miss_llr
 from .geometric import GeometricFuser
@@ -31,5 +33,5 @@ def make_fuser(method: str | None = None, params: FusionParams | None = None,
 
 
 __all__ = ["ClassInfo", "EvidenceFuser", "FUSERS", "Frame", "Fuser", "FusionParams", "GeometricFuser",
-           "METHODS", "PARAMETERS", "ParamSpec", "RelativeFuser", "SPECS", "SourceStats", "class_infos",
-           "detection_probability", "effective_count", "hit_llr", "make_fuser", "miss_llr"]
+           "METHODS", "PARAMETERS", "ParamSpec", "Refused", "RelativeFuser", "SPECS", "SourceStats", "class_infos",
+           "detection_probability", "effective_count", "hit_llr", "make_fuser", "miss_llr", "namespace_allowed"]

@@ -7,7 +7,9 @@ Frames are held for `reorder_window` seconds of stamp time and handed to the met
 order, so messages that cross on a radio link are fused as if they had arrived in order. A frame
 that comes later than that (a slow detector, a radio retry) is still fused, at once and out of
 order, and counted as `late`; only a frame older than one its own UAV already had fused is
-dropped (`dropped_late`): each UAV's own frames are always fused in stamp order.
+dropped (`dropped_late`): each UAV's own frames are always fused in stamp order. Before all
+that a frame passes the admission checks (`admission`: rate, size, class ids, stamps); a
+refused one raises `Refused` and changes nothing but the counters.
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ import numpy as np
 from atr_ros.core.footprint import FrameView
 from atr_ros.core.records import DETECTION_DTYPE, FUSED_DTYPE
 
+from .admission import Refused, TokenBucket, check_frame
 from .params import FusionParams
 
 #: How many processed stamps per source are remembered to recognise re-sent frames.
@@ -69,8 +72,11 @@ class SourceStats:
     late: int = 0                    # frames past the reorder window, fused out of order
     dropped_late: int = 0            # frames older than one of the same source already fused
     duplicates: int = 0              # frames with a stamp already seen from this source, ignored
+    refused: dict = field(default_factory=dict)    # reason -> frames refused by the admission checks
     last_stamp_ns: int | None = None
+    newest: tuple | None = None      # (stamp, clock at arrival) of the newest accepted frame
     recent: deque = field(default_factory=lambda: deque(maxlen=_RECENT_STAMPS), repr=False)
+    bucket: TokenBucket = field(default_factory=TokenBucket, repr=False)
 
 
 def as_detections(detections) -> np.ndarray:
@@ -103,6 +109,34 @@ def yaw_phase(azimuth: float, period: float) -> tuple[float, float]:
     return math.cos(ph), math.sin(ph)
 
 
+def capped(items: list, owner, weakness, max_total: int, max_per_owner: int) -> list[tuple[object, str]]:
+    """(item, why) of the items to prune so that no owner keeps more than `max_per_owner` and
+    all together at most `max_total`: each owner over its budget loses its weakest
+    (`weakness`: a sort key, smallest first; why 'pruned_budget'); then, while over the total,
+    the owner holding the most loses its weakest ('pruned_cap'). One source's flood so prunes
+    only its own targets."""
+    if len(items) <= min(max_total, max_per_owner):
+        return []
+    by_owner: dict = {}
+    for it in items:
+        by_owner.setdefault(owner(it), []).append(it)
+    out = []
+    for own in by_owner.values():
+        if len(own) > max_per_owner:
+            own.sort(key=weakness)
+            n = len(own) - max_per_owner
+            out += [(it, "pruned_budget") for it in own[:n]]
+            del own[:n]
+    excess = sum(len(v) for v in by_owner.values()) - max_total
+    if excess > 0:
+        for own in by_owner.values():
+            own.sort(key=weakness, reverse=True)      # weakest last, so popped first
+        while excess > 0:
+            out.append((max(by_owner.values(), key=len).pop(), "pruned_cap"))
+            excess -= 1
+    return out
+
+
 class Fuser(ABC):
     """The fusion API every method implements (see `make_fuser`).
 
@@ -119,7 +153,7 @@ class Fuser(ABC):
         self.sources: dict[str, SourceStats] = {}
         self.counters = {"frames": 0, "late": 0, "dropped_late": 0, "duplicates": 0, "invalid": 0, "no_world": 0,
                          "no_view": 0, "created": 0, "dropped": 0, "merged": 0, "absorbed": 0,
-                         "pruned_age": 0, "pruned_cap": 0}
+                         "pruned_age": 0, "pruned_cap": 0, "pruned_budget": 0, "refused": 0}
         self._pending: list[tuple[int, int, Frame]] = []
         self._pending_keys: set[tuple[str, int]] = set()
         self._seq = 0
@@ -127,6 +161,7 @@ class Fuser(ABC):
         self._released_ns: int | None = None   # frames stamped at or before this were fused
         self._newest_ns: int | None = None     # newest stamp queued
         self._time_ns: int | None = None       # the fused state's time (newest fused stamp / now)
+        self._swarm_newest: tuple | None = None  # (stamp, clock) of the newest accepted frame of any source
 
     # -- public API ---------------------------------------------------------------------------
 
@@ -149,16 +184,28 @@ class Fuser(ABC):
     def pending(self) -> int:
         return len(self._pending)
 
-    def add_frame(self, source: str, stamp_ns: int, detections, view: FrameView | None = None) -> str:
+    def add_frame(self, source: str, stamp_ns: int, detections, view: FrameView | None = None,
+                  clock_ns: int | None = None) -> str:
         """Queue one frame. Returns 'queued'; 'duplicate' (same source and stamp as a frame already
         seen: ignored); 'late' (past the reorder window: fused now, out of stamp order); or
-        'dropped' (older than a frame of the same source already fused). Candidates with
-        non-finite scores are dropped and counted; ValueError for a wrong array layout."""
+        'dropped' (older than a frame of the same source already fused). `clock_ns` is the
+        fusion's clock at the frame's arrival (None: unknown), for the admission checks; a frame
+        they refuse raises `Refused` (counted). Candidates with non-finite scores are dropped
+        and counted; ValueError for a wrong array layout."""
         if not isinstance(source, str) or not source:
             raise ValueError(f"source must be a non-empty string, got {source!r}")
         stamp_ns = int(stamp_ns)
         dets = as_detections(detections)
         st = self.sources.setdefault(source, SourceStats())
+        try:
+            check_frame(self.params, len(self.classes), source, stamp_ns, dets, clock_ns, st.bucket,
+                        st.newest, self._swarm_newest)
+        except Refused as e:
+            st.refused[e.reason] = st.refused.get(e.reason, 0) + 1
+            self.counters["refused"] += 1
+            key = f"refused.{e.reason}"
+            self.counters[key] = self.counters.get(key, 0) + 1
+            raise
         key = (source, stamp_ns)
         if key in self._pending_keys or stamp_ns in st.recent:
             st.duplicates += 1
@@ -169,6 +216,10 @@ class Fuser(ABC):
             st.dropped_late += 1
             self.counters["dropped_late"] += 1
             return "dropped"
+        if st.newest is None or stamp_ns >= st.newest[0]:
+            st.newest = (stamp_ns, clock_ns)
+        if self._swarm_newest is None or stamp_ns >= self._swarm_newest[0]:
+            self._swarm_newest = (stamp_ns, clock_ns)
         ok = np.isfinite(dets["score"]) & np.isfinite(dets["z1"]) & np.isfinite(dets["z2"])
         if not ok.all():
             bad = int((~ok).sum())

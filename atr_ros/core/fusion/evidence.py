@@ -127,7 +127,7 @@ class EvidenceFuser(TrackerFuser):
         llr = self._hit(det, frame)
         if self.params.evidence_prior_log_odds + llr <= self.params.evidence_drop_log_odds:
             return None      # a candidate that could only be pruned at once starts no target
-        t = GeoTrack(self._new_id(), int(det["class_id"]), frame.stamp_ns)
+        t = GeoTrack(self._new_id(), int(det["class_id"]), frame.stamp_ns, frame.source)
         self._add(t, frame.source, llr)
         return t
 

@@ -36,7 +36,7 @@ class GeometricFuser(TrackerFuser):
         self.counters["suppressed"] = 0
 
     def _on_birth(self, det, frame: Frame) -> GeoTrack:
-        t = GeoTrack(self._new_id(), int(det["class_id"]), frame.stamp_ns)
+        t = GeoTrack(self._new_id(), int(det["class_id"]), frame.stamp_ns, frame.source)
         self._avg[t.track_id] = [float(det["z1"]), float(det["z2"]), float(det["score"]), 1]
         return t
 

@@ -13,6 +13,14 @@ from atr_ros.core.params import ParamSpec, params_class
 METHODS = ("evidence", "geometric", "relative")
 
 
+def _patterns(value: list[str]) -> str | None:
+    bad = [p for p in value if not p.startswith("/") or any(c.isspace() for c in p)]
+    if bad or not value:
+        return (f"uav_namespaces must list absolute namespace patterns like /uav* (rcl wildcards), "
+                f"got {value!r}")
+    return None
+
+
 def P(name: str, default, description: str, lo: float | None = None, hi: float | None = None, **kw) -> ParamSpec:
     return ParamSpec(name, default, description, range=None if lo is None else (lo, hi), **kw)
 
@@ -22,7 +30,18 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     P("method", "evidence", "fusion method: evidence (log-odds, default), geometric (thesis method 1 "
       "with pose), relative (thesis method 2, one UAV flying straight)", choices=METHODS, read_only=True),
     P("input_topics", [], "detection topics to fuse; empty: discover every PointCloud2 topic ending in "
-      "/atr/detections as UAVs join", read_only=True, node_only=True),
+      "/atr/detections as UAVs join, in the namespaces uav_namespaces allows", read_only=True, node_only=True),
+    P("uav_namespaces", ["/uav*"], "namespaces of the UAVs whose detections are fused (rcl wildcards: * one "
+      "name token, ** any number); detection topics elsewhere are never subscribed (offline: their frames "
+      "are left out). input_topics, when given, are fused whatever their namespace", read_only=True,
+      check=_patterns),
+    P("max_frame_rate", 60.0, "most detection frames per second (fusion clock) taken from one UAV; "
+      "more are refused (rate_limited)", 0.01, 10000.0),
+    P("max_points_per_message", 500, "a detection frame with more candidates than this is refused "
+      "(too_many_points; the detector's frames hold tens, the fused map max_tracks)", 1, 1000000),
+    P("stamp_tolerance", 10.0, "a frame stamped more than this (s) ahead of the fusion's clock, or ahead "
+      "of its UAV's newest accepted stamp (first frame: the swarm's) by more than this plus the clock "
+      "time since, is refused (future_stamp, stamp_jump) and never moves the fusion's time", 0.001, 1.0e9),
     P("publish_rate", 2.0, "rate (Hz) of atr/fused and atr/fused_markers (offline: in bag time)", 0.1, 100.0),
     P("world_frame", "map", "frame_id of the fused output (the detections' world frame)", read_only=True),
     P("camera_mount", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0], "body->optical transform [x, y, z, roll, pitch, "
@@ -41,7 +60,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     P("reorder_window", 0.5, "frames are held this long (s, stamp time) and fused in stamp order; "
       "later arrivals are fused out of order (late), or dropped when older than their UAV's last", 0.0, 60.0),
     P("max_age", 120.0, "a target not detected for this long (s, stamp time) is pruned", 0.1, 1.0e6),
-    P("max_tracks", 500, "cap on live targets; beyond it the weakest are pruned", 1, 100000),
+    P("max_tracks", 500, "cap on live targets; beyond it the weakest targets of the UAV that started "
+      "the most are pruned", 1, 100000),
+    P("max_tracks_per_uav", 250, "cap on the live targets one UAV started (its budget); beyond it that "
+      "UAV's weakest are pruned, never another UAV's", 1, 100000),
     P("max_range", 500.0, "slant range (m) beyond which a frame is not taken to have looked "
       "(match the detector's max_range)", 1.0, 1.0e6),
     P("edge_margin_px", 2.0, "a target must be this many pixels plus half its image size inside the "

@@ -26,7 +26,7 @@ import math
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .common import Frame, Fuser, circular_mean, yaw_phase
+from .common import Frame, Fuser, capped, circular_mean, yaw_phase
 
 _INFEASIBLE = 1e12
 
@@ -203,12 +203,10 @@ class RelativeFuser(Fuser):
             self._drop(lab, "pruned_age")
 
     def _cap(self) -> None:
-        labs = list(self._all())
-        excess = len(labs) - self.params.max_tracks
-        if excess > 0:
-            key = lambda lab: (not lab.dropped, lab.average()[2], lab.last_detected_ns)  # noqa: E731
-            for lab in sorted(labs, key=key)[:excess]:
-                self._drop(lab, "pruned_cap")
+        key = lambda lab: (not lab.dropped, lab.average()[2], lab.last_detected_ns)  # noqa: E731
+        for lab, why in capped(list(self._all()), lambda lab: lab.source, key, self.params.max_tracks,
+                               self.params.max_tracks_per_uav):
+            self._drop(lab, why)
 
     def _records(self) -> np.ndarray:
         labs = [lab for lab in self._all() if not lab.dropped]

@@ -23,17 +23,19 @@ from scipy.optimize import linear_sum_assignment
 
 from atr_ros.core.footprint import FrameView
 
-from .common import Frame, Fuser, circular_mean, yaw_phase
+from .common import Frame, Fuser, capped, circular_mean, yaw_phase
 
 _INFEASIBLE = 1e12
 
 
 class GeoTrack:
-    """A stationary target on the ground, of one class."""
+    """A stationary target on the ground, of one class; `owner` is the source that started it
+    (whose track budget it counts against)."""
 
-    def __init__(self, track_id: int, class_id: int, stamp_ns: int):
+    def __init__(self, track_id: int, class_id: int, stamp_ns: int, owner: str = ""):
         self.track_id = track_id
         self.class_id = class_id
+        self.owner = owner
         self.info = np.zeros((2, 2))        # sum of R^-1
         self.info_vec = np.zeros(2)         # sum of R^-1 z
         self.z_sum = 0.0
@@ -275,11 +277,10 @@ class TrackerFuser(Fuser):
             self._drop(t, "pruned_age")
 
     def _cap(self) -> None:
-        excess = len(self.tracks) - self.params.max_tracks
-        if excess > 0:
-            weakest = sorted(self.tracks.values(), key=lambda t: (self._strength(t), t.last_detected_ns))
-            for t in weakest[:excess]:
-                self._drop(t, "pruned_cap")
+        for t, why in capped(list(self.tracks.values()), lambda t: t.owner,
+                             lambda t: (self._strength(t), t.last_detected_ns), self.params.max_tracks,
+                             self.params.max_tracks_per_uav):
+            self._drop(t, why)
 
     def _base_record(self, t: GeoTrack, rec) -> None:
         x, y = t.xy
