@@ -19,6 +19,7 @@ SUBCOMMANDS = {
     "train-baseline": ("atr_ros.baselines.train", "train the Haar-feature boosted cascade baseline"),
     "bench": ("atr_ros.tools.bench", "time the detector's search modes against the FFT floor"),
     "demo": ("atr_ros.tools.demo", "the main job: simulated 3-UAV swarm over DDS, end to end, with a report"),
+    "soak": ("atr_ros.tools.soak", "long-run check: detector and fusion fed for minutes with bad and future-stamped input"),
 }
 
 
