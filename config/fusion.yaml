@@ -2,8 +2,8 @@
 #   fusion --ros-args --params-file config/fusion.yaml
 # and use the same file offline: atr fuse BAG ... -o OUT.mcap --params config/fusion.yaml
 # Every parameter is declared with a description and range (ros2 param describe /fusion NAME;
-# docs/fusion.md explains each); all but the read-only ones (method, input_topics, world_frame, camera_mount,
-# targets_file, input_deadline) can be changed on a running node, a bad value is refused with the reason.
+# docs/fusion.md explains each); all but the read-only ones (method, input_topics, uav_namespaces, world_frame,
+# camera_mount, targets_file, input_deadline) can be changed on a running node, a bad value is refused with the reason.
 /**:
   ros__parameters:
     method: evidence            # evidence (log-odds, default) | geometric (thesis 5.1) | relative (thesis 5.2)

@@ -5,12 +5,10 @@ What a peer may not do: move the fusion's time with a stamp from 2038, be discov
 frame rate, or slip fake targets in on a UAV's own topic."""
 from __future__ import annotations
 
-import subprocess
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 from test_fusion_helpers import (CAMERA, OBJECTS, SPHERES, FusionPeer, hand_params, nearest, ros_env,
                                  thesis_ch5_frames, write_params_file)

@@ -22,12 +22,12 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from atr_ros.bag import BagError
 from atr_ros.bag.qos import describe, load_qos_overrides, offer_for_playback
 from atr_ros.bag.reader import BagReader
 from atr_ros.bag.session import eprint, ros_node, split_ros_args, stop_on_signals
+from atr_ros.outputs import atomic_file, output_file
 
 SPIN_MARGIN_NS = 1_000_000      # busy-wait the last millisecond before a deadline
 PROGRESS_PERIOD_S = 0.5
@@ -350,6 +350,8 @@ def main(argv: list[str] | None = None) -> int:
                            ack_timeout_s=args.ack_timeout, linger_s=args.linger,
                            progress=not args.no_progress)
         opts.check()
+        if args.stats:
+            output_file(args.stats, [args.bag])      # refused before playing, not after the whole bag
         if args.qos_overrides:
             opts.qos_overrides = load_qos_overrides(args.qos_overrides)
         reader = BagReader(args.bag, allow_truncated=True)
@@ -392,7 +394,11 @@ def main(argv: list[str] | None = None) -> int:
                + ("; interrupted" if stats.interrupted else ""))
         if args.stats:
             try:
-                Path(args.stats).write_text(json.dumps(stats.as_dict(), indent=1))
+                with atomic_file(args.stats, inputs=[args.bag]) as f:
+                    f.write(json.dumps(stats.as_dict(), indent=1))
+            except ValueError as e:
+                eprint(f"atr play: {e}")
+                return 1
             except OSError as e:
                 eprint(f"atr play: {args.stats}: cannot write stats: {e.strerror or e}")
                 return 1

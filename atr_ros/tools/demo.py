@@ -174,6 +174,11 @@ class GraphWatch:
             got = self.statuses.get("atr_ros fusion: /fusion")
         return got if got is not None and got[0] > newer_than else None
 
+    def latest_statuses(self) -> dict[str, dict]:
+        """Status name -> the latest values of every status received."""
+        with self._lock:
+            return {k: dict(v) for k, (_, v) in self.statuses.items()}
+
     def fused_since(self, t: float) -> int:
         with self._lock:
             return sum(1 for x in self.fused_times if x > t)

@@ -94,22 +94,19 @@ class Counts:
 
 
 class Driver:
-    """The soak's own node: publishes the inputs, listens to detections, fused maps and
-    /diagnostics."""
+    """The soak's own node (the demo's GraphWatch: a private context spun on a thread, keeping
+    every node's latest /diagnostics status): publishes the inputs, counts the detector's
+    detections and keeps the latest fused map."""
 
     def __init__(self, frames, camera_info, targets_xy):
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
-        from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
         from atr_ros.interfaces.qos import reliable_qos, sensor_data_qos
+        from atr_ros.tools.demo import GraphWatch
         self.frames, self.camera_info, self.targets_xy = frames, camera_info, targets_xy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("atr_soak", context=self.context)
-        n = self.node
+        self.watch = GraphWatch()
+        n = self.watch.node
         self.pubs = {
             "image": n.create_publisher(Image, "/uav1/camera/image_raw", sensor_data_qos(1)),
             "info": n.create_publisher(CameraInfo, "/uav1/camera/camera_info", reliable_qos(10)),
@@ -121,19 +118,8 @@ class Driver:
         self.lock = threading.Lock()
         self.counts = Counts()
         self.fused = None                      # (stamp_ns, records) of the latest fused map
-        self.statuses: dict[str, dict] = {}
         n.create_subscription(PointCloud2, "/uav1/atr/detections", self._on_detections, reliable_qos(50))
         n.create_subscription(PointCloud2, "/atr/fused", self._on_fused, reliable_qos(10))
-        n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, reliable_qos(50))
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(n)
-        self._running = True
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        while self._running and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
 
     def _on_detections(self, msg):
         with self.lock:
@@ -146,12 +132,6 @@ class Driver:
         with self.lock:
             self.counts.fused_in += 1
             self.fused = (stamp_to_ns(msg.header.stamp), recs)
-
-    def _on_diagnostics(self, msg):
-        from atr_ros.nodes.diagnostics import status_values
-        with self.lock:
-            for st in msg.status:
-                self.statuses[st.name] = {"message": st.message, **status_values(st)}
 
     def matched(self) -> bool:
         return all(self.pubs[k].get_subscription_count() > 0 for k in ("image", "info", "pose", "det2"))
@@ -235,17 +215,13 @@ class Driver:
         self._count(what, malformed=True)
 
     def snapshot(self):
+        statuses = self.watch.latest_statuses()
         with self.lock:
-            return (self.fused, {k: dict(v) for k, v in self.statuses.items()},
-                    Counts(dict(self.counts.sent), dict(self.counts.malformed), self.counts.detections_in,
-                           self.counts.fused_in))
+            return (self.fused, statuses, Counts(dict(self.counts.sent), dict(self.counts.malformed),
+                                                 self.counts.detections_in, self.counts.fused_in))
 
     def close(self):
-        self._running = False
-        self._thread.join(timeout=2.0)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.context.try_shutdown()
+        self.watch.close()
 
 
 def scene_frames(work: str):
