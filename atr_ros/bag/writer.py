@@ -126,7 +126,6 @@ class BagWriter:
         self._count = 0
         self._unflushed = 0              # messages in the open chunk (incremental writing)
         self._last_flush = time.monotonic()
-        self.chunks_flushed = 0
         self._open = True
 
     # --- context manager -------------------------------------------------------------------
@@ -139,11 +138,6 @@ class BagWriter:
         else:
             self.abort()
         return False
-
-    @property
-    def real_path(self) -> Path:
-        """Where the bag is (`path` with its symbolic links followed)."""
-        return self._real
 
     @property
     def message_count(self) -> int:
@@ -292,7 +286,6 @@ class BagWriter:
     def _flush_chunk(self) -> None:
         if self._unflushed:
             self._mcap.flush()           # completes the chunk, writes it and its message indexes
-            self.chunks_flushed += 1
         self._file.flush()
         self._unflushed = 0
         self._last_flush = time.monotonic()
