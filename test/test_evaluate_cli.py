@@ -257,3 +257,19 @@ def test_class_agnostic_pd_and_confusion_of_the_declared_detections(report):
     assert d["pd_at_fa"] == {"0.05": 0.0, "0.1": 0.0}
     md = (report / "summary.md").read_text()
     assert "| true \\ declared | box | sphere | truck | tank | tractor | missed |" in md
+
+
+@pytest.mark.parametrize("shift_ns, ns, text", [(SEC // 2, "/uav1", "no detections message has the stamp"),
+                                                (0, "/uav7", "no namespace in common")])
+def test_bags_that_do_not_belong_together_are_refused(tmp_path, capsys, shift_ns, ns, text):
+    """Detections of other frames (stamps half a second off) or of another UAV: refused, not Pd 0."""
+    write_truth(str(tmp_path / "truth.mcap"))
+    with BagWriter(str(tmp_path / "det.mcap")) as w:
+        for k, d in DETECTIONS.items():
+            t = k * SEC + shift_ns
+            w.write(f"{ns}/atr/detections", records_to_pointcloud2(d, make_header(t, "map")), t)
+    rc = evaluate_main(["--truth", str(tmp_path / "truth.mcap"), "--detections", str(tmp_path / "det.mcap"),
+                        "-o", str(tmp_path / "r"), "--compare", "--quiet"])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert rc == 1 and len(err) == 1 and "det.mcap" in err[0] and text in err[0], err
+    assert not (tmp_path / "r").exists()
