@@ -42,7 +42,9 @@ def test_bag_follows_the_contract(ci_bag):
     with BagReader(ci_bag) as r:
         want = {"/scenario/targets"} | {f"/{u.name}/{t}" for u in sc.uavs for t in PER_FRAME}
         assert set(r.topics) == want
-        assert "best_effort" in r.offered_qos("/uav1/camera/image_raw")
+        # what a camera driver offers (image_transport's default): reliable, keep last 10
+        assert "reliability: reliable" in r.offered_qos("/uav1/camera/image_raw")
+        assert "depth: 10" in r.offered_qos("/uav1/camera/image_raw")
         for t in ("/uav1/camera/camera_info", "/uav1/pose", "/uav1/ground_truth"):
             assert "reliability: reliable" in r.offered_qos(t)
         assert "transient_local" in r.offered_qos("/scenario/targets")
@@ -78,6 +80,36 @@ def test_bag_follows_the_contract(ci_bag):
         assert box["visible"] == pytest.approx(1.0)
         if ns == "uav1":                                              # nadir: under the canopy
             assert 0.1 < sphere["visible"] < 0.7
+
+
+def test_a_reliable_image_view_shows_every_image_atr_play_publishes(ci_bag, tmp_path):
+    """RViz's image display subscribes reliable: it gets what a simulated bag plays only when the
+    bag offers images reliable, as a camera driver does."""
+    from sensor_msgs.msg import Image
+
+    from atr_ros.interfaces.qos import reliable_qos
+    from ros_peer import SpinningNode
+
+    class ImageView(SpinningNode):
+        def __init__(self):
+            super().__init__("image_view")
+            self.stamps = []
+            self.node.create_subscription(Image, "/uav1/camera/image_raw",
+                                          lambda m: self.stamps.append(stamp_to_ns(m.header.stamp)), reliable_qos())
+            self.start()
+
+    with BagReader(ci_bag) as r:
+        want = [log_ns for _, _, log_ns in r.decoded("/uav1/camera/image_raw")]
+    env = dict(os.environ, ROS_LOG_DIR=str(tmp_path / "log"))
+    with ImageView() as view:
+        res = subprocess.run(ATR + ["play", str(ci_bag), "--topics", "/uav1/camera/image_raw",
+                                    "--wait-for-subscribers", "10", "--no-progress"],
+                             capture_output=True, text=True, timeout=60, env=env)
+        assert res.returncode == 0, res.stderr
+        end = time.monotonic() + 5
+        while len(view.stamps) < len(want) and time.monotonic() < end:
+            time.sleep(0.05)
+        assert sorted(view.stamps) == want
 
 
 def test_rosbags_reads_and_decodes_every_message(ci_bag):

@@ -4,7 +4,8 @@ Per UAV namespace /NAME (default /uav1, /uav2, ...), for every frame, all stampe
 logged at that stamp:
 
 - ``NAME/camera/image_raw``  sensor_msgs/Image (mono8 or rgb8), frame ``NAME/camera_optical``,
-  sensor-data QoS in the bag metadata;
+  offered as a camera driver offers it (`camera_qos`: reliable, keep last 10), so a reliable
+  image view (RViz) shows what `atr play` publishes and the best-effort detector takes it too;
 - ``NAME/camera/camera_info`` sensor_msgs/CameraInfo (K from resolution and horizontal FOV,
   plumb_bob, D = 0), same frame;
 - ``NAME/pose`` geometry_msgs/PoseStamped of the optical frame in the world frame, *with* the
@@ -21,12 +22,10 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-from rclpy.qos import qos_profile_sensor_data
-
 from atr_ros.bag.writer import BagWriter
 from atr_ros.interfaces.convert import (array_to_image, camera_pose_to_pose, camera_to_camera_info,
                                    make_header, records_to_pointcloud2)
-from atr_ros.interfaces.qos import latched_qos, reliable_qos
+from atr_ros.interfaces.qos import camera_qos, latched_qos, reliable_qos
 from atr_ros.sim.frames import Simulator
 from atr_ros.sim.progress import Progress
 from atr_ros.sim.scenario import Scenario
@@ -72,9 +71,8 @@ def simulate(scenario: Scenario, out_path: str, seed: int | None = None,
             tp = topics_of(name)
             cam_header = make_header(stamp, f"{name}/camera_optical")
             map_header = make_header(stamp, scenario.frame_id)
-            bag.write(tp["image"], array_to_image(f.image, enc, cam_header), stamp,
-                      qos=qos_profile_sensor_data)
-            bag.write(tp["camera_info"], camera_to_camera_info(f.camera, cam_header), stamp, qos=reliable_qos())
+            bag.write(tp["image"], array_to_image(f.image, enc, cam_header), stamp, qos=camera_qos())
+            bag.write(tp["camera_info"], camera_to_camera_info(f.camera, cam_header), stamp, qos=camera_qos())
             bag.write(tp["pose"], camera_pose_to_pose(f.pose, map_header), stamp, qos=reliable_qos())
             bag.write(tp["ground_truth"], records_to_pointcloud2(f.ground_truth, map_header), stamp,
                       qos=reliable_qos())
