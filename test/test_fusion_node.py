@@ -169,4 +169,4 @@ def test_fused_message_of_100_targets_is_small():
     size = len(serialize_message(fused_message(recs, 123, "map")))
     assert FUSED_DTYPE.itemsize * 100 <= size < 4096          # 3.3 KB of points + header and fields
     markers = fused_markers(recs, make_header(123, "map"), [c.name for c in CLASSES], [(2, 2, 1), (1.6, 1.6, 1.6)])
-    assert len(markers.markers) == 201 and "(3 UAVs)" in markers.markers[2].text
+    assert len(markers.markers) == 202 and "(3 UAVs)" in markers.markers[3].text   # 2 DELETEALLs, box, label, ...

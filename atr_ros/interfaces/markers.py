@@ -33,9 +33,21 @@ def _duration(seconds: float) -> Duration:
     return Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def _label(records: np.ndarray, i: int, class_names: list[str]) -> str:
+#: marker namespaces under a topic's own prefix: one box and one label per candidate, record i
+#: having id i in both
+BOXES, LABELS = "boxes", "labels"
+
+
+def marker_namespaces(ns: str) -> tuple[str, str]:
+    """The box and label namespaces of markers published under prefix `ns`."""
+    return f"{ns}/{BOXES}", f"{ns}/{LABELS}"
+
+
+def _label(records: np.ndarray, i: int, class_names: list[str], with_class_id: bool = False) -> str:
     cid = int(records["class_id"][i])
     name = class_names[cid] if 0 <= cid < len(class_names) else f"class {cid}"
+    if with_class_id:        # the class_id of the class list (atr/classes) the name comes from
+        name = f"{name} (class {cid})"
     text = f"{name} {float(records['score'][i]):.2f}"
     if "track_id" in (records.dtype.names or ()):
         text = f"#{int(records['track_id'][i])} " + text
@@ -45,12 +57,16 @@ def _label(records: np.ndarray, i: int, class_names: list[str]) -> str:
 def target_markers(records: np.ndarray, header: Header, class_names: list[str],
                    sizes: list[tuple[float, float, float]], ns: str = "atr",
                    lifetime_s: float = 0.0) -> MarkerArray:
-    """A DELETEALL (so the previous message's markers vanish), then per record with a world
-    position a box of its class' size (length, width, height; metres) rotated by its azimuth,
-    green when declared and amber (opacity from the score) otherwise, and a text label above it.
-    `lifetime_s` 0 keeps markers until the next message replaces them."""
+    """One DELETEALL per namespace used (`marker_namespaces(ns)`: a DELETEALL clears its own
+    namespace only, in RViz 2 and Foxglove), so every marker of the previous message vanishes,
+    then per record with a world position a box of its class' size (length, width, height;
+    metres) rotated by its azimuth, green when declared and amber (opacity from the score)
+    otherwise, with id = the record's index, and a text label above it (class name, its class_id
+    in the class list, score) with the same id in the label namespace. `lifetime_s` 0 keeps
+    markers until the next message replaces them."""
     out = MarkerArray()
-    out.markers.append(Marker(header=header, ns=ns, id=0, action=Marker.DELETEALL))
+    box_ns, label_ns = marker_namespaces(ns)
+    out.markers += [Marker(header=header, ns=n, id=0, action=Marker.DELETEALL) for n in (box_ns, label_ns)]
     life = _duration(lifetime_s)
     for i in range(len(records)):
         x, y, z = (float(records[k][i]) for k in ("x", "y", "z"))
@@ -62,14 +78,14 @@ def target_markers(records: np.ndarray, header: Header, class_names: list[str],
         score = float(np.clip(records["score"][i], 0.0, 1.0))
         rgba = DECLARED_RGBA if declared else (*CANDIDATE_RGBA, 0.25 + 0.5 * score)
         yaw = float(records["azimuth"][i]) if math.isfinite(float(records["azimuth"][i])) else 0.0
-        box = Marker(header=header, ns=ns, id=2 * i + 1, type=Marker.CUBE, action=Marker.ADD,
+        box = Marker(header=header, ns=box_ns, id=i, type=Marker.CUBE, action=Marker.ADD,
                      lifetime=life, frame_locked=False)
         box.pose.position = Point(x=x, y=y, z=z + height / 2.0)
         box.pose.orientation = yaw_quaternion(yaw)
         box.scale = Vector3(x=float(length), y=float(width), z=float(height))
         box.color = ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
-        text = Marker(header=header, ns=ns + "/labels", id=2 * i + 2, type=Marker.TEXT_VIEW_FACING,
-                      action=Marker.ADD, lifetime=life, text=_label(records, i, class_names))
+        text = Marker(header=header, ns=label_ns, id=i, type=Marker.TEXT_VIEW_FACING,
+                      action=Marker.ADD, lifetime=life, text=_label(records, i, class_names, with_class_id=True))
         text.pose.position = Point(x=x, y=y, z=z + height + 1.0)
         text.pose.orientation.w = 1.0
         text.scale.z = 1.0

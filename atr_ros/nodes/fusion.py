@@ -96,7 +96,7 @@ def fused_markers(records: np.ndarray, header: Header, class_names: list[str],
     for m in out.markers:
         if m.action != Marker.ADD:
             continue
-        i = (m.id - 1) // 2      # target_markers numbers record i's box 2i+1 and its label 2i+2
+        i = m.id                 # target_markers gives record i's box and label the id i
         if m.type == Marker.TEXT_VIEW_FACING:
             n = int(records["n_uavs"][i])
             m.text += f" ({n} UAV{'s' if n != 1 else ''})"
