@@ -29,7 +29,13 @@
     default_t2: 0.8             # T2 on z2 for those classes: at most 20% bright pixels in the surround
     nominal_altitude: 0.0       # run time; without a pose, search as from nadir at this height (0: skip such frames)
     competition: score          # run time; how overlapping classes are ranked: score or raw (eq. 3.1)
-    diagnostics_period: 1.0     # seconds between /diagnostics messages
+    diagnostics_period: 1.0     # seconds between /diagnostics messages (graded over 5 periods)
+    expected_rate: 0.0          # run time; Hz /diagnostics expects images at; 0: the camera_info rate
+    enabled: true               # run time; false pauses the detector (no subscription); also ~/enable
+    publish_detection3d: false  # also atr/detections3d (vision_msgs/Detection3DArray; needs vision_msgs)
+    # QoS of any topic (read-only): qos_overrides./<ns>/<topic>.<publisher|subscription>.<history|depth|reliability>,
+    # in a section for the node, e.g. /uav1/detector: ros__parameters: qos_overrides:
+    #   /uav1/camera/image_raw: {subscription: {reliability: reliable}}   (docs/detector.md)
     # Per-class thresholds T1 (on z1) and T2 (on z2), run time, win over the targets file's
     # (config/targets.yaml gives the sphere t1 0.5); e.g.
     #   thresholds:

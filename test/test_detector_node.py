@@ -139,6 +139,8 @@ BAD_CASES = {
     "pose looking above the horizon": ("up", "skipped.above_horizon"),
     "no pose within max_pose_age": ("old_pose", "skipped.no_pose"),
     "image size differs from camera_info": ("size", "skipped.image_size_mismatch"),
+    "camera 1 cm above the ground": ("low", "skipped.unusable_geometry"),
+    "lens distortion k1 = -5": ("fold", "skipped.unusable_geometry"),
 }
 
 
@@ -165,6 +167,10 @@ def test_bad_input_is_skipped_counted_and_the_node_keeps_working(rig, case):
             pose = None                           # the last pose is 0.1 s old; make the image 3 s newer
             stamp = state.stamp = state.stamp + 3_000_000_000
             info, _, image = frame_messages(gray, CAMERA, POSE, stamp)
+        elif kind == "low":
+            _, pose, _ = frame_messages(gray, CAMERA, CameraPose.looking_down([0, 0, 0.01], 60.0), stamp)
+        elif kind == "fold":
+            info.d = [-5.0, 0.0, 0.0, 0.0, 0.0]
         elif kind == "size":
             small = gray[:120, :160].copy()
             _, _, image = frame_messages(small, CAMERA, POSE, stamp)
@@ -172,6 +178,7 @@ def test_bad_input_is_skipped_counted_and_the_node_keeps_working(rig, case):
     peer.send(*msgs)
     after = peer.wait_counter(counter, before)
     assert after == before + 1, f"{counter} did not move ({before} -> {after})"
+    assert peer.counter("skipped.detector_error") == 0          # named, not a bug
     assert peer.wait_detections(stamp, timeout=0.5) is None      # nothing published for the bad frame
     dets, found, false = good_frame(peer, gray, state)
     assert (found, false) == (2, 0)

@@ -165,7 +165,7 @@ def test_camera_info_is_matched_by_stamp(models):
 def test_pipeline_health_counts_and_reports():
     h = PipelineHealth("atr_ros detector: /uav1/detector", hardware_id="/uav1", window_s=2.0)
     st = h.status()
-    assert st.level == st.OK and st.message == "waiting for input"
+    assert st.level == st.STALE and st.message == "no input received yet"
     for _ in range(4):
         h.note_received()
     h.note_dropped()

@@ -155,7 +155,8 @@ class DetectorPeer(SpinningNode):
         for st in msg.status:
             if st.name.endswith(f"{self.ns}/detector"):
                 with self.lock:
-                    self.diagnostics.append({"level": st.level, "message": st.message, **status_values(st)})
+                    self.diagnostics.append({"level": st.level, "message": st.message,
+                                             "hardware_id": st.hardware_id, **status_values(st)})
 
     def wait_for_subscribers(self, timeout: float = 15.0) -> bool:
         end = time.monotonic() + timeout

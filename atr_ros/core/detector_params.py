@@ -72,6 +72,13 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
               "dual statistic of eq. 3.1, which favours the larger template)", choices=COMPETITION_RULES),
     ParamSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages",
               range=(0.1, 60.0), read_only=True),
+    ParamSpec("expected_rate", 0.0, "expected image rate, Hz, that /diagnostics grades the input "
+              "against; 0: the rate of camera/camera_info (one per image from a camera driver)",
+              range=(0.0, 1000.0), node_only=True),
+    ParamSpec("enabled", True, "false: the detector pauses (subscribes to nothing, processes "
+              "nothing) until set true again; also the ~/enable service", node_only=True),
+    ParamSpec("publish_detection3d", False, "also publish atr/detections3d (vision_msgs/Detection3DArray, "
+              "class names as ids); needs vision_msgs", read_only=True, node_only=True),
 )
 
 SPECS: dict[str, ParamSpec] = {s.name: s for s in DETECTOR_PARAMS}

@@ -9,6 +9,7 @@ and a message they log — nothing here can take the node down.
 """
 from __future__ import annotations
 
+import functools
 import threading
 import time
 from collections import OrderedDict
@@ -39,6 +40,44 @@ BLAS_THREADS = 1
 
 #: parameters whose new value is applied to a running pipeline (the others are read_only)
 RUNTIME_PIPELINE_FIELDS = tuple(s.name for s in DETECTOR_PARAMS if not s.read_only)
+
+
+#: a camera nearer than this to the ground plane sees no target (metres tall) from above
+MIN_CAMERA_HEIGHT_M = 0.5
+
+
+def unusable_geometry(camera: PinholeCamera, pose: CameraPose | None, ground_height: float) -> str | None:
+    """Why the detector cannot use this view, or None: the camera (nearly) on the ground plane,
+    or a lens distortion that folds the image (the distorted radius stops growing before the
+    image corners, so rays through the outer pixels are not defined, e.g. k1 = -5)."""
+    if pose is not None and float(pose.t[2]) - ground_height < MIN_CAMERA_HEIGHT_M:
+        return (f"the camera is {float(pose.t[2]) - ground_height:.3g} m above the ground plane "
+                f"(z = {ground_height:g}); at least {MIN_CAMERA_HEIGHT_M:g} m is needed")
+    return _distortion_problem(camera) if camera.distorted else None
+
+
+@functools.lru_cache(maxsize=16)
+def _distortion_problem(camera: PinholeCamera) -> str | None:
+    """unusable_geometry's lens check, once per camera: along each corner's direction the
+    distorted radius must keep growing until it reaches that corner."""
+    c = np.array([camera.cx, camera.cy])
+    s = np.linspace(0.0, 4.0, 2001)[1:]             # undistorted radius, up to 76 degrees off axis
+    for corner in ((0.0, 0.0), (camera.width - 1.0, 0.0), (0.0, camera.height - 1.0),
+                   (camera.width - 1.0, camera.height - 1.0)):
+        off = np.asarray(corner) - c
+        reach = float(np.hypot(*off))
+        d = off / np.array([camera.fx, camera.fy])
+        d = d / max(float(np.hypot(*d)), 1e-12)
+        with np.errstate(all="ignore"):
+            uv, _ = camera.project(np.stack([d[0] * s, d[1] * s, np.ones_like(s)], axis=1))
+            radius = np.hypot(*(uv - c).T)
+            grows = np.isfinite(radius[1:]) & (np.diff(radius) > 0)
+        unfolded = radius[: (len(radius) if grows.all() else int(np.argmin(grows)) + 1)]
+        if not len(unfolded) or float(np.nanmax(unfolded)) < reach:
+            top = float(np.nanmax(unfolded)) if len(unfolded) else 0.0
+            return (f"the lens distortion {tuple(round(x, 4) for x in camera.dist)} folds the image: the "
+                    f"distorted radius stops growing {top:.0f} px from the centre, before the corner at {reach:.0f} px")
+    return None
 
 
 def resolve_targets_file(values: dict) -> str:
@@ -188,6 +227,9 @@ class DetectorFrameStep:
             raise SkipFrame("image_size_mismatch", f"image is {gray.shape[1]}x{gray.shape[0]} but "
                             f"camera_info says {camera.width}x{camera.height}")
         pose = self._pose_for(stamp)
+        why = unusable_geometry(camera, pose, self.pipeline.params.ground_height)
+        if why:
+            raise SkipFrame("unusable_geometry", why)
         t0 = time.perf_counter()
         try:
             # one BLAS thread: the search's small matrix products gain nothing from OpenBLAS'

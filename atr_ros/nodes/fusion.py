@@ -43,14 +43,17 @@ from atr_ros.interfaces.convert import (camera_info_to_camera, make_header, poin
                                    pose_to_camera_pose, records_to_pointcloud2, stamp_to_ns)
 from atr_ros.nodes.diagnostics import PipelineHealth
 from atr_ros.interfaces.markers import target_markers
-from atr_ros.nodes.params import ParameterGuard, declare
-from atr_ros.interfaces.qos import diagnostics_qos, reliable_qos, sensor_data_qos
+from atr_ros.nodes.params import ParameterGuard, declare, parameters_help
+from atr_ros.interfaces.qos import diagnostics_qos, overridable, reliable_qos, sensor_data_qos
 from atr_ros.nodes.runner import run_node
 from atr_ros.paths import config_path
 
 DETECTIONS_SUFFIX = "/atr/detections"
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 WARN_THROTTLE_S = 5.0
+DIAGNOSTICS_PERIOD_S = 1.0
+#: the topics the node subscribes to per UAV namespace
+INPUT_SUFFIXES = (DETECTIONS_SUFFIX, "/pose", "/camera/camera_info")
 #: RGB per class_id (cycled): the marker colour of a fused target's class
 CLASS_COLOURS = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16),
                  (0.58, 0.4, 0.74), (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.5, 0.5, 0.5),
@@ -166,12 +169,16 @@ class FusionNode(Node):
         self.fuser = make_fuser(self.params.method, self.params, self.classes)
         self._guard.active = True
 
-        self.health = PipelineHealth(f"atr_ros fusion: {self.get_fully_qualified_name()}",
-                                     hardware_id=self.get_fully_qualified_name())
+        self.health = PipelineHealth.for_period(f"atr_ros fusion: {self.get_fully_qualified_name()}",
+                                                DIAGNOSTICS_PERIOD_S, hardware_id=self.get_namespace(),
+                                                input_name="detection message")
         self.health.set_value("method", self.params.method)
-        self.pub_fused = self.create_publisher(PointCloud2, "atr/fused", reliable_qos(10))
-        self.pub_markers = self.create_publisher(MarkerArray, "atr/fused_markers", reliable_qos(2))
-        self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", diagnostics_qos())
+        self.pub_fused = self.create_publisher(PointCloud2, "atr/fused", reliable_qos(10),
+                                               qos_overriding_options=overridable())
+        self.pub_markers = self.create_publisher(MarkerArray, "atr/fused_markers", reliable_qos(2),
+                                                 qos_overriding_options=overridable())
+        self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", diagnostics_qos(),
+                                                     qos_overriding_options=overridable())
         self.uavs: dict[str, UavState] = {}
         self._last_frame = time.monotonic()
         for t in self.params.input_topics:
@@ -180,10 +187,19 @@ class FusionNode(Node):
             self._discover()
             self.create_timer(1.0, self._discover)
         self._publish_timer = self.create_timer(1.0 / self.params.publish_rate, self._publish)
-        self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+
+    def started(self) -> None:
+        """Called by run_node once the start-up checks passed."""
         self.get_logger().info(
             f"fusion ready: method {self.params.method}, classes {', '.join(self.class_names)}, "
             f"inputs {', '.join(self.params.input_topics) or 'discovered (*' + DETECTIONS_SUFFIX + ')'}")
+
+    def ignored_parameter(self, name: str) -> bool:
+        """qos_overrides of the inputs of UAVs that have not joined yet: declared when it
+        subscribes to them, so the start-up check lets them pass."""
+        return name.startswith("qos_overrides.") and any(
+            f"{suffix}.subscription" in name for suffix in INPUT_SUFFIXES)
 
     # --- parameters -------------------------------------------------------------------------------
 
@@ -224,11 +240,12 @@ class FusionNode(Node):
                                             incompatible_qos=lambda e, s=st: self._on_incompatible(s, e))
         st.subscriptions = [
             self.create_subscription(PointCloud2, topic, lambda m, s=st: self._on_detections(s, m), qos,
-                                     event_callbacks=events),
+                                     event_callbacks=events, qos_overriding_options=overridable()),
             self.create_subscription(PoseStamped, f"{ns}/pose", lambda m, s=st: self._on_pose(s, m),
-                                     sensor_data_qos(50)),
+                                     sensor_data_qos(50), qos_overriding_options=overridable()),
             self.create_subscription(CameraInfo, f"{ns}/camera/camera_info",
-                                     lambda m, s=st: self._on_camera_info(s, m), sensor_data_qos(5)),
+                                     lambda m, s=st: self._on_camera_info(s, m), sensor_data_qos(5),
+                                     qos_overriding_options=overridable()),
         ]
         self.get_logger().info(f"fusing {topic} (UAV {ns or '/'})")
 
@@ -340,8 +357,17 @@ class FusionNode(Node):
         self.pub_diagnostics.publish(arr)
 
 
+def help_text() -> str:
+    return ("The fusion node (atr_ros): the atr/detections of several UAVs in, fused targets out.\n"
+            "Topics: NS/atr/detections, NS/pose, NS/camera/camera_info in; atr/fused, atr/fused_markers,\n"
+            "/diagnostics out. Parameters:\n"
+            + parameters_help(PARAMETERS, [
+                ("qos_overrides.<topic>.<publisher|subscription>.<history|depth|reliability> (fixed at start)",
+                 "QoS of any of the node's topics (rclpy QoSOverridingOptions)")]))
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_node("fusion", FusionNode, argv)
+    return run_node("fusion", FusionNode, argv, help_text)
 
 
 if __name__ == "__main__":
