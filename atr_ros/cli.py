@@ -18,6 +18,7 @@ SUBCOMMANDS = {
     "thesis-report": ("atr_ros.tools.thesis_report", "dual vs single statistic vs matchTemplate over the thesis scenarios"),
     "train-baseline": ("atr_ros.baselines.train", "train the Haar-feature boosted cascade baseline"),
     "bench": ("atr_ros.tools.bench", "time the detector's search modes against the FFT floor"),
+    "launch": ("atr_ros.tools.launch", "run an atr_ros XML launch file (launch/*.launch.xml) without ros2 launch"),
     "demo": ("atr_ros.tools.demo", "the main job: simulated 3-UAV swarm over DDS, end to end, with a report"),
 }
 

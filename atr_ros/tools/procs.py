@@ -45,11 +45,13 @@ class ProcessGroup:
         self.env.setdefault("PYTHONUNBUFFERED", "1")
         self.procs: dict[str, Proc] = {}
 
-    def start(self, name: str, argv: list[str]) -> Proc:
+    def start(self, name: str, argv: list[str], env: dict | None = None, cwd: str | None = None) -> Proc:
+        """Start `argv` as `name` (its own environment `env`, else the group's)."""
         log = self.log_dir / f"{name}.log"
         fh = open(log, "wb")
         p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                             env=self.env, start_new_session=True)
+                             env=self.env if env is None else {"PYTHONUNBUFFERED": "1", **env},
+                             cwd=cwd, start_new_session=True)
         fh.close()
         proc = Proc(name, p, log)
         self.procs[name] = proc
