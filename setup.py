@@ -1,7 +1,8 @@
 """ament_python packaging for atr_ros.
 
 `colcon build` installs the executables to lib/atr_ros (so `ros2 run atr_ros detector` works),
-package.xml and config/ to share/atr_ros, and the ament index marker. Inside the project's
+package.xml, config/ (parameters, targets, scenarios, the Fast DDS profile) and launch/ (so
+`ros2 launch atr_ros swarm.launch.xml` works) to share/atr_ros, and the ament index marker. Inside the project's
 virtual environment (`scripts/venv`) the same entry points land on the venv's PATH.
 """
 import os
@@ -30,11 +31,12 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
-    ] + data_tree("config"),
+    ] + data_tree("config") + data_tree("launch"),
     # rclpy and the message packages come from the ROS distribution in a workspace, and from
     # the ros-jazzy-* wheels in the venv (requirements.txt pins every version).
-    install_requires=["setuptools", "numpy", "scipy", "trimesh", "mcap", "mcap-ros2-support",
-                      "PyYAML", "matplotlib", "threadpoolctl"],
+    # (OpenCV is left out: ROS's python3-opencv installs no distribution metadata of that name)
+    install_requires=["setuptools", "numpy", "scipy", "trimesh", "mcap", "PyYAML", "matplotlib",
+                      "scikit-image", "scikit-learn", "threadpoolctl"],
     zip_safe=False,
     maintainer="atr_ros maintainers",
     maintainer_email="atr-ros@example.com",

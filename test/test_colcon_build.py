@@ -37,6 +37,9 @@ def test_executables_and_share_files_are_installed(workspace):
     assert (workspace / "share" / "atr_ros" / "package.xml").is_file()
     assert (workspace / "share" / "ament_index" / "resource_index" / "packages" / "atr_ros").is_file()
     assert (workspace / "share" / "atr_ros" / "config" / "targets.yaml").is_file()
+    assert (workspace / "share" / "atr_ros" / "config" / "fastdds.xml").is_file()
+    for name in ("detector.launch.xml", "swarm.launch.xml"):
+        assert (workspace / "share" / "atr_ros" / "launch" / name).is_file(), name
 
 
 def test_installed_atr_runs_from_the_install_space(workspace):
