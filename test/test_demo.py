@@ -136,7 +136,7 @@ def test_summary_states_the_numbers_of_the_evaluation(demo):
     html = (out / "summary.html").read_text()
     assert html.count("data:image/png;base64,") == md.count("![")
     assert (out / "evaluation" / "summary.html").stat().st_size > 1000
-    for name in ("record", "fusion", "detector_uav1", "detector_uav2", "play", "simulate", "evaluate"):
+    for name in ("launch", "recorder", "fusion", "uav1_detector", "uav2_detector", "play", "simulate", "evaluate"):
         assert (out / "logs" / f"{name}.log").is_file()
 
 

@@ -4,16 +4,18 @@
 
 1. `atr simulate` renders the scenario (default: the three-UAV swarm, config/scenarios/swarm3.yaml)
    into a bag.
-2. One `detector` per UAV namespace in the bag (`-r __ns:=/uavN --params-file
-   config/detector.yaml`), one `fusion` (`config/fusion.yaml`) and `atr record` of every
-   `NS/atr/detections`, `/atr/fused` and `/diagnostics` start as separate processes. The demo's
-   own node waits until the graph shows every input subscribed (each detector on its camera and
-   pose, the fusion on every UAV's detections, pose and camera_info, the recorder on every
-   output), then `atr play` publishes the bag's camera, camera_info and pose topics at `--rate`.
+2. `atr launch swarm.launch.xml` (the file `ros2 launch atr_ros swarm.launch.xml` runs in a
+   workspace) starts one `detector` per UAV namespace of the bag (/uav1 .. /uavN, with
+   config/detector.yaml), the `fusion` (config/fusion.yaml and this run's reorder window and
+   staleness) and `atr record` of every `NS/atr/detections`, `/atr/fused` and `/diagnostics`, as
+   separate processes with the shipped Fast DDS profile. The demo's own node waits until the
+   graph shows every input subscribed (each detector on its camera and pose, the fusion on every
+   UAV's detections, pose and camera_info, the recorder on every output), then `atr play`
+   publishes the bag's camera, camera_info and pose topics at `--rate`, with the same profile.
 3. The detectors keep only the newest image (they drop the rest under overload and count it in
    /diagnostics); when playback ends the demo waits until every detector has handled every image
-   it received and the fusion has published its final map, then stops everything (SIGINT, then
-   SIGTERM, SIGKILL) so the recorder closes its bag.
+   it received and the fusion has published its final map, then stops `atr launch` (SIGINT:
+   every node and the recorder stop, the recorder closing its bag).
 4. `atr evaluate` scores the recording against the bag's ground truth, on the frames the
    detectors processed, and the fused maps (see "What is scored" in docs/demo.md).
 5. The report folder gets: the evaluation (ROC curves, tables, its own summary), annotated frames
@@ -61,6 +63,12 @@ ANNOTATED_PER_UAV = 2
 #: the input topics `atr play` publishes per UAV namespace (the ground truth stays in the bag)
 INPUT_SUFFIXES = ("/camera/image_raw", "/camera/camera_info", "/pose")
 START_TIMEOUT_S = 90.0
+#: the launch file that starts the swarm, and the most UAVs it starts
+SWARM_LAUNCH = "swarm.launch.xml"
+SWARM_MAX_UAVS = 6
+#: what the recorder leaves out (a regex for `atr record --exclude`): everything but the
+#: detections, the fused targets and /diagnostics
+RECORD_EXCLUDE = "/camera/|/pose$|/annotated$|/atr/classes$|markers$|/rosout$|/parameter_events$"
 GRAPH_TIMEOUT_S = 60.0
 #: after playback, how long the detectors may take to finish the frames they hold
 DRAIN_TIMEOUT_S = 180.0
@@ -70,6 +78,8 @@ PROGRESS_PERIOD_S = 10.0
 FUSION_LAG_S = 20.0
 #: `atr play`'s progress line: "[atr play]    3.20 / 9.89 s ..."
 PLAY_PROGRESS = re.compile(r"\[atr play\]\s+([0-9.]+) / [0-9.]+ s")
+#: `atr launch`'s line when one of its processes ends by itself
+LAUNCH_EXITED = re.compile(r"\[atr launch\] (\S+) exited with status (-?\d+)")
 
 
 class DemoError(Exception):
@@ -259,6 +269,8 @@ class Demo:
         self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         self.env["ROS_LOG_DIR"] = os.path.join(self.work, "ros_logs")
         self.env["PYTHONUNBUFFERED"] = "1"
+        # `atr play` is the camera here: its images go through shared memory sized for them
+        self.env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", config_path("fastdds.xml"))
         self.info: dict = {"scenario": os.path.abspath(args.scenario), "seed": args.seed, "rate": args.rate,
                            "ros_domain_id": self.env.get("ROS_DOMAIN_ID", "0 (unset)")}
         self.uavs: dict[str, UavCounts] = {}
@@ -267,8 +279,16 @@ class Demo:
 
     # -- helpers ------------------------------------------------------------------------------
 
-    def _failed(self, name: str, what: str) -> DemoError:
+    def _log_of(self, name: str):
+        """The log of a process the demo started, or of one `atr launch` started for it."""
+        from atr_ros.tools.procs import Proc
         proc = self.procs.procs.get(name) if self.procs else None
+        if proc is None and self.procs is not None and (self.procs.log_dir / f"{name}.log").exists():
+            proc = Proc(name, None, self.procs.log_dir / f"{name}.log")
+        return proc
+
+    def _failed(self, name: str, what: str) -> DemoError:
+        proc = self._log_of(name)
         tail = proc.tail(25) if proc is not None else ""
         # the log survives the run only in a kept work folder (--keep-bags)
         log = f" ({proc.log})" if proc is not None and self.args.keep_bags else ""
@@ -298,9 +318,24 @@ class Demo:
             raise self._failed(name, f"{name} failed (exit {rc})")
 
     def _check_alive(self, names) -> None:
+        """Every named process still runs; `atr launch` says when one of its processes ended."""
         for n in names:
-            if not self.procs.procs[n].alive():
+            if n in self.procs.procs and not self.procs.procs[n].alive():
                 raise self._failed(n, f"{n} exited unexpectedly (exit {self.procs.procs[n].popen.returncode})")
+        ended = LAUNCH_EXITED.findall(self.procs.procs["launch"].tail(400)) if "launch" in self.procs.procs else []
+        for n, code in ended:
+            raise self._failed(n, f"{n} exited unexpectedly (exit {code})")
+
+    def _wait_for_log(self, name: str, text: str, timeout: float) -> bool:
+        """True once `text` is in the log of `name` (a process `atr launch` started)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self._check_alive(["launch"])
+            proc = self._log_of(name)
+            if proc is not None and text in proc.tail(200):
+                return True
+            time.sleep(0.1)
+        return False
 
     # -- steps --------------------------------------------------------------------------------
 
@@ -331,30 +366,37 @@ class Demo:
                          f"{self.span_s:.1f} s of bag time")
 
     def start_nodes(self, watch: GraphWatch) -> None:
-        """The recorder, the detectors and the fusion; returns once the graph is wired."""
+        """The recorder, the detectors and the fusion (atr launch swarm.launch.xml); returns once
+        the graph is wired."""
+        import yaml
         det_params, fus_params = config_path("detector.yaml"), config_path("fusion.yaml")
+        want = [f"/uav{k}" for k in range(1, len(self.uavs) + 1)]
+        if sorted(self.uavs) != sorted(want) or len(want) > SWARM_MAX_UAVS:
+            raise DemoError(f"{SWARM_LAUNCH} starts detectors in /uav1 .. /uav{SWARM_MAX_UAVS}; the bag's UAVs "
+                            f"are {', '.join(self.uavs)}")
         # frames wait this long (bag time) in the fusion to be fused in stamp order; more than the
         # bag's span is never needed (and the node flushes after as many seconds of quiet input)
         reorder = max(0.3, min(FUSION_LAG_S * self.args.rate, self.span_s + 1.0))
         stale = max(2.0, 3.0 * self.frame_interval_s / self.args.rate + 10.0)
         self.info["fusion_overrides"] = {"reorder_window": reorder, "stale_timeout": stale}
-        with self.steps.step("start", f"starting {len(self.uavs)} detectors, the fusion and the recorder") as r:
-            record = [f"{ns}/atr/detections" for ns in self.uavs] + ["/atr/fused", "/diagnostics"]
-            self._start("record", [venv_bin("atr"), "record", "-o", self.rec_bag, *record])
-            for ns in self.uavs:
-                self._start(f"detector{ns.replace('/', '_')}",
-                                 [venv_bin("detector"), "--ros-args", "-r", f"__ns:={ns}", "--params-file", det_params])
-            self._start("fusion", [venv_bin("fusion"), "--ros-args", "--params-file", fus_params,
-                                        "-p", f"reorder_window:={float(reorder)!r}",
-                                        "-p", f"stale_timeout:={float(stale)!r}"])
-            self.detector_names = [n for n in self.procs.procs if n.startswith("detector")]
-            self.node_names = ["record", *self.detector_names, "fusion"]
-            for name, text in [("record", "[atr record] recording to"), ("fusion", "fusion ready")] + \
+        with open(fus_params) as f:
+            fusion = yaml.safe_load(f)
+        fusion["/**"]["ros__parameters"].update(reorder_window=float(reorder), stale_timeout=float(stale))
+        run_fusion_params = os.path.join(self.work, "fusion.yaml")
+        with open(run_fusion_params, "w") as f:
+            yaml.safe_dump(fusion, f, sort_keys=False)
+        with self.steps.step("start", f"starting {len(self.uavs)} detectors, the fusion and the recorder "
+                             f"(atr launch {SWARM_LAUNCH})") as r:
+            self._start("launch", [venv_bin("atr"), "launch", SWARM_LAUNCH, f"uavs:={len(self.uavs)}",
+                                   f"detector_params:={det_params}", f"fusion_params:={run_fusion_params}",
+                                   "record:=true", f"bag:={self.rec_bag}", f"record_exclude:={RECORD_EXCLUDE}",
+                                   "--log-dir", str(self.procs.log_dir)])
+            self.detector_names = [f"{ns.strip('/')}_detector" for ns in self.uavs]
+            self.node_names = ["launch"]
+            for name, text in [("recorder", "[atr record] recording to"), ("fusion", "fusion ready")] + \
                     [(n, "detector ready") for n in self.detector_names]:
-                if not self.procs.wait_for_log(name, text, START_TIMEOUT_S):
-                    what = "exited" if not self.procs.procs[name].alive() else \
-                        f"was not ready within {START_TIMEOUT_S:.0f} s"
-                    raise self._failed(name, f"{name} {what}")
+                if not self._wait_for_log(name, text, START_TIMEOUT_S):
+                    raise self._failed(name, f"{name} was not ready within {START_TIMEOUT_S:.0f} s")
             needs = {"/atr/fused": 2}              # the recorder and this demo
             for ns in self.uavs:
                 needs.update({f"{ns}/camera/image_raw": 1, f"{ns}/camera/camera_info": 2, f"{ns}/pose": 2,
@@ -462,7 +504,7 @@ class Demo:
         end = t_idle + self.info["fusion_overrides"]["reorder_window"] + 30.0
         taken = 0
         while True:
-            self._check_alive(["fusion", "record"])
+            self._check_alive(["launch"])
             got = watch.fusion_status(newer_than=t_idle)
             flushed = got is not None and got[1].get("pending") == "0" and watch.fused_since(got[0]) >= 1
             taken = sum(int((watch.fusion_uav(ns) or {}).get(k, 0)) for ns in self.uavs
@@ -478,23 +520,17 @@ class Demo:
             time.sleep(0.1)
 
     def stop_nodes(self) -> None:
-        with self.steps.step("stop", "stopping the nodes and the recorder") as r:
-            codes = {}
-            nodes = [*self.detector_names, "fusion"]
-            for name in nodes:              # all at once: each takes a moment to finish its frame
-                self.procs.kill(name, signal.SIGINT)
-            deadline = time.monotonic() + 10.0
-            for name in nodes:
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    self.procs.procs[name].popen.wait(max(0.0, deadline - time.monotonic()))
-            for name in nodes + ["record"]:  # (SIGTERM, SIGKILL for any still running) the
-                # recorder last, once nothing publishes any more
-                codes[name] = self.procs.stop(name)
-            if codes["record"] != 0 or not os.path.exists(self.rec_bag):
-                raise self._failed("record", f"atr record did not close its bag cleanly (exit {codes['record']})")
+        with self.steps.step("stop", "stopping the nodes and the recorder (SIGINT to atr launch)") as r:
+            self.procs.kill("launch", signal.SIGINT)      # every node and the recorder at once
+            code = self.procs.stop("launch", timeout=30.0)
+            log = self.procs.procs["launch"].tail(400)
+            codes = {n: int(c) for n, c in re.findall(r"\[atr launch\] (\S+) stopped \(status (-?\d+)\)", log)}
+            if codes.get("recorder") != 0 or not os.path.exists(self.rec_bag):
+                raise self._failed("recorder", f"atr record did not close its bag cleanly (exit {codes.get('recorder')})")
             bad = {n: c for n, c in codes.items() if c != 0}
-            if bad:
-                self.steps.say("  warning: " + ", ".join(f"{n} exited with {c}" for n, c in bad.items()))
+            if bad or code != 0:
+                self.steps.say("  warning: " + ", ".join(f"{n} exited with {c}" for n, c in bad.items())
+                               + ("" if bad else f"atr launch exited with {code}"))
             from atr_ros.bag.reader import BagReader
             with BagReader(self.rec_bag) as bag:
                 counts = {t: bag.message_count(t) for t in bag.topics}

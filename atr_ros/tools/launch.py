@@ -17,9 +17,10 @@ so a file never means one thing here and another there:
 
 Only atr_ros's executables run (`pkg="atr_ros"`): another package's node needs `ros2 launch`.
 Each process writes its output to LOG_DIR/NAME.log (and to the terminal with `output="screen"`,
-prefixed by its name). Ctrl-C / SIGTERM stops the processes in reverse order (SIGINT, then
-SIGTERM, then SIGKILL) and exits 0; when every process has ended, the exit status is 0 if all
-exited 0, else 1. A file that breaks these rules: one line naming the file and the problem, exit 2.
+prefixed by its name). Ctrl-C / SIGTERM sends SIGINT to every process at once (SIGTERM, then
+SIGKILL, to one still running after STOP_TIMEOUT_S); the exit status is 0 when every process
+ended with 0, else 1. A file that breaks these rules: one line naming the file and the problem,
+exit 2.
 """
 from __future__ import annotations
 
@@ -36,6 +37,8 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 
 PACKAGE = "atr_ros"
+#: after Ctrl-C, how long the processes get to end before SIGTERM and SIGKILL
+STOP_TIMEOUT_S = 10.0
 #: the executables `pkg="atr_ros"` may name
 EXECUTABLES = ("detector", "fusion", "atr")
 SUBSTITUTIONS = ("var", "env", "find-pkg-share", "exec-in-package", "dirname", "eval")
@@ -603,10 +606,16 @@ def run(launch: Launch, log_dir: str | None) -> int:
                         del running[name]
                 stop.wait(0.1)
             if stop.is_set():
+                # all at once, as a Ctrl-C in the terminal of `ros2 launch` reaches them all
                 print("[atr launch] stopping", flush=True)
-                for name in reversed(list(running)):
-                    procs.stop(name)
-                return 0
+                for name in running:
+                    procs.kill(name, signal.SIGINT)
+                end = time.monotonic() + STOP_TIMEOUT_S
+                while time.monotonic() < end and any(p.alive() for p in running.values()):
+                    time.sleep(0.05)
+                for name in running:
+                    codes[name] = procs.stop(name, timeout=1.0)    # SIGTERM, SIGKILL for a straggler
+                    print(f"[atr launch] {name} stopped (status {codes[name]})", flush=True)
         return 0 if all(c == 0 for c in codes.values()) else 1
     finally:
         done.set()
