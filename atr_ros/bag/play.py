@@ -20,8 +20,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from atr_ros.bag import BagError
-from atr_ros.bag.qos import describe, load_qos_overrides, offer_for_playback
-from atr_ros.bag.reader import BagReader
 from atr_ros.bag.session import eprint, ros_node, split_ros_args, stop_on_signals
 
 SPIN_MARGIN_NS = 1_000_000      # busy-wait the last millisecond before a deadline
@@ -131,6 +129,7 @@ class Player:
     """Publishes one bag through `node`. `run(stop)` returns PlayStats."""
 
     def __init__(self, reader: BagReader, options: PlayOptions, node):
+        from atr_ros.bag.qos import offer_for_playback
         self.reader, self.opt, self.node = reader, options, node
         if not options.rate > 0:
             raise ValueError(f"--rate must be > 0, got {options.rate}")
@@ -176,6 +175,7 @@ class Player:
             raise ValueError("--start must be >= 0")
 
     def describe(self) -> list[str]:
+        from atr_ros.bag.qos import describe
         lines = []
         for topic in self.topics:
             out = self.opt.remap.get(topic, topic)
@@ -305,6 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     own, ros_args = split_ros_args(list(sys.argv[1:] if argv is None else argv))
     args = build_parser().parse_args(own)
+    from atr_ros.bag.qos import load_qos_overrides
+    from atr_ros.bag.reader import BagReader
     try:
         opts = PlayOptions(rate=args.rate, loop=args.loop, start_s=args.start,
                            duration_s=args.duration, topics=args.topics,

@@ -16,10 +16,7 @@ import time
 from pathlib import Path
 
 from atr_ros.bag import BagError
-from atr_ros.bag.msgdefs import message_class
-from atr_ros.bag.qos import describe, request_for_recording
 from atr_ros.bag.session import eprint, ros_node, split_ros_args, stop_on_signals
-from atr_ros.bag.writer import BagWriter
 
 POLL_PERIOD_S = 0.5
 DRAIN_QUIET_S = 0.2      # on stop: keep taking messages until none came for this long
@@ -55,6 +52,8 @@ class Recorder:
 
     def poll_graph(self) -> None:
         """Subscribe to every selected topic that has a publisher and no subscription yet."""
+        from atr_ros.bag.msgdefs import message_class
+        from atr_ros.bag.qos import describe, request_for_recording
         for topic, types in self.node.get_topic_names_and_types():
             if not self._selected(topic):
                 continue
@@ -132,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     own, ros_args = split_ros_args(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     args = parser.parse_args(own)
+    from atr_ros.bag.writer import BagWriter
     if bool(args.topics) == bool(args.all):
         eprint("atr record: give either TOPIC ... or --all")
         return 2

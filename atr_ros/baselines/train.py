@@ -19,16 +19,8 @@ import sys
 import tempfile
 import time
 
-import numpy as np
 
 from atr_ros.bag import BagError
-from atr_ros.bag.reader import BagReader
-from atr_ros.baselines.cascade import MODEL_FORMAT
-from atr_ros.baselines.frames import IMAGE_SUFFIX, TruthBag
-from atr_ros.baselines.haar import train_cascade
-from atr_ros.baselines.samples import MARGIN, BackgroundMiner, SampleCollector
-from atr_ros.core.models import load_targets
-from atr_ros.interfaces.convert import image_to_array
 from atr_ros.paths import config_path
 from atr_ros.sim.progress import Progress
 from atr_ros.outputs import publish_dir
@@ -69,6 +61,9 @@ def _check(args) -> None:
 
 def _negative_images(path: str):
     """Every mono8 camera image of a bag (no ground truth needed)."""
+    from atr_ros.bag.reader import BagReader
+    from atr_ros.baselines.frames import IMAGE_SUFFIX
+    from atr_ros.interfaces.convert import image_to_array
     with BagReader(path) as bag:
         topics = [t for t, ty in bag.topics.items() if t.endswith(IMAGE_SUFFIX) and ty == "sensor_msgs/msg/Image"]
         if not topics:
@@ -81,6 +76,9 @@ def _negative_images(path: str):
 
 
 def collect(args, models) -> tuple:
+    import numpy as np
+    from atr_ros.baselines.frames import IMAGE_SUFFIX, TruthBag
+    from atr_ros.baselines.samples import SampleCollector
     collector = SampleCollector(models, window=args.window, augment=args.augment, seed=args.seed)
     frames = 0
     for path in args.bags:
@@ -102,6 +100,11 @@ def collect(args, models) -> tuple:
 
 
 def train(args) -> dict:
+    import numpy as np
+    from atr_ros.baselines.cascade import MODEL_FORMAT
+    from atr_ros.baselines.haar import train_cascade
+    from atr_ros.baselines.samples import BackgroundMiner, MARGIN
+    from atr_ros.core.models import load_targets
     _check(args)
     targets = args.targets or config_path("targets.yaml")
     models = load_targets(targets)

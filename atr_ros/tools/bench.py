@@ -27,9 +27,6 @@ import sys
 import time
 from dataclasses import dataclass
 
-import numpy as np
-import scipy.fft as sfft
-from scipy.ndimage import gaussian_filter
 
 WIDTH, HEIGHT, HFOV_DEG, ALTITUDE_M = 640, 480, 60.0, 60.0
 AZIMUTH_STEP_DEG = 10.0
@@ -53,6 +50,8 @@ class Benchmark:
 
 def build_benchmark(n_frames: int, seed: int = 7) -> Benchmark:
     """The fixed benchmark: camera, templates, and `n_frames` noisy mono8 frames of one scene."""
+    import numpy as np
+    from scipy.ndimage import gaussian_filter
     from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
     from atr_ros.core.models import build_model
     from atr_ros.core.operators import window_centre
@@ -90,6 +89,7 @@ def build_benchmark(n_frames: int, seed: int = 7) -> Benchmark:
 
 def _fft_pair(x: np.ndarray) -> tuple[float, float, float]:
     """Wall seconds of one rfft2 and of one irfft2 of `x` (float32), and CPU seconds of both."""
+    import scipy.fft as sfft
     c0, t0 = time.process_time(), time.perf_counter()
     spec = sfft.rfft2(x)
     t1 = time.perf_counter()
@@ -102,6 +102,7 @@ def _run(frames, classes, config, floor_classes: int = 0):
     """Per-frame wall and CPU seconds (the first frame is a warm-up, excluded), the candidates of
     the last frame, and, with `floor_classes`, the FFT floor measured between the frames (so
     both see the same machine load): per frame, `floor_classes` forward + inverse pairs."""
+    import numpy as np
     from atr_ros.core.detect import detect
 
     wall, cpu, fwd, inv, pair_cpu, cands = [], [], [], [], [], None
@@ -129,6 +130,7 @@ def _run(frames, classes, config, floor_classes: int = 0):
 def _matches(reference, other, tol: float = 1.0) -> tuple[int, int]:
     """(found, total): declared candidates of `reference` that `other` also declares, same class
     and polarity, footprint within `tol` px in row and column."""
+    import numpy as np
     ref = reference[reference["declared"] == 1]
     oth = other[other["declared"] == 1]
     found = 0
@@ -140,6 +142,7 @@ def _matches(reference, other, tol: float = 1.0) -> tuple[int, int]:
 
 
 def _truth_found(cands, truth, tol: float = 3.0) -> int:
+    import numpy as np
     dec = cands[cands["declared"] == 1]
     return sum(bool(((dec["class_id"] == c) & (np.hypot(dec["row"] - r, dec["col"] - q) <= tol)).any())
                for c, r, q in truth)
@@ -147,6 +150,8 @@ def _truth_found(cands, truth, tol: float = 3.0) -> int:
 
 def run_benchmark(frames: int = 20, exhaustive_frames: int = 3, seed: int = 7) -> dict:
     """All the benchmark's numbers (see the module docstring), single-threaded."""
+    import numpy as np
+    import scipy.fft as sfft
     from threadpoolctl import threadpool_limits
 
     from atr_ros.core.detect import DetectorConfig, detect

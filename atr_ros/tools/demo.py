@@ -45,7 +45,6 @@ import time
 from dataclasses import dataclass, field
 
 from atr_ros.paths import config_path
-from atr_ros.tools import demo_report
 from atr_ros.tools.procs import ProcessGroup, venv_bin
 
 DEFAULT_SCENARIO = ("scenarios", "swarm3.yaml")
@@ -539,6 +538,7 @@ class Demo:
 
     def score(self) -> None:
         """`atr evaluate` on the frames the detectors processed (see `scoring_bags`)."""
+        from atr_ros.tools import demo_report
         from atr_ros.baselines.frames import read_detections
         with self.steps.step("evaluate", "scoring the recording against the ground truth (atr evaluate)") as r:
             try:
@@ -580,6 +580,7 @@ class Demo:
                          f"single frame Pd {dual['pd']:.2f} at {dual['fa_per_frame']:.2f} false alarms/frame")
 
     def figures(self) -> None:
+        from atr_ros.tools import demo_report
         from atr_ros.baselines.frames import TruthBag, read_fused
         from atr_ros.core.models import load_targets
         from atr_ros.core.params import load_params_file
@@ -604,6 +605,7 @@ class Demo:
             os.path.splitext(os.path.basename(self.args.scenario))[0]
 
     def write_summary(self) -> None:
+        from atr_ros.tools import demo_report
         from atr_ros.tools import report
         self.info["steps"] = dict(self.steps.durations)
         self.info["uav_counts"] = {ns: u.__dict__ for ns, u in self.uavs.items()}

@@ -19,11 +19,6 @@ import time
 from dataclasses import dataclass, field
 
 from atr_ros.bag import BagError
-from atr_ros.bag.reader import BagReader
-from atr_ros.bag.writer import BagWriter
-from atr_ros.interfaces.convert import stamp_to_ns
-from atr_ros.nodes.detector_step import (DetectorFrameStep, RejectedInput, SkipFrame,
-                                         step_from_params_file_values)
 from atr_ros.core.params import load_params_file
 
 IMAGE_SUFFIX = "/camera/image_raw"
@@ -86,6 +81,7 @@ class DetectRun:
             print(f"atr detect: warning: {text}", file=sys.stderr)
 
     def _make_runs(self, bag_topics: dict[str, str]) -> None:
+        from atr_ros.nodes.detector_step import step_from_params_file_values
         available = namespaces_of(bag_topics)
         if not available:
             raise ValueError(f"{self.args.bag}: no '<ns>{IMAGE_SUFFIX}' topic of type sensor_msgs/msg/Image")
@@ -104,6 +100,9 @@ class DetectRun:
             self.runs[ns] = NamespaceRun(ns, step, int(float(pose_wait) * 1e9))
 
     def run(self) -> int:
+        from atr_ros.bag.reader import BagReader
+        from atr_ros.bag.writer import BagWriter
+        from atr_ros.nodes.detector_step import RejectedInput
         with BagReader(self.args.bag) as reader:
             bag_topics = reader.topics
             self._make_runs(bag_topics)
@@ -134,6 +133,7 @@ class DetectRun:
 
     def _flush(self, writer: BagWriter, now_ns: int | None) -> None:
         """Process the pending images that are ready at bag time `now_ns` (all at the end)."""
+        from atr_ros.interfaces.convert import stamp_to_ns
         for run in self.runs.values():
             while run.pending:
                 log_time, msg = run.pending[0]
@@ -147,6 +147,7 @@ class DetectRun:
                 self._process(writer, run, msg, log_time)
 
     def _process(self, writer: BagWriter, run: NamespaceRun, msg, log_time: int) -> None:
+        from atr_ros.nodes.detector_step import SkipFrame
         try:
             result = run.step.process_image(msg)
         except SkipFrame as e:

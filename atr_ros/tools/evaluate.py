@@ -18,16 +18,10 @@ import sys
 import tempfile
 from dataclasses import dataclass, field
 
-import numpy as np
 
-from atr_ros.baselines.frames import Frame, TruthBag, read_detections, read_fused
-from atr_ros.core import evaluate as ev
-from atr_ros.core.models import load_targets
-from atr_ros.core.records import DETECTION_DTYPE, empty
 from atr_ros.outputs import publish_dir
 from atr_ros.paths import config_path
 from atr_ros.sim.progress import Progress
-from atr_ros.tools import report
 
 COMPARISONS = ("single", "matchtemplate", "haar")
 DESCRIPTIONS = {
@@ -120,6 +114,8 @@ def _pipeline(args):
 
 
 def _score_frames(frames: list[Frame], records: dict, models, args) -> list[ev.ScoredFrame]:
+    from atr_ros.core import evaluate as ev
+    from atr_ros.core.records import DETECTION_DTYPE, empty
     out = []
     for fr in frames:
         cands = records.get(fr.key)
@@ -132,6 +128,7 @@ def _score_frames(frames: list[Frame], records: dict, models, args) -> list[ev.S
 
 
 def _method(name, scored, args, lo=None, hi=None, operating=True, unit="frame") -> MethodResult:
+    from atr_ros.core import evaluate as ev
     grid = ev.threshold_grid(scored, ev.field_of("score"), args.steps, lo, hi)
     pts = ev.sweep(scored, ev.field_of("score"), grid)
     op = ev.operating_point(scored) if operating else None
@@ -149,6 +146,8 @@ def _run_comparisons(truth: TruthBag, frames: list[Frame], pipeline, args, model
     """Detections of every comparison method on the frames' images, keyed like the frames. A
     frame a method cannot search (e.g. no ground in view) counts as one with no detections,
     and is reported in `notes`."""
+    import numpy as np
+    from atr_ros.core.records import DETECTION_DTYPE, empty
     from atr_ros.baselines.correlation import CorrelationBaseline
 
     runners = {m: CorrelationBaseline(pipeline, m) for m in args.compare if m != "haar"}
@@ -181,6 +180,7 @@ def _run_comparisons(truth: TruthBag, frames: list[Frame], pipeline, args, model
 
 
 def _table31(scored: list[ev.ScoredFrame], t1s, t2s, t0: int) -> tuple[list[dict], dict]:
+    from atr_ros.core import evaluate as ev
     rows = []
     common = {"t1": (0.0, 1.0), "t2": (0.0, 1.0)}
     for fr in scored:
@@ -200,6 +200,10 @@ def _table31(scored: list[ev.ScoredFrame], t1s, t2s, t0: int) -> tuple[list[dict
 
 def evaluate(args) -> dict:
     """Everything the report shows, as plain data (also written as summary.json)."""
+    import numpy as np
+    from atr_ros.baselines.frames import TruthBag, read_detections, read_fused
+    from atr_ros.core import evaluate as ev
+    from atr_ros.core.models import load_targets
     _check_args(args)
     targets = args.targets or config_path("targets.yaml")
     models = load_targets(targets)
@@ -291,6 +295,7 @@ def _point_dict(p: ev.SweepPoint | None) -> dict | None:
 
 def _plain(v):
     """JSON-safe copy: NaN and infinities as null, numpy scalars as Python numbers."""
+    import numpy as np
     if isinstance(v, dict):
         return {str(k): _plain(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
@@ -303,6 +308,8 @@ def _plain(v):
 
 
 def write_report(res: dict, folder: str) -> None:
+    from atr_ros.core import evaluate as ev
+    from atr_ros.tools import report
     methods: dict[str, MethodResult] = res["methods"]
     with open(os.path.join(folder, "points.csv"), "w", newline="") as f:
         w = csv.writer(f)

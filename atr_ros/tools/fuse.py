@@ -20,16 +20,8 @@ import os
 import sys
 from dataclasses import dataclass, field
 
-import numpy as np
 
 from atr_ros.bag import BagError
-from atr_ros.bag.reader import BagReader
-from atr_ros.bag.writer import BagWriter
-from atr_ros.core.footprint import FrameView
-from atr_ros.core.fusion import FusionParams, make_fuser
-from atr_ros.interfaces.convert import make_header
-from atr_ros.nodes.fusion import (DETECTIONS_SUFFIX, POINTCLOUD2, UavView, detections_from_message,
-                                  fused_markers, fused_message, load_classes, namespace_of)
 from atr_ros.core.params import STANDARD_PARAMETERS, load_params_file
 from atr_ros.paths import config_path
 
@@ -63,6 +55,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 
 def params_from_file(path: str | None, method: str | None = None) -> FusionParams:
     """FusionParams from a params file (the node's), validated as the node validates them."""
+    from atr_ros.core.fusion import FusionParams
     values = {}
     if path:
         values = {k: v for k, v in load_params_file(path, NODE_NAME).items() if k not in STANDARD_PARAMETERS}
@@ -88,6 +81,7 @@ class DetectionFrame:
 
 
 def _detection_topics(readers: list[BagReader], params: FusionParams) -> set[str]:
+    from atr_ros.nodes.fusion import DETECTIONS_SUFFIX, POINTCLOUD2
     found = {t for r in readers for t, ty in r.topics.items() if t.endswith(DETECTIONS_SUFFIX) and ty == POINTCLOUD2}
     if params.input_topics:
         wanted = {"/" + t.lstrip("/") for t in params.input_topics}
@@ -106,6 +100,7 @@ def _load_views(readers: list[BagReader], namespaces: set[str], params: FusionPa
                 rejected: dict[str, int]) -> dict[str, UavView]:
     """Every pose and camera_info of the UAVs, read before any detection: a frame's view is then
     known whatever the order in which the bag logged the detection and its pose."""
+    from atr_ros.nodes.fusion import UavView
     views = {}
     for ns in namespaces:
         n = sum(r.message_count(f"{ns}/pose") for r in readers if f"{ns}/pose" in r.topics)
@@ -132,6 +127,8 @@ def load_detection_frames(bags: list[str], params: FusionParams,
                           rejected: dict[str, int] | None = None) -> list[DetectionFrame]:
     """Every detection frame of the bags (the UAVs of `params.input_topics`, or all), in stamp
     order, each with its FrameView. BagError / ValueError naming the bag and the problem."""
+    from atr_ros.bag.reader import BagReader
+    from atr_ros.nodes.fusion import detections_from_message, namespace_of
     rejected = {} if rejected is None else rejected
     with contextlib.ExitStack() as stack:
         readers = [stack.enter_context(BagReader(b)) for b in bags]
@@ -158,6 +155,8 @@ def load_detection_frames(bags: list[str], params: FusionParams,
 
 class FuseRun:
     def __init__(self, args: argparse.Namespace):
+        from atr_ros.core.fusion import make_fuser
+        from atr_ros.nodes.fusion import load_classes
         self.args = args
         out = os.path.abspath(args.output)
         for b in args.bags:
@@ -172,6 +171,8 @@ class FuseRun:
         self.final = None
 
     def _write(self, writer: BagWriter, stamp_ns: int) -> None:
+        from atr_ros.interfaces.convert import make_header
+        from atr_ros.nodes.fusion import fused_markers, fused_message
         recs = self.fuser.fused(stamp_ns)
         writer.write(FUSED_TOPIC, fused_message(recs, stamp_ns, self.params.world_frame), stamp_ns)
         if not self.args.no_markers:
@@ -181,6 +182,7 @@ class FuseRun:
         self.final = recs
 
     def run(self) -> int:
+        from atr_ros.bag.writer import BagWriter
         frames = load_detection_frames(self.args.bags, self.params, self.rejected)
         period = int(round(1e9 / self.params.publish_rate))
         tick = frames[0].stamp_ns

@@ -35,7 +35,6 @@ from dataclasses import dataclass
 
 import yaml
 
-from atr_ros.core.evaluate import SweepPoint, points_auc
 from atr_ros.paths import config_path
 from atr_ros.tools.procs import venv_bin
 
@@ -172,6 +171,7 @@ def run_scenario(run: ScenarioRun, args, say) -> dict[str, float]:
 
 def read_score_sweeps(points_csv: str) -> dict[str, list[SweepPoint]]:
     """The sweeps of CURVES (name -> points) in an `atr evaluate` points.csv."""
+    from atr_ros.core.evaluate import SweepPoint
     wanted = {v: k for k, v in CURVES.items()}
     out: dict[str, list[SweepPoint]] = {}
     try:
@@ -192,6 +192,7 @@ def pool(sweeps: list[list[SweepPoint]]) -> list[SweepPoint]:
     """Sum the points of sweeps made at the same thresholds (threshold k of each sweep: `atr
     evaluate` spreads a method's thresholds uniformly over the same fixed range in every run; the
     last point, above every value, finds nothing in any)."""
+    from atr_ros.core.evaluate import SweepPoint
     n = {len(s) for s in sweeps}
     if len(n) != 1:
         raise ValueError(f"sweeps of different lengths {sorted(n)} cannot be pooled (use the same --steps)")
@@ -212,6 +213,7 @@ def _check_grids(name: str, sweeps: list[list[SweepPoint]], labels: list[str]) -
 
 
 def collect(runs: list[ScenarioRun], fa_max: float, methods: tuple = METHODS) -> dict:
+    from atr_ros.core.evaluate import points_auc
     rows, per_method = [], {m: [] for m in methods}
     labels = []
     for run in runs:
