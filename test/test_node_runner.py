@@ -146,3 +146,13 @@ def test_a_signal_during_a_frame_ends_the_node_silently_with_status_0(tmp_path, 
     assert rc == 0, log[-2000:]
     after_ready = log.split("detector ready", 1)[1]
     assert "ERROR" not in after_ready and "Traceback" not in after_ready and "failed" not in after_ready, after_ready
+
+
+def test_fusion_takes_qos_overrides_of_uavs_that_join_later(tmp_path):
+    from atr_ros.tools.procs import ProcessGroup
+    p = tmp_path / "fusion.yaml"
+    p.write_text("/**:\n  ros__parameters:\n    qos_overrides:\n      /uav9/atr/detections:\n"
+                 "        subscription: {reliability: reliable}\n")
+    with ProcessGroup(tmp_path / "logs", env=ros_env(tmp_path)) as procs:
+        procs.start("fusion", [venv_bin("fusion"), "--ros-args", "--params-file", str(p)])
+        assert procs.wait_for_log("fusion", "fusion ready", 60), procs.procs["fusion"].tail()

@@ -529,8 +529,11 @@ def _follow(path: str, prefix: str, done: threading.Event) -> None:
 def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, str]]:
     p = argparse.ArgumentParser(prog="atr launch", description="Run an atr_ros XML launch file "
                                 "(launch/*.launch.xml) with the project's process group: the subset of the "
-                                "ROS 2 launch XML front-end that `ros2 launch` also reads (see docs/detector.md "
-                                "'Launch files'); anything else is refused by name.")
+                                "ROS 2 launch XML front-end that `ros2 launch` also reads; anything else is "
+                                "refused by name.",
+                                epilog="supported tags: " + ", ".join(t for t in TAGS if t != "push_ros_namespace")
+                                + "; substitutions: " + ", ".join(f"$({n})" for n in SUBSTITUTIONS)
+                                + "; if/unless on every action; only atr_ros's executables run.")
     p.add_argument("file", help="launch file (a path, or the name of one in atr_ros's launch/ folder)")
     p.add_argument("arguments", nargs="*", metavar="NAME:=VALUE", help="launch arguments")
     p.add_argument("--show-args", "-s", action="store_true", help="print the arguments the file declares and exit")
