@@ -20,7 +20,7 @@ import pytest
 
 from atr_ros.core.camera import CameraPose, PinholeCamera
 from atr_ros.interfaces.convert import array_to_image, camera_pose_to_pose, camera_to_camera_info, make_header
-from atr_ros.interfaces.qos import camera_qos, reliable_qos
+from atr_ros.interfaces.qos import reliable_qos
 from atr_ros.paths import config_path
 from atr_ros.tools.procs import ProcessGroup, venv_bin
 
@@ -39,15 +39,15 @@ def big_bag(tmp_path_factory):
     path = tmp_path_factory.mktemp("big") / "big.mcap"
     camera = PinholeCamera.from_fov(1920, 1080, 60.0)
     pose = CameraPose.looking_down([0.0, 0.0, 30.0], 90.0)
-    with BagWriter(path) as w:
+    with BagWriter(path) as w:             # reliable, keep last 10: what a camera driver offers
         for k in range(FRAMES):
             stamp = START_NS + k * PERIOD_NS
             rgb = np.full((1080, 1920, 3), 30 + k, np.uint8)
             w.write(f"{NS}/camera/camera_info", camera_to_camera_info(camera, make_header(stamp, "cam")), stamp,
-                    qos=camera_qos())
+                    qos=reliable_qos(10))
             w.write(f"{NS}/pose", camera_pose_to_pose(pose, make_header(stamp, "map")), stamp, qos=reliable_qos())
             w.write(f"{NS}/camera/image_raw", array_to_image(rgb, "rgb8", make_header(stamp, "cam")), stamp,
-                    qos=camera_qos())
+                    qos=reliable_qos(10))
     return path
 
 
