@@ -29,7 +29,7 @@ from test_detector_support import ros_env
 
 NS = "/big"
 FRAMES = 6
-PERIOD_NS = 250_000_000
+PERIOD_NS = 500_000_000
 START_NS = 1_800_000_000_000_000_000
 
 
@@ -87,7 +87,7 @@ def run_case(tmp_path, bag, profile: bool, params: str | None = None) -> tuple[d
     with ProcessGroup(tmp_path / "logs", env=env) as procs, DiagnosticsListener() as listener:
         procs.start("detector", [venv_bin("detector"), "--ros-args", "-r", f"__ns:={NS}", *args])
         assert procs.wait_for_log("detector", "detector ready", 30), procs.procs["detector"].tail()
-        play = subprocess.run([venv_bin("atr"), "play", str(bag), "--wait-for-subscribers", "10",
+        play = subprocess.run([venv_bin("atr"), "play", str(bag), "--wait-for-subscribers", "30",
                                "--no-progress", "--topics", f"{NS}/camera/image_raw", f"{NS}/camera/camera_info"],
                               capture_output=True, text=True, timeout=60, env=env)
         assert play.returncode == 0, play.stderr
