@@ -35,7 +35,7 @@ from std_msgs.msg import Header, String
 from std_srvs.srv import SetBool
 from visualization_msgs.msg import MarkerArray
 
-from atr_ros.core.detector_params import DETECTOR_PARAMS, thresholds_from_values
+from atr_ros.core.detector_params import DETECTOR_PARAMS, resolve_detector_values, thresholds_from_values
 from atr_ros.interfaces.classes import class_list, classes_message
 from atr_ros.interfaces.convert import stamp_to_ns
 from atr_ros.interfaces.qos import (diagnostics_qos, latched_qos, overridable, reliable_qos,
@@ -54,13 +54,6 @@ STOP_WAIT_S = 2.0
 PIPELINE_FIELDS = tuple(n for n in RUNTIME_PIPELINE_FIELDS if not any(s.name == n and s.node_only for s in DETECTOR_PARAMS))
 
 
-def is_threshold_of_unknown_class(name: str) -> bool:
-    """`thresholds.<class>.t1|t2`: for a class the targets file lacks it is ignored with a
-    warning (as `atr detect` does), not refused."""
-    parts = name.split(".")
-    return len(parts) == 3 and parts[0] == "thresholds" and parts[2] in ("t1", "t2")
-
-
 class DetectorNode(Node):
     def __init__(self, **kwargs):
         super().__init__("detector", **kwargs)
@@ -73,9 +66,8 @@ class DetectorNode(Node):
         self.pipeline.update(thresholds=thresholds_from_values(th_values, self.pipeline.class_names))
         declared_names = {s.name for s in threshold_specs}
         overrides = getattr(self, "_parameter_overrides", {})     # rclpy keeps no public list of them
-        for name in sorted(n for n in overrides if is_threshold_of_unknown_class(n)):
-            if name not in declared_names:   # rclpy would drop it silently
-                self.get_logger().warning(f"ignoring parameter {name}: no such class in the targets file")
+        for name in sorted(n for n in overrides if n not in declared_names and self.ignored_parameter(n)):
+            self.get_logger().warning(f"ignoring parameter {name}: no such class in the targets file")
         self._pose_wait = values["pose_wait"]
         self._publish_annotated = values["publish_annotated"]
         self._detection3d = None
@@ -139,8 +131,15 @@ class DetectorNode(Node):
             + ("" if self._enabled else "; paused (enabled is false)"))
 
     def ignored_parameter(self, name: str) -> bool:
-        """Names the start-up check lets pass although undeclared (they were warned about)."""
-        return is_threshold_of_unknown_class(name)
+        """A threshold of a class the targets file lacks: ignored with a warning, not refused, by
+        the rule `atr detect` applies (resolve_detector_values)."""
+        if not name.startswith("thresholds."):
+            return False
+        try:
+            resolve_detector_values({name: 0.5}, self.pipeline.models, name, warn=lambda text: None)
+        except ValueError:
+            return False
+        return True
 
     # --- parameters ---------------------------------------------------------------------------
 

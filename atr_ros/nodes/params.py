@@ -10,7 +10,6 @@ the node that it never declared (a misspelt key in a params file) is refused at 
 """
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -167,21 +166,11 @@ def override_source(name: str, params_files: Iterable[str], node_name: str, name
 def check_params_file(path: str) -> str | None:
     """None when `path` is a readable, non-empty ROS params file, else the reason (naming it)."""
     import yaml
-    if not os.path.exists(path):
-        return f"{path}: params file not found"
-    if os.path.isdir(path):
-        return f"{path}: is a directory, not a params file"
     try:
-        with open(path) as f:
-            doc = yaml.safe_load(f)
-    except yaml.YAMLError as e:
-        return f"{path}: not valid YAML: {' '.join(str(e).split())}"
-    except (OSError, UnicodeDecodeError) as e:
-        return f"{path}: cannot read params file: {e}"
-    if doc is None:
-        return f"{path}: the params file is empty (a params file maps node names to 'ros__parameters')"
-    try:
-        load_params_file(path, "node")
+        load_params_file(path, "node")      # missing, a directory, not YAML, not a params file
     except ValueError as e:
         return str(e)
+    with open(path) as f:
+        if yaml.safe_load(f) is None:
+            return f"{path}: the params file is empty (a params file maps node names to 'ros__parameters')"
     return None

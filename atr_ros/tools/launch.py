@@ -88,11 +88,13 @@ class _Parser:
 
     def template(self, stop: str = "") -> list:
         """Fragments up to the end (or the closing quote `stop`)."""
+        return self._pieces(stop)
+
+    def _pieces(self, stops: str) -> list:
+        """Text and substitutions up to the end or one of the characters `stops`."""
         out, text = [], []
-        while self.i < len(self.s):
+        while self.i < len(self.s) and self.s[self.i] not in stops:
             c = self.s[self.i]
-            if stop and c == stop:
-                break
             if c == "\\" and self.i + 1 < len(self.s):
                 text.append(self.s[self.i + 1])
                 self.i += 2
@@ -134,23 +136,7 @@ class _Parser:
                 raise self.error(f"an unclosed {quote} quote")
             self.i += 1
             return value
-        out, text = [], []
-        while self.i < len(self.s) and self.s[self.i] not in " )":
-            c = self.s[self.i]
-            if c == "\\" and self.i + 1 < len(self.s):
-                text.append(self.s[self.i + 1])
-                self.i += 2
-            elif self.s.startswith("$(", self.i):
-                if text:
-                    out.append("".join(text))
-                    text = []
-                out.append(self.substitution())
-            else:
-                text.append(c)
-                self.i += 1
-        if text:
-            out.append("".join(text))
-        return out
+        return self._pieces(" )")
 
 
 def parse_substitutions(text: str, where: str = "") -> list:
