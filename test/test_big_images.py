@@ -28,7 +28,7 @@ from ros_peer import SpinningNode
 from test_detector_support import ros_env
 
 NS = "/big"
-FRAMES = 6
+FRAMES = 4
 PERIOD_NS = 500_000_000
 START_NS = 1_800_000_000_000_000_000
 

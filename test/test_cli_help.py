@@ -32,8 +32,10 @@ def test_help_imports_nothing_heavy_and_takes_under_half_a_second(command):
     assert (rc, has_usage) == ("0", "True"), res.stdout + res.stderr
     assert heavy == "", f"atr {command} --help imports {heavy}"
     best = float("inf")
-    for _ in range(3):                     # the best of three: the machine is shared
+    for _ in range(3):                     # the best of up to three: the machine is shared
         t0 = time.perf_counter()
         subprocess.run([venv_bin("atr"), command, "--help"], capture_output=True, timeout=60, check=True)
         best = min(best, time.perf_counter() - t0)
+        if best < 0.5:
+            break
     assert best < 0.5, f"atr {command} --help took {best:.2f} s"

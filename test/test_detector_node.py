@@ -247,3 +247,24 @@ def test_overload_drops_the_oldest_frames_and_latency_stays_bounded(rig):
     assert float(diag["latency_ms_max"]) < max(10 * frame_ms, 2000.0)
     dets, found, false = good_frame(peer, gray, state)
     assert (found, false) == (2, 0)
+
+
+def test_every_publisher_and_subscription_takes_qos_overrides(rig):
+    from rclpy.parameter_client import AsyncParameterClient
+    peer, procs, gray, state = rig
+    client = AsyncParameterClient(peer.node, f"{NS}/detector")
+    assert client.wait_for_services(timeout_sec=10.0)
+    future = client.list_parameters(prefixes=["qos_overrides"], depth=0)
+    end = time.monotonic() + 10
+    while not future.done() and time.monotonic() < end:
+        time.sleep(0.02)
+    names = future.result().result.names
+    topics = {}
+    for n in names:                      # qos_overrides.<topic>.<publisher|subscription>.<policy>
+        topic, entity, policy = n[len("qos_overrides."):].rsplit(".", 2)
+        topics.setdefault((topic, entity), set()).add(policy)
+    want = {(f"{NS}/{t}", "subscription") for t in ("camera/image_raw", "camera/camera_info", "pose")}
+    want |= {(f"{NS}/{t}", "publisher") for t in ("atr/detections", "atr/markers", "atr/annotated", "atr/classes")}
+    want |= {("/diagnostics", "publisher")}
+    assert set(topics) == want
+    assert all(p == {"history", "depth", "reliability"} for p in topics.values())

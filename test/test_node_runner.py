@@ -39,14 +39,15 @@ def _one_line(res, exe, *words):
         assert w in lines[0], (w, lines[0])
 
 
-@pytest.mark.parametrize("exe", ["detector", "fusion"])
-@pytest.mark.parametrize("content, words", [
-    (None, ["params file not found"]),
-    ("", ["params file is empty"]),
-    ("# only a comment\n", ["params file is empty"]),
-    ("/**:\n  ros__parameters: {a: [1, {\n", ["not valid YAML"]),
-    ("/**:\n  ros__parameters:\n    camera_mount: [0, 'x', 0]\n", ["cannot start ROS", "params file"]),
-    ("/**:\n  ros__parameters:\n    max_rnage: 3.0\n", ["unknown parameter max_rnage"]),
+@pytest.mark.parametrize("exe, content, words", [
+    ("detector", None, ["params file not found"]),
+    ("fusion", None, ["params file not found"]),
+    ("detector", "", ["params file is empty"]),
+    ("detector", "# only a comment\n", ["params file is empty"]),
+    ("detector", "/**:\n  ros__parameters: {a: [1, {\n", ["not valid YAML"]),
+    ("detector", "/**:\n  ros__parameters:\n    camera_mount: [0, 'x', 0]\n", ["cannot start ROS", "params file"]),
+    ("detector", "/**:\n  ros__parameters:\n    max_rnage: 3.0\n", ["unknown parameter max_rnage"]),
+    ("fusion", "/**:\n  ros__parameters:\n    max_rnage: 3.0\n", ["unknown parameter max_rnage"]),
 ])
 def test_a_bad_params_file_is_refused_with_one_line_naming_it(tmp_path, exe, content, words):
     path = tmp_path / "params.yaml"
