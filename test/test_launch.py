@@ -99,6 +99,13 @@ def test_what_atr_launch_does_not_support_is_refused_by_name(tmp_path, body, wor
     assert words in str(e.value), str(e.value)
 
 
+def test_python_and_yaml_launch_files_are_refused_by_name(tmp_path):
+    for name in ("x.launch.py", "x.launch.yaml"):
+        path = write(tmp_path, "launch: []\n", name)
+        with pytest.raises(LaunchError, match="atr launch reads XML launch files"):
+            load_launch(path, {})
+
+
 def test_the_command_refuses_an_undeclared_argument_with_one_line(tmp_path):
     res = subprocess.run([venv_bin("atr"), "launch", "swarm.launch.xml", "uvas:=2"], capture_output=True,
                          text=True, timeout=30)

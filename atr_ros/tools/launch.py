@@ -292,6 +292,9 @@ class Walker:
     # -- files and tags ----------------------------------------------------------------------
 
     def run_file(self, path: str, scope: Scope) -> None:
+        if path.endswith((".py", ".yaml", ".yml")):
+            raise LaunchError(f"{path}: atr launch reads XML launch files (*.launch.xml); Python and YAML "
+                              "launch files need ros2 launch")
         try:
             root = ET.parse(path).getroot()
         except FileNotFoundError:
