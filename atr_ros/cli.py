@@ -19,6 +19,7 @@ SUBCOMMANDS = {
     "suite": ("atr_ros.tools.suite", "the detector's robustness suite: randomised conditions, every method, one report"),
     "train-baseline": ("atr_ros.baselines.train", "train the Haar-feature boosted cascade baseline"),
     "bench": ("atr_ros.tools.bench", "time the detector's search modes against the FFT floor"),
+    "launch": ("atr_ros.tools.launch", "run an atr_ros XML launch file (launch/*.launch.xml) without ros2 launch"),
     "demo": ("atr_ros.tools.demo", "the main job: simulated 3-UAV swarm over DDS, end to end, with a report"),
     "soak": ("atr_ros.tools.soak", "long-run check: detector and fusion fed for minutes with bad and future-stamped input"),
 }

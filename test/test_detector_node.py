@@ -142,6 +142,8 @@ BAD_CASES = {
     "pose looking above the horizon": ("up", "skipped.above_horizon"),
     "no pose within max_pose_age": ("old_pose", "skipped.no_pose"),
     "image size differs from camera_info": ("size", "skipped.image_size_mismatch"),
+    "camera 1 cm above the ground": ("low", "skipped.unusable_geometry"),
+    "lens distortion k1 = -5": ("fold", "skipped.unusable_geometry"),
 }
 
 
@@ -168,6 +170,10 @@ def test_bad_input_is_skipped_counted_and_the_node_keeps_working(rig, case):
             pose = None                           # the last pose is 0.1 s old; make the image 3 s newer
             stamp = state.stamp = state.stamp + 3_000_000_000
             info, _, image = frame_messages(gray, CAMERA, POSE, stamp)
+        elif kind == "low":
+            _, pose, _ = frame_messages(gray, CAMERA, CameraPose.looking_down([0, 0, 0.01], 60.0), stamp)
+        elif kind == "fold":
+            info.d = [-5.0, 0.0, 0.0, 0.0, 0.0]
         elif kind == "size":
             small = gray[:120, :160].copy()
             _, _, image = frame_messages(small, CAMERA, POSE, stamp)
@@ -175,6 +181,7 @@ def test_bad_input_is_skipped_counted_and_the_node_keeps_working(rig, case):
     peer.send(*msgs)
     after = peer.wait_counter(counter, before)
     assert after == before + 1, f"{counter} did not move ({before} -> {after})"
+    assert peer.counter("skipped.detector_error") == 0          # named, not a bug
     assert peer.wait_detections(stamp, timeout=0.5) is None      # nothing published for the bad frame
     dets, found, false = good_frame(peer, gray, state)
     assert (found, false) == (2, 0)
@@ -243,3 +250,24 @@ def test_overload_drops_the_oldest_frames_and_latency_stays_bounded(rig):
     assert float(diag["latency_ms_max"]) < max(10 * frame_ms, 2000.0)
     dets, found, false = good_frame(peer, gray, state)
     assert (found, false) == (2, 0)
+
+
+def test_every_publisher_and_subscription_takes_qos_overrides(rig):
+    from rclpy.parameter_client import AsyncParameterClient
+    peer, procs, gray, state = rig
+    client = AsyncParameterClient(peer.node, f"{NS}/detector")
+    assert client.wait_for_services(timeout_sec=10.0)
+    future = client.list_parameters(prefixes=["qos_overrides"], depth=0)
+    end = time.monotonic() + 10
+    while not future.done() and time.monotonic() < end:
+        time.sleep(0.02)
+    names = future.result().result.names
+    topics = {}
+    for n in names:                      # qos_overrides.<topic>.<publisher|subscription>.<policy>
+        topic, entity, policy = n[len("qos_overrides."):].rsplit(".", 2)
+        topics.setdefault((topic, entity), set()).add(policy)
+    want = {(f"{NS}/{t}", "subscription") for t in ("camera/image_raw", "camera/camera_info", "pose")}
+    want |= {(f"{NS}/{t}", "publisher") for t in ("atr/detections", "atr/markers", "atr/annotated", "atr/classes")}
+    want |= {("/diagnostics", "publisher")}
+    assert set(topics) == want
+    assert all(p == {"history", "depth", "reliability"} for p in topics.values())

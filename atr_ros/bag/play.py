@@ -24,8 +24,6 @@ import time
 from dataclasses import dataclass, field
 
 from atr_ros.bag import BagError
-from atr_ros.bag.qos import describe, load_qos_overrides, offer_for_playback
-from atr_ros.bag.reader import BagReader
 from atr_ros.bag.session import eprint, ros_node, split_ros_args, stop_on_signals
 from atr_ros.outputs import atomic_file, output_file
 
@@ -179,6 +177,7 @@ class Player:
     """Publishes one bag through `node`. `run(stop)` returns PlayStats."""
 
     def __init__(self, reader: BagReader, options: PlayOptions, node):
+        from atr_ros.bag.qos import offer_for_playback
         self.reader, self.opt, self.node = reader, options, node
         self.start_ns, self.end_ns = play_window(reader, options)
         bag_topics = reader.topics
@@ -211,6 +210,7 @@ class Player:
             self.clock_pub = node.create_publisher(
                 Clock, "/clock", QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
     def describe(self) -> list[str]:
+        from atr_ros.bag.qos import describe
         lines = []
         for topic in self.topics:
             out = self.opt.remap.get(topic, topic)
@@ -342,6 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     own, ros_args = split_ros_args(list(sys.argv[1:] if argv is None else argv))
     args = build_parser().parse_args(own)
+    from atr_ros.bag.qos import load_qos_overrides
+    from atr_ros.bag.reader import BagReader
     try:
         opts = PlayOptions(rate=args.rate, loop=args.loop, start_s=args.start,
                            duration_s=args.duration, topics=args.topics,

@@ -21,17 +21,15 @@ import json
 import os
 import sys
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import numpy as np
-
-from atr_ros.baselines.frames import Frame, TruthBag, read_detections, read_fused
-from atr_ros.core import evaluate as ev
-from atr_ros.core.models import load_targets
-from atr_ros.core.records import DETECTION_DTYPE, empty
 from atr_ros.outputs import Stopped, check_output_dir, output_dir, signals_raise
 from atr_ros.paths import config_path
 from atr_ros.sim.progress import Progress
-from atr_ros.tools import report
+
+if TYPE_CHECKING:       # annotations only: the heavy modules load when a command runs
+    from atr_ros.baselines.frames import Frame, TruthBag
+    from atr_ros.core import evaluate as ev
 
 COMPARISONS = ("single", "matchtemplate", "haar")
 #: false-alarm budgets (per frame) at which each sweep's best Pd is reported
@@ -137,6 +135,8 @@ def _pipeline(args):
 
 def _score_frames(frames: list[Frame], records: dict, models, args,
                   class_agnostic: bool = False) -> list[ev.ScoredFrame]:
+    from atr_ros.core.records import DETECTION_DTYPE, empty
+    from atr_ros.core import evaluate as ev
     out = []
     for fr in frames:
         cands = records.get(fr.key)
@@ -153,6 +153,8 @@ def _class_figures(m: MethodResult, agnostic: list[ev.ScoredFrame], n_classes: i
     """Class-agnostic Pd and the confusion matrix of a method: of its declared detections when it
     declares (an operating point), else of those above the threshold of its best Pd within
     CONFUSION_FA false alarms per frame."""
+    from atr_ros.core import evaluate as ev
+    import numpy as np
     if m.operating is not None:
         m.confusion_at, keep = "declared", (lambda fr: fr.candidates["declared"].astype(bool))
         m.agnostic = ev.operating_point(agnostic)
@@ -168,6 +170,7 @@ def _class_figures(m: MethodResult, agnostic: list[ev.ScoredFrame], n_classes: i
 
 
 def _method(name, scored, args, lo=None, hi=None, operating=True, unit="frame") -> MethodResult:
+    from atr_ros.core import evaluate as ev
     grid = ev.threshold_grid(scored, ev.field_of("score"), args.steps, lo, hi)
     pts = ev.sweep(scored, ev.field_of("score"), grid)
     op = ev.operating_point(scored) if operating else None
@@ -185,6 +188,8 @@ def _run_comparisons(truth: TruthBag, frames: list[Frame], pipeline, args, model
     """Detections of every comparison method on the frames' images, keyed like the frames. A
     frame a method cannot search (e.g. no ground in view) counts as one with no detections,
     and is reported in `notes`."""
+    from atr_ros.core.records import DETECTION_DTYPE, empty
+    import numpy as np
     from atr_ros.baselines.correlation import CorrelationBaseline
 
     runners = {m: CorrelationBaseline(pipeline, m) for m in args.compare if m != "haar"}
@@ -217,6 +222,7 @@ def _run_comparisons(truth: TruthBag, frames: list[Frame], pipeline, args, model
 
 
 def _table31(scored: list[ev.ScoredFrame], t1s, t2s, t0: int) -> tuple[list[dict], dict]:
+    from atr_ros.core import evaluate as ev
     rows = []
     common = {"t1": (0.0, 1.0), "t2": (0.0, 1.0)}
     for fr in scored:
@@ -236,6 +242,11 @@ def _table31(scored: list[ev.ScoredFrame], t1s, t2s, t0: int) -> tuple[list[dict
 
 def evaluate(args) -> dict:
     """Everything the report shows, as plain data (also written as summary.json)."""
+    import numpy as np
+
+    from atr_ros.baselines.frames import TruthBag, read_detections, read_fused
+    from atr_ros.core import evaluate as ev
+    from atr_ros.core.models import load_targets
     _check_args(args)
     targets = args.targets or config_path("targets.yaml")
     models = load_targets(targets)
@@ -338,6 +349,7 @@ def _point_dict(p: ev.SweepPoint | None) -> dict | None:
 
 def json_safe(v):
     """JSON-safe copy: NaN and infinities as null, numpy scalars as Python numbers."""
+    import numpy as np
     if isinstance(v, dict):
         return {str(k): json_safe(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
@@ -360,6 +372,8 @@ def _confusion_dict(m: MethodResult, classes: list[str]) -> dict | None:
 
 
 def write_report(res: dict, folder: str) -> None:
+    from atr_ros.core import evaluate as ev
+    from atr_ros.tools import report
     methods: dict[str, MethodResult] = res["methods"]
     with open(os.path.join(folder, "points.csv"), "w", newline="") as f:
         w = csv.writer(f)

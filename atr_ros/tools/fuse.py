@@ -18,20 +18,21 @@ import argparse
 import contextlib
 import sys
 from dataclasses import dataclass, field
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from atr_ros.bag import BagError
-from atr_ros.bag.reader import BagReader, open_recovering
-from atr_ros.bag.writer import BagWriter
-from atr_ros.core.footprint import FrameView
-from atr_ros.core.fusion import FusionParams, Refused, make_fuser, namespace_allowed
-from atr_ros.interfaces.convert import make_header
-from atr_ros.nodes.fusion import (DETECTIONS_SUFFIX, POINTCLOUD2, UavView, detections_from_message,
-                                  fused_markers, fused_message, load_classes, namespace_of)
 from atr_ros.core.params import STANDARD_PARAMETERS, load_params_file
 from atr_ros.outputs import Stopped, signals_raise
 from atr_ros.paths import config_path
+
+if TYPE_CHECKING:       # annotations only: the heavy modules load when a command runs
+    import numpy as np
+
+    from atr_ros.bag.reader import BagReader
+    from atr_ros.bag.writer import BagWriter
+    from atr_ros.core.footprint import FrameView
+    from atr_ros.core.fusion import FusionParams
+    from atr_ros.nodes.fusion import UavView
 
 NODE_NAME = "fusion"
 FUSED_TOPIC = "/atr/fused"
@@ -63,6 +64,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 
 def params_from_file(path: str | None, method: str | None = None) -> FusionParams:
     """FusionParams from a params file (the node's), validated as the node validates them."""
+    from atr_ros.core.fusion import FusionParams
     values = {}
     if path:
         values = {k: v for k, v in load_params_file(path, NODE_NAME).items() if k not in STANDARD_PARAMETERS}
@@ -90,6 +92,8 @@ class DetectionFrame:
 def _detection_topics(readers: list[BagReader], params: FusionParams, warn=None) -> set[str]:
     """The detection topics to fuse: input_topics, or every one in the namespaces uav_namespaces
     allows (the others are left out, with a warning)."""
+    from atr_ros.core.fusion import namespace_allowed
+    from atr_ros.nodes.fusion import DETECTIONS_SUFFIX, POINTCLOUD2, namespace_of
     found = {t for r in readers for t, ty in r.topics.items() if t.endswith(DETECTIONS_SUFFIX) and ty == POINTCLOUD2}
     bags = ", ".join(str(r.path) for r in readers)
     if params.input_topics:
@@ -114,6 +118,7 @@ def _load_views(readers: list[BagReader], namespaces: set[str], params: FusionPa
                 rejected: dict[str, int]) -> dict[str, UavView]:
     """Every pose and camera_info of the UAVs, read before any detection: a frame's view is then
     known whatever the order in which the bag logged the detection and its pose."""
+    from atr_ros.nodes.fusion import UavView
     views = {}
     for ns in namespaces:
         n = sum(r.message_count(f"{ns}/pose") for r in readers if f"{ns}/pose" in r.topics)
@@ -145,6 +150,8 @@ def load_detection_frames(bags: list[str], params: FusionParams,
     """Every detection frame of the bags (the UAVs of `params.input_topics`, or all), in stamp
     order, each with its FrameView. A bag cut short is read up to its last complete chunk
     (`warn` says how much was recovered). BagError / ValueError naming the bag and the problem."""
+    from atr_ros.bag.reader import open_recovering
+    from atr_ros.nodes.fusion import detections_from_message, namespace_of
     rejected = {} if rejected is None else rejected
     with contextlib.ExitStack() as stack:
         readers = [stack.enter_context(open_recovering(b, warn)) for b in bags]
@@ -171,6 +178,8 @@ def load_detection_frames(bags: list[str], params: FusionParams,
 
 class FuseRun:
     def __init__(self, args: argparse.Namespace):
+        from atr_ros.core.fusion import make_fuser
+        from atr_ros.nodes.fusion import load_classes
         self.args = args
         self.params = params_from_file(args.params, args.method)
         self.classes, self.class_names, self.sizes = load_classes(self.params)
@@ -181,6 +190,8 @@ class FuseRun:
         self.final = None
 
     def _write(self, writer: BagWriter, stamp_ns: int) -> None:
+        from atr_ros.interfaces.convert import make_header
+        from atr_ros.nodes.fusion import fused_markers, fused_message
         recs = self.fuser.fused(stamp_ns)
         writer.write(FUSED_TOPIC, fused_message(recs, stamp_ns, self.params.world_frame), stamp_ns)
         if not self.args.no_markers:
@@ -190,6 +201,8 @@ class FuseRun:
         self.final = recs
 
     def run(self) -> int:
+        from atr_ros.bag.writer import BagWriter
+        from atr_ros.core.fusion import Refused
         frames = load_detection_frames(self.args.bags, self.params, self.rejected)
         period = int(round(1e9 / self.params.publish_rate))
         tick = frames[0].stamp_ns
