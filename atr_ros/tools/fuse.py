@@ -260,12 +260,14 @@ def fit_evidence_main(args: argparse.Namespace) -> int:
                 samples.append((gt, f.records, f.view.camera, f.view.pose))
     if not samples:
         raise ValueError("no detection frame matches a ground-truth frame (stamp and namespace) with a known view")
-    fit = fit_evidence(samples, models)
+    fit = fit_evidence(samples, models, params.evidence_statistic)
     print(f"# fitted by atr fuse --fit-evidence on {len(samples)} frames: {fit['candidates']} candidates "
           f"({fit['hits']} hits, {fit['false_alarms']} false alarms), {fit['present']} present targets")
     print("    evidence:")
-    for k in ("evidence.z1_weight", "evidence.score_offset", "evidence.score_slope", "evidence.p_detect"):
-        print(f"      {k.split('.', 1)[1]}: {fit[k]}")
+    for k in ("evidence.statistic", "evidence.z1_weight", "evidence.score_offset", "evidence.score_slope",
+              "evidence.p_detect"):
+        if k in fit:
+            print(f"      {k.split('.', 1)[1]}: {fit[k]}")
     if "evidence.resolution_px" in fit:
         # the size curve is only worth shipping where the data show one (2 nats over a constant rate)
         gain, smallest = fit["resolution_gain"], fit["smallest_px"]

@@ -27,15 +27,15 @@ import math
 import os
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass, field
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from atr_ros.outputs import atomic_file
 from atr_ros.paths import config_path
-from atr_ros.tools.procs import ProcessGroup, venv_bin
+
+if TYPE_CHECKING:       # annotations only: the heavy modules load when a command runs
+    import numpy as np
 
 SCENE = """\
 name: soak
@@ -99,6 +99,7 @@ class Driver:
     detections and keeps the latest fused map."""
 
     def __init__(self, frames, camera_info, targets_xy):
+        import threading
         from geometry_msgs.msg import PoseStamped
         from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
@@ -157,6 +158,7 @@ class Driver:
             self._count(what)
 
     def uav2_detections(self) -> np.ndarray:
+        import numpy as np
         from atr_ros.core.records import DETECTION_DTYPE
         d = np.zeros(len(self.targets_xy), DETECTION_DTYPE)
         for rec, (x, y, cls) in zip(d, self.targets_xy):
@@ -174,6 +176,7 @@ class Driver:
 
     def send_malformed(self, kind: int, stamp_ns: int) -> None:
         """One message that is wrong in the `kind`-th way (cycled)."""
+        import numpy as np
         import copy
 
         from atr_ros.interfaces.convert import make_header, records_to_pointcloud2
@@ -258,6 +261,9 @@ def declared(fused) -> dict[int, tuple[float, float]]:
 
 
 def run(args) -> dict:
+    from atr_ros.tools.procs import ProcessGroup
+    import numpy as np
+    from atr_ros.tools.procs import venv_bin
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env["PYTHONUNBUFFERED"] = "1"

@@ -31,7 +31,6 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
 import yaml
 
 from atr_ros.outputs import publish_dir

@@ -151,20 +151,21 @@ def present_target_sizes(truth: np.ndarray, candidates: np.ndarray, models, came
     return FrameView(camera, pose).pixel_extent(xy, size), found[keep]
 
 
-def fit_evidence(frames, models) -> dict:
+def fit_evidence(frames, models, statistic: str = "score") -> dict:
     """The evidence method's calibration from labelled detector output.
 
     `frames`: iterable of (truth GROUND_TRUTH_DTYPE, candidates DETECTION_DTYPE, camera, pose)
     per frame. Returns {'evidence.z1_weight', 'evidence.score_offset', 'evidence.score_slope',
     'evidence.p_detect', 'evidence.resolution_px', 'evidence.resolution_slope'} (ROS names,
     rounded), the sample sizes ('candidates', 'hits', 'false_alarms', 'present') and the size
-    fit's 'resolution_gain' and 'smallest_px': (w, s0, slope) by `fit_pair_llr` on the hits (1)
-    and false alarms (0), don't-care candidates left out; p_detect = `detection_rate` of the
+    fit's 'resolution_gain' and 'smallest_px': (s0, slope) by `fit_score_llr` on the candidates'
+    scores (statistic 'score'), or (w, s0, slope) by `fit_pair_llr` on their (z1, z2) ('pair'),
+    the hits (1) and false alarms (0), don't-care candidates left out; p_detect = `detection_rate` of the
     present targets; the size curve by `fit_detection_curve` on the present targets' apparent
     sizes (with camera and pose; without a size dependence in the data, resolution_gain < 2,
     its resolution_px is only an upper bound below smallest_px)."""
     from atr_ros.core.evaluate import FALSE_ALARM, HIT
-    z1, z2, labels, present, hit, sizes, found = [], [], [], 0, 0, [], []
+    z1, z2, score, labels, present, hit, sizes, found = [], [], [], [], 0, 0, [], []
     for truth, cands, camera, pose in frames:
         out, n, h = label_candidates(truth, cands, models, camera, pose)
         if camera is not None and pose is not None:
@@ -174,14 +175,20 @@ def fit_evidence(frames, models) -> dict:
         keep = (out == HIT) | (out == FALSE_ALARM)
         z1.append(np.asarray(cands["z1"], float)[keep])
         z2.append(np.asarray(cands["z2"], float)[keep])
+        score.append(np.asarray(cands["score"], float)[keep])
         labels.append((out[keep] == HIT).astype(float))
         present += n
         hit += h
     cat = lambda v: np.concatenate(v) if v else np.zeros(0)
     y = cat(labels)
-    w, s0, slope = fit_pair_llr(cat(z1), cat(z2), y)
+    if statistic == "score":
+        s0, slope = fit_score_llr(cat(score), y)
+        fitted = {"evidence.statistic": "score"}
+    else:
+        w, s0, slope = fit_pair_llr(cat(z1), cat(z2), y)
+        fitted = {"evidence.statistic": "pair", "evidence.z1_weight": round(w, 3)}
     p_detect = min(detection_rate(hit, present), 0.99)      # a miss must stay possible
-    out = {"evidence.z1_weight": round(w, 3), "evidence.score_offset": round(s0, 3),
+    out = {**fitted, "evidence.score_offset": round(s0, 3),
            "evidence.score_slope": round(slope, 1), "evidence.p_detect": round(p_detect, 2),
            "candidates": int(y.size), "hits": int(y.sum()), "false_alarms": int(y.size - y.sum()),
            "present": int(present)}

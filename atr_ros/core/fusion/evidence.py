@@ -118,8 +118,8 @@ class EvidenceFuser(TrackerFuser):
     def _hit(self, det, frame: Frame) -> float:
         p = self.params
         floor = self._miss(int(det["class_id"]), (float(det["x"]), float(det["y"])), frame.view)
-        return hit_llr(calibrated_score(det, p.evidence_z1_weight), p.evidence_score_offset, p.evidence_score_slope,
-                       p.evidence_max_llr, floor=floor)
+        value = float(det["score"]) if p.evidence_statistic == "score" else calibrated_score(det, p.evidence_z1_weight)
+        return hit_llr(value, p.evidence_score_offset, p.evidence_score_slope, p.evidence_max_llr, floor=floor)
 
     # -- hooks ----------------------------------------------------------------------------------------
 

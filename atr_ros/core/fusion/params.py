@@ -103,6 +103,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     P("relative.shift_tolerance_px", 20.0, "largest deviation (pixels) of an object's shift along the "
       "flight from the frame's common shift", 0.1, 10000.0),
     # -- evidence: log-odds existence (beyond the thesis)
+    P("evidence.statistic", "score", "what a hit's log-likelihood ratio is computed from: score (the "
+      "detector's own score, which weighs each candidate by its significance against its background) or "
+      "pair (w * z1 + (1 - w) * z2 with w = z1_weight)", choices=("score", "pair")),
     P("evidence.score_offset", 0.836, "dual score s0 at which a candidate is as likely a target as not "
       "(its log-likelihood ratio is slope * (score - s0))", 0.0, 1.0),
     P("evidence.z1_weight", 0.239, "weight w of z1 in the calibrated score w * z1 + (1 - w) * z2 that a hit's "
