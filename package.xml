@@ -44,8 +44,8 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-trimesh-pip</exec_depend>
   <exec_depend>python3-skimage</exec_depend>
-  <!-- scikit-learn; also brings threadpoolctl, which rosdistro has no key for (scikit-learn
-       requires it, in Debian/Ubuntu as in pip) -->
+  <!-- threadpoolctl, which rosdistro has no key for: scikit-learn requires it (Debian/Ubuntu and
+       pip alike), so its key installs it -->
   <exec_depend>python3-sklearn</exec_depend>
   <!-- the one rosdep key that installs the `mcap` library (rosdistro has no key for mcap
        itself; the pip package mcap-ros2-support requires mcap) -->

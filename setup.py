@@ -36,7 +36,7 @@ setup(
     # the ros-jazzy-* wheels in the venv (requirements.txt pins every version).
     # (OpenCV is left out: ROS's python3-opencv installs no distribution metadata of that name)
     install_requires=["setuptools", "numpy", "scipy", "trimesh", "mcap", "PyYAML", "matplotlib",
-                      "scikit-image", "scikit-learn", "threadpoolctl"],
+                      "scikit-image", "threadpoolctl"],
     zip_safe=False,
     maintainer="atr_ros maintainers",
     maintainer_email="atr-ros@example.com",

@@ -62,27 +62,29 @@
       match_axis: v             # image coordinate the flight leaves unchanged (v: row, thesis x)
       tolerance_px: 6.0
       shift_tolerance_px: 20.0
-    # The evidence calibration (z1_weight, score_offset, score_slope, p_detect) was fitted on the
-    # real detector's output (config/detector.yaml of 2026-12-12) on scenarios the tests do not
-    # score it on: single_box, boxes_stripe, spheres_truck, tank_tree, ch5_four_frames (all five
-    # classes searched) and swarm3 with seed 12 (the swarm test uses seed 11), 110 frames, 4614
-    # candidates labelled against the ground truth with the evaluation's matching (302 hits, 4312
-    # false alarms; don't-care left out), 401 present targets: a logistic regression on (z1, z2)
-    # (atr_ros.core.fusion.calibrate.fit_pair_llr) and the fraction of present targets hit. Refit
-    # after a detector change with (bags from atr simulate + atr detect --params config/detector.yaml):
+    # The evidence calibration (score_offset, score_slope, p_detect) was fitted on the real
+    # detector's output (the default contrast statistic, no params file) on scenarios the tests do
+    # not score it on: the sample bags single_box, boxes_stripe, spheres_truck, tank_tree,
+    # ch5_four_frames and dark_targets (all five classes searched) and swarm3 with seed 12 (the
+    # swarm test uses seed 11): 113 frames, 1573 candidates labelled against the ground truth with
+    # the evaluation's matching (388 hits, 1185 false alarms; don't-care left out), 410 present
+    # targets: a logistic fit of the detector's score (atr_ros.core.fusion.calibrate.fit_score_llr)
+    # and the fraction of present targets with a candidate. z1_weight serves statistic: pair only
+    # (the thesis detector's (z1, z2) fit). Refit after a detector change with (bags from atr
+    # simulate + atr detect):
     #   atr fuse DET1.mcap DET2.mcap ... --fit-evidence --truth SIM1.mcap SIM2.mcap ...
     evidence:                   # log-odds existence (default)
-      z1_weight: 0.239          # hit LLR = slope * (w z1 + (1 - w) z2 - offset); z2 weighs more: the
-      score_offset: 0.836       #   pair keeps apart a box that sphere templates fit (z1 high, z2 low)
-      score_slope: 29.3         # LLR per unit of calibrated score
+      statistic: score          # hit LLR = slope * (score - offset) (score), or from w z1 + (1 - w) z2 (pair)
+      z1_weight: 0.239          # w of statistic: pair
+      score_offset: 0.795       # the score at which a candidate is as likely a target as clutter
+      score_slope: 23.8         # LLR per unit of score
       max_llr: 4.0              # clip of one frame's LLR
-      p_detect: 0.75            # a miss in view adds log(1 - p_d), p_d = p_detect / (1 + (resolution_px / a)^resolution_slope)
-      # a = the target's apparent size (f * longer side / slant range, px). NOT fitted: on the 110
+      p_detect: 0.95            # a miss in view adds log(1 - p_d), p_d = p_detect / (1 + (resolution_px / a)^resolution_slope)
+      # a = the target's apparent size (f * longer side / slant range, px). NOT fitted: on the 113
       # calibration frames above the present targets span a = 9.9-85 px and their detection rate
       # shows no size dependence (fit_detection_curve gains 0.0 log-likelihood over one rate; its
-      # a50 is unidentified below 9.9 px; misses go by class: tank, truck). 4 px / 4 is a prior
-      # consistent with that (p_d >= 0.73 above 9.9 px) that only takes the negative evidence
-      # away from targets a frame cannot resolve (2 px: p_d 0.04). 0 turns it off.
+      # a50 is unidentified below 9.9 px). 4 px / 4 is a prior consistent with that that only takes
+      # the negative evidence away from targets a frame cannot resolve. 0 turns it off.
       resolution_px: 4.0        # apparent size (px) at which p_d = p_detect / 2
       resolution_slope: 4.0     # steepness of p_d in log apparent size
       source_correlation: 0.25  # rho: n frames of one UAV count n / (1 + (n-1) rho)

@@ -27,9 +27,11 @@ def health(**kw) -> PipelineHealth:
 
 
 def feed(h, t0: float, t1: float, rate: float, image=True, info=True, process=True) -> float:
-    """Frames at `rate` Hz in [t0, t1): camera_info, image, processed at once."""
-    t = t0
-    while t < t1:
+    """Frames at `rate` Hz in [t0, t1): camera_info, image, processed at once. Returns the time
+    of the last frame fed (t0 + k / rate, computed without accumulating rounding)."""
+    k, last = 0, t0
+    while t0 + k / rate < t1:
+        t = t0 + k / rate
         if info:
             h.note_reference(t)
         if image:
@@ -37,8 +39,8 @@ def feed(h, t0: float, t1: float, rate: float, image=True, info=True, process=Tr
             if process:
                 h.begin_frame(t)
                 h.note_processed(0.01, 0.02, now=t + 0.02)
-        t += 1.0 / rate
-    return t1
+        last, k = t, k + 1
+    return last
 
 
 def test_no_input_is_stale_and_camera_info_without_images_is_an_error():
@@ -51,8 +53,8 @@ def test_no_input_is_stale_and_camera_info_without_images_is_an_error():
     assert level == ERROR and "no image in the last 5 s while camera_info arrives" in message
     assert snap["expected_rate_hz"] == pytest.approx(5.0, abs=0.25) and snap["expected_rate_source"] == "camera_info"
     h2 = health()
-    feed(h2, t0, t0 + 6.0, 5.0)
-    assert h2.grade(now=t0 + 20.0)[:2] == (STALE, "no image for 14.0 s")
+    last = feed(h2, t0, t0 + 6.0, 5.0)
+    assert h2.grade(now=t0 + 20.0)[:2] == (STALE, f"no image for {t0 + 20.0 - last:.1f} s")
 
 
 @pytest.mark.parametrize("image_rate, level, words", [

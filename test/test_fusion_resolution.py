@@ -53,7 +53,8 @@ def test_detection_probability_numbers():
 
 
 def test_near_miss_outweighs_far_miss_and_below_resolution_is_nearly_nothing():
-    p = FusionParams()                                               # shipped: p_detect 0.75, a50 4 px, k 4
+    p = FusionParams().with_ros({"evidence.p_detect": 0.75, "evidence.resolution_px": 4.0,
+                                 "evidence.resolution_slope": 4.0})  # the test's own, not the shipped tuning
     near = miss_after_hit(60.0, p)                                   # 2 m at 60 m: 18.5 px
     mid = miss_after_hit(250.0, p)                                   # 4.43 px
     far = miss_after_hit(480.0, p)                                   # 2.31 px, inside max_range 500

@@ -25,7 +25,6 @@ DATA = yaml.safe_load((REPO / "test" / "data" / "rosdep" / "rosdistro_keys.yaml"
 IMPORT_KEYS = {
     "numpy": "python3-numpy", "scipy": "python3-scipy", "cv2": "python3-opencv", "yaml": "python3-yaml",
     "matplotlib": "python3-matplotlib", "trimesh": "python3-trimesh-pip", "skimage": "python3-skimage",
-    "sklearn": "python3-sklearn",
     # no key of its own in rosdistro: scikit-learn requires it (Debian/Ubuntu and pip alike)
     "threadpoolctl": "python3-sklearn",
     # no key of its own in rosdistro: the mcap-ros2-support key's pip package requires mcap

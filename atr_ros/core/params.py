@@ -120,6 +120,23 @@ class ParamSpec:
         return None
 
 
+def markdown_table(specs: Iterable[ParamSpec]) -> str:
+    """A parameter table as markdown (name, default, range or choices, run time, description):
+    the docs print the node's own table, never a copy (test/test_docs_tables.py)."""
+    rows = ["| parameter | default | range | run time | meaning |", "|---|---|---|---|---|"]
+    for s in specs:
+        d = s.default
+        default = "`\"\"`" if d == "" else ("[" + ", ".join(f"{v:g}" for v in d) + "]" if s.numeric_array else
+                                           ("[]" if isinstance(d, (list, tuple)) else
+                                            str(d).lower() if isinstance(d, bool) else f"{d:g}" if isinstance(d, float)
+                                            else str(d)))
+        rng = (f"[{s.range[0]:g}, {s.range[1]:g}]" if s.range else ", ".join(s.choices) if s.choices else
+               f"{' or '.join(map(str, s.length))} numbers" if s.length else type(d).__name__ if not
+               isinstance(d, (list, tuple)) else "list")
+        rows.append(f"| `{s.name}` | {default} | {rng} | {'no' if s.read_only else 'yes'} | {s.description} |")
+    return "\n".join(rows)
+
+
 def python_value(v):
     """A parameter value as plain Python (arrays and tuples as lists)."""
     if hasattr(v, "tolist"):
