@@ -40,23 +40,21 @@
     max_gate_distance: 6.0      # m, association gate cap
     # The threshold pair of the averaged metrics (thesis Figs. 5.1-5.4), chosen on the real
     # detector's output of the simulated chapter 5 scenario (test/test_fusion_sim.py, sphere-only
-    # search, docs/fusion.md "Results"): the spheres average z1 0.75-0.83, z2 0.99-1.0; the box
-    # that the sphere templates fit averages z1 0.96 but z2 0.71 (its bright body spills over the
-    # template's surround), the ground around reaches z1 <= 0.29. So t2 = 0.80 (the detector's
-    # T2) rejects the box's averaged pair, t1 = 0.40 keeps the sphere half under the tree, and a
-    # frame that saw a target without a candidate (below the detector's T1 = 0.5) counts
-    # miss_z1 = 0.38, the lowest z1 the hidden sphere scored below T1 (0.39, 0.44 with T1 lowered),
-    # and miss_z2 = t2 (no candidate says nothing of z2).
+    # search, the default contrast statistic): the spheres average z1 0.78-0.94, z2 0.88-1.0; the
+    # box that the sphere templates fit averages z1 0.80 but z2 0.76 (its corners spill over the
+    # disk's surround); clutter reaches z1 0.70-0.75 once. So t2 = 0.80 rejects the box's averaged
+    # pair, t1 = 0.75 the clutter, and a frame that saw a target without a candidate (below the
+    # detector's T1 = 0.7) counts miss_z1 = 0.65 and miss_z2 = t2 (no candidate says nothing of z2).
     geometric:                  # thesis method 1 with pose
-      t1: 0.40                  # threshold on the averaged z1
+      t1: 0.75                  # threshold on the averaged z1
       t2: 0.80                  # threshold on the averaged z2
-      miss_z1: 0.38             # z1 counted when the view covered the target but no candidate came
+      miss_z1: 0.65             # z1 counted when the view covered the target but no candidate came
       miss_z2: 0.80
       min_frames: 2             # frames averaged before a failing target is dropped
     relative:                   # thesis method 2 (one UAV, straight flight)
-      t1: 0.40                  # as geometric
+      t1: 0.75                  # as geometric
       t2: 0.80
-      miss_z1: 0.38
+      miss_z1: 0.65
       miss_z2: 0.80
       min_frames: 2
       match_axis: v             # image coordinate the flight leaves unchanged (v: row, thesis x)

@@ -19,6 +19,7 @@ import yaml
 from test_fusion_helpers import load_truth, nearest, pd_fa, single_vs_fused
 from test_fusion_offline import read_fused
 
+from atr_ros.core.fusion import FusionParams
 from atr_ros.core.models import load_targets
 from atr_ros.sim import simulate
 from atr_ros.sim.scenario import load_scenario
@@ -148,13 +149,16 @@ def test_fit_evidence_on_the_swarm_bags(swarm, capsys):
     params = "config/fusion.yaml"
     assert fuse.main([det, "--fit-evidence", "--truth", sim, "--params", params]) == 0
     out = capsys.readouterr().out
-    fitted = {line.split(":")[0].strip(): float(line.split(":")[1]) for line in out.splitlines()[2:]
-              if not line.strip().startswith("#")}
+    lines = [line for line in out.splitlines()[2:] if not line.strip().startswith("#")]
+    fitted = {line.split(":")[0].strip(): line.split(":")[1].strip() for line in lines}
     print(out)
-    assert {"z1_weight", "score_offset", "score_slope", "p_detect"} <= set(fitted) <= \
-        {"z1_weight", "score_offset", "score_slope", "p_detect", "resolution_px", "resolution_slope"}
+    assert fitted.pop("statistic") == "score"          # the shipped config's evidence.statistic
+    fitted = {k: float(v) for k, v in fitted.items()}
+    assert {"score_offset", "score_slope", "p_detect"} <= set(fitted) <= \
+        {"score_offset", "score_slope", "p_detect", "resolution_px", "resolution_slope"}
     # near the shipped constants, which were fitted on other scenarios and another seed
-    assert abs(fitted["z1_weight"] - 0.239) < 0.25 and abs(fitted["score_offset"] - 0.836) < 0.08
+    shipped = FusionParams()
+    assert abs(fitted["score_offset"] - shipped.evidence_score_offset) < 0.08
     assert fitted["score_slope"] > 5 and 0.5 <= fitted["p_detect"] <= 0.99
     with pytest.raises(SystemExit):           # one truth bag per detection bag
         fuse.main([det, "--fit-evidence", "--truth", sim, sim, "--params", params])

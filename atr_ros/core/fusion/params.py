@@ -80,18 +80,18 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     P("gate_sigma", 3.0, "association gate in standard deviations (Mahalanobis distance)", 0.5, 20.0),
     P("max_gate_distance", 6.0, "association gate cap (m), whatever the uncertainty", 0.1, 1000.0),
     # -- geometric: thesis method 1 generalised with pose
-    P("geometric.t1", 0.40, "threshold on the averaged first metric z1 (normalised)", 0.0, 1.0),
+    P("geometric.t1", 0.75, "threshold on the averaged first metric z1 (normalised)", 0.0, 1.0),
     P("geometric.t2", 0.80, "threshold on the averaged second metric z2 (normalised)", 0.0, 1.0),
-    P("geometric.miss_z1", 0.38, "z1 counted for a frame whose view covered the target but had no "
+    P("geometric.miss_z1", 0.65, "z1 counted for a frame whose view covered the target but had no "
       "candidate there (the detector's T1 rejected it, so its z1 was lower)", 0.0, 1.0),
     P("geometric.miss_z2", 0.80, "z2 counted for such a frame (a missing candidate says z1 < T1, "
       "nothing of z2: the default, = t2, neither fails nor rescues a target's z2)", 0.0, 1.0),
     P("geometric.min_frames", 2, "a target is dropped for failing the averaged pair only after this "
       "many frames", 1, 1000),
     # -- relative: thesis method 2
-    P("relative.t1", 0.40, "threshold on the averaged z1 of a label", 0.0, 1.0),
+    P("relative.t1", 0.75, "threshold on the averaged z1 of a label", 0.0, 1.0),
     P("relative.t2", 0.80, "threshold on the averaged z2 of a label", 0.0, 1.0),
-    P("relative.miss_z1", 0.38, "z1 counted for a frame in which a label should be in the image but "
+    P("relative.miss_z1", 0.65, "z1 counted for a frame in which a label should be in the image but "
       "has no match", 0.0, 1.0),
     P("relative.miss_z2", 0.80, "z2 counted for such a frame (see geometric.miss_z2)", 0.0, 1.0),
     P("relative.min_frames", 2, "a label is dropped for failing the averaged pair only after this "
