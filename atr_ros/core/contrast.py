@@ -86,25 +86,45 @@ def statistic_from_sums(s_in, n_in, s_w, q_w, n_w, full, s_top=None, n_top=None)
     n_w = np.asarray(n_w, np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = s_w / n_w
-        var = q_w / n_w - mean * mean
+        var = q_w / n_w
+        var -= mean * mean                      # the window's variance (float64: a difference)
         n_out = n_w - n_in
         d = s_in - n_in * mean
-        ok = (n_in > 0) & (n_out > 0) & (var > FLAT_VARIANCE)
-        between = d * d * n_w / (n_in * n_out)
-        delta = np.where(ok, d * n_w / (n_in * n_out), 0.0)
-        sign = np.sign(d)
-        if s_top is not None:
+        inside_out = n_in * n_out
+        ok = (inside_out > 0) & (var > FLAT_VARIANCE)
+        delta = d * n_w
+        delta /= inside_out
+        if s_top is None:
+            r = d / np.sqrt(inside_out * var)
+        else:
+            between = d * delta
             n_rest = n_in - n_top
             split = (n_top > 0) & (n_rest > 0)
             mu_top = s_top / n_top
             mu_rest = (s_in - s_top) / n_rest
             mu_out = (s_w - s_in) / n_out
             between = np.where(split, between + n_top * n_rest / n_in * (mu_top - mu_rest) ** 2, between)
-            sign = np.where(split, np.sign(mu_top - mu_out), sign)
-        r = np.where(ok, sign * np.sqrt(np.clip(between / (n_w * var), 0.0, 1.0)), 0.0)
+            sign = np.where(split, np.sign(mu_top - mu_out), np.sign(d))
+            r = sign * np.sqrt(np.clip(between / (n_w * var), 0.0, 1.0))
+        r[~ok] = 0.0
+        delta[~ok] = 0.0
+    np.clip(r, -1.0, 1.0, out=r)
     if np.any(n_w < full):
         r *= evidence_weight(n_w / full)
     return r, delta
+
+
+def contrast_from_sums(s_in, n_in, s_w, n_w) -> np.ndarray:
+    """Delta = mu_in - mu_out alone from window sums (as `statistic_from_sums`), 0 where a part
+    is empty."""
+    n_w = np.asarray(n_w, np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n_out = n_w - n_in
+        delta = s_in * n_w - n_in * s_w
+        inside_out = n_in * n_out
+        delta /= inside_out
+        delta[~(inside_out > 0)] = 0.0
+    return delta
 
 
 def template_fft_shape(shape: tuple[int, int], mask_shape: tuple[int, int],

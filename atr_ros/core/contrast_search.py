@@ -29,7 +29,7 @@ Pure numpy / scipy: no ROS here.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.fft as sfft
@@ -47,10 +47,11 @@ SCREEN_SIGNIFICANCE = 2.0
 #: ... and whose proxy correlation reaches t1 less this (the proxy, smaller than a box's or a
 #: truck's silhouette, fits a little worse than the best template does).
 SCREEN_FIT_SLACK = 0.25
-#: Local maxima of the proxy's correlation over (2 r + 1)^2 neighbourhoods seed the exact
-#: evaluation, with the centres within PEAK_REACH of them.
+#: Local maxima of the proxy's correlation over (2 r + 1)^2 neighbourhoods of the half-resolution
+#: screen seed the exact evaluation, with the cells within PEAK_REACH of them (each cell its 2 x 2
+#: pixels and the pixel around them).
 PEAK_RADIUS = 2
-PEAK_REACH = 2
+PEAK_REACH = 1
 #: A class with at most this many templates evaluates all of them at every seed; one with more,
 #: each azimuth run's templates at that run's seeds.
 ALL_TEMPLATES_UP_TO = 12
@@ -105,6 +106,18 @@ class FrameImage:
         self.pad = int(pad)
         self.padded = np.pad(X, self.pad)
         self._padded_integrals = None
+        self._coarse = None
+        self._spectra: dict = {}
+
+    def coarse(self) -> "FrameImage":
+        """The frame at half resolution (2 x 2 block means; an odd last row or column alone),
+        for the fast screen (made once)."""
+        if self._coarse is None:
+            M, N = self.shape
+            X = np.pad(self.X, ((0, M % 2), (0, N % 2)), mode="edge")
+            half = X.reshape(X.shape[0] // 2, 2, X.shape[1] // 2, 2).mean(axis=(1, 3)).astype(np.float32)
+            self._coarse = FrameImage(half, self.pad // 2 + 2)
+        return self._coarse
 
     def crop(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
         M, N = self.shape
@@ -116,9 +129,21 @@ class FrameImage:
                                       contrast.integral(np.square(self.padded, dtype=np.float64)))
         return self._padded_integrals
 
-    def window_sums(self, size: tuple[int, int], anchor: tuple[int, int], rect):
+    def spectrum(self, crop: np.ndarray, origin: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:
+        """rfft2 of a crop of the frame (at `origin`) at an FFT size, kept for the frame: the
+        classes of a band share it."""
+        key = (origin, crop.shape, shape)
+        hit = self._spectra.get(key)
+        if hit is None:
+            hit = sfft.rfft2(crop, s=shape)
+            self._spectra[key] = hit
+        return hit
+
+    def window_sums(self, size: tuple[int, int], anchor: tuple[int, int], rect, squares: bool = True,
+                    step: int = 1):
         """(s_w, q_w, n_w) of a size[0] x size[1] window (centre element `anchor`) at every
-        window centre of rect, over the window's pixels inside the frame."""
+        `step`-th window centre of rect in each direction, over the window's pixels inside the
+        frame (q_w None without `squares`)."""
         r0, r1, c0, c1 = rect
         I1, I2 = self.padded_integrals()
         P = self.pad
@@ -127,25 +152,26 @@ class FrameImage:
         nr, nc = r1 - r0, c1 - c0
 
         def box(I):
-            return (I[a0 + h:a0 + h + nr, b0 + w:b0 + w + nc] - I[a0:a0 + nr, b0 + w:b0 + w + nc]
-                    - I[a0 + h:a0 + h + nr, b0:b0 + nc] + I[a0:a0 + nr, b0:b0 + nc])
+            return (I[a0 + h:a0 + h + nr:step, b0 + w:b0 + w + nc:step] - I[a0:a0 + nr:step, b0 + w:b0 + w + nc:step]
+                    - I[a0 + h:a0 + h + nr:step, b0:b0 + nc:step] + I[a0:a0 + nr:step, b0:b0 + nc:step])
         M, N = self.shape
-        top = np.arange(r0, r1) - anchor[0]
-        left = np.arange(c0, c1) - anchor[1]
+        top = np.arange(r0, r1, step) - anchor[0]
+        left = np.arange(c0, c1, step) - anchor[1]
         rows_in = np.clip(top + h, 0, M) - np.clip(top, 0, M)
         cols_in = np.clip(left + w, 0, N) - np.clip(left, 0, N)
-        return box(I1), box(I2), rows_in[:, None] * cols_in[None, :]
+        return box(I1), box(I2) if squares else None, rows_in[:, None] * cols_in[None, :]
 
 
-def inside_counts(img: FrameImage, prep_inside: float, mask_integral: np.ndarray, mask_shape, anchor, rect):
-    """The silhouette's pixels inside the frame at every window centre of rect: its own count
-    where the silhouette's box lies inside the frame, else from its integral image."""
+def inside_counts(img: FrameImage, prep_inside: float, mask_integral: np.ndarray, mask_shape, anchor, rect,
+                  step: int = 1):
+    """The silhouette's pixels inside the frame at every `step`-th window centre of rect: its
+    own count where the silhouette's box lies inside the frame, else from its integral image."""
     r0, r1, c0, c1 = rect
     M, N = img.shape
     J, K = mask_shape
-    out = np.full((r1 - r0, c1 - c0), float(prep_inside))
-    rows = np.arange(r0, r1)
-    cols = np.arange(c0, c1)
+    rows = np.arange(r0, r1, step)
+    cols = np.arange(c0, c1, step)
+    out = np.full((len(rows), len(cols)), float(prep_inside))
     rb = (rows - anchor[0] < 0) | (rows - anchor[0] + J > M)
     cb = (cols - anchor[1] < 0) | (cols - anchor[1] + K > N)
     if rb.any():
@@ -290,10 +316,19 @@ class Proxy:
     mask: np.ndarray
     anchor: tuple[int, int]
     margin: int
+    spectra: dict = field(default_factory=dict, repr=False)
+
+    def spectrum(self, shape: tuple[int, int]) -> np.ndarray:
+        """The mask's anchored spectrum at an FFT size (kept: few sizes recur)."""
+        hit = self.spectra.get(shape)
+        if hit is None:
+            hit = search.anchored_spectrum(self.mask, self.anchor, shape)
+            self.spectra[shape] = hit
+        return hit
 
 
 #: Consecutive azimuths share a proxy while their intersection keeps this share of the largest.
-PROXY_OVERLAP = 0.6
+PROXY_OVERLAP = 0.45
 
 
 def _proxy(full, members, margin: int) -> Proxy:
@@ -345,22 +380,26 @@ def run_templates(prep: PreparedClass, run_azimuths: np.ndarray, period: float, 
     return tuple(int(a) for a in np.flatnonzero((diff <= tolerance).any(axis=1)))
 
 
-def proxy_statistic(img: FrameImage, proxy: Proxy, rect):
-    """r (evidence-weighted) and Delta of the proxy at every window centre of rect (frame
-    pixels), by FFT of rect's crop."""
+def proxy_statistic(img: FrameImage, proxy: Proxy, rect, correlation: bool = True, step: int = 1):
+    """r (evidence-weighted) and Delta of the proxy at every `step`-th window centre of rect
+    (frame pixels, each direction), by FFT of rect's crop; with `correlation` False, (None,
+    Delta) at less cost."""
     r0, r1, c0, c1 = rect
     J, K = proxy.mask.shape
     reach = max(J, K) + proxy.margin + 1
     cr0, cc0 = max(r0 - reach, 0), max(c0 - reach, 0)
     crop = np.ascontiguousarray(img.crop(r0 - reach, r1 + reach, c0 - reach, c1 + reach))
     shape = contrast.template_fft_shape(crop.shape, proxy.mask.shape, proxy.anchor)
-    spec = sfft.rfft2(crop, s=shape) * search.anchored_spectrum(proxy.mask, proxy.anchor, shape)
-    s_in = sfft.irfft2(spec, s=shape)[r0 - cr0:r1 - cr0, c0 - cc0:c1 - cc0]
+    spec = img.spectrum(crop, (cr0, cc0), shape) * proxy.spectrum(shape)
+    s_in = sfft.irfft2(spec, s=shape)[r0 - cr0:r1 - cr0:step, c0 - cc0:c1 - cc0:step]
     m = proxy.margin
     size = (J + 2 * m, K + 2 * m)
-    s_w, q_w, n_w = img.window_sums(size, (proxy.anchor[0] + m, proxy.anchor[1] + m), rect)
+    s_w, q_w, n_w = img.window_sums(size, (proxy.anchor[0] + m, proxy.anchor[1] + m), rect, squares=correlation,
+                                    step=step)
     n_in = inside_counts(img, float(proxy.mask.sum()), contrast.integral(proxy.mask), proxy.mask.shape,
-                         proxy.anchor, rect)
+                         proxy.anchor, rect, step)
+    if not correlation:
+        return None, contrast.contrast_from_sums(s_in, n_in, s_w, n_w)
     return contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, float(size[0] * size[1]))
 
 
@@ -394,15 +433,68 @@ SPREAD_QUANTILE = 0.25
 SPREAD_NORMAL = 0.31864
 
 
+def class_proxy(prep: PreparedClass, run, margin: int, coarse: bool = False) -> Proxy:
+    """The proxy of an azimuth run (`_proxy`, or its half-resolution `_coarse_proxy`), kept on the
+    class's layout with its spectra: the same view's templates serve frame after frame."""
+    key = ("proxy", tuple(run), margin, coarse)
+    cache = prep.layout.sub_layouts
+    hit = cache.get(key)
+    if hit is None:
+        hit = _proxy(prep.layout.full, run, margin)
+        if coarse:
+            hit = _coarse_proxy(hit)
+        cache[key] = hit
+    return hit
+
+
+def _coarse_rect(rect):
+    r0, r1, c0, c1 = rect
+    return r0 // 2, -(-r1 // 2), c0 // 2, -(-c1 // 2)
+
+
+def _coarse_sub(rect, crect):
+    r0, r1, c0, c1 = _coarse_rect(rect)
+    return np.s_[r0 - crect[0]:r1 - crect[0], c0 - crect[2]:c1 - crect[2]]
+
+
+def _coarse_proxy(proxy: Proxy) -> Proxy:
+    """The proxy on the half-resolution grid: 2 x 2 block means of its mask (the window centre
+    in the block that holds it), half its surround ring."""
+    m = proxy.mask
+    ar, ac = proxy.anchor
+    top, left = ar % 2, ac % 2                      # put the anchor on an even element
+    J, K = m.shape[0] + top, m.shape[1] + left
+    padded = np.zeros((J + J % 2, K + K % 2), np.float32)
+    padded[top:top + m.shape[0], left:left + m.shape[1]] = m
+    coarse = padded.reshape(padded.shape[0] // 2, 2, padded.shape[1] // 2, 2).mean(axis=(1, 3))
+    return Proxy(coarse.astype(np.float32), ((ar + top) // 2, (ac + left) // 2), -(-proxy.margin // 2))
+
+
+def _full_seeds(keep: np.ndarray, crect, rect) -> np.ndarray:
+    """Full-resolution seeds of rect from half-resolution ones of crect: each coarse seed's 2 x 2
+    block and the pixel around it."""
+    r0, r1, c0, c1 = rect
+    out = np.zeros((r1 - r0, c1 - c0), bool)
+    ci, cj = np.nonzero(keep)
+    if not len(ci):
+        return out
+    base_r, base_c = 2 * (ci + crect[0]) - r0, 2 * (cj + crect[2]) - c0
+    for dr in range(-1, 3):
+        rr = np.clip(base_r + dr, 0, r1 - r0 - 1)
+        for dc in range(-1, 3):
+            out[rr, np.clip(base_c + dc, 0, c1 - c0 - 1)] = True
+    return out
+
+
 def tile_backgrounds(deltas: list[np.ndarray], rect, tiles: list[TileClass], trials: float
                      ) -> list[contrast.Background | None]:
     """Each tile's Background of a class: the median and a robust spread (SPREAD_QUANTILE) of
-    the class's proxy contrasts over the tile's window centres (every other row and column), the
-    proxies pooled. None for a tile with too few centres."""
+    the class's proxy contrasts over the tile's window centres (`deltas`: on every other row and
+    column of rect), the proxies pooled. None for a tile with too few centres."""
     out = []
     for tile in tiles:
-        r0, r1, c0, c1 = tile.rect
-        sub = np.concatenate([d[r0 - rect[0]:r1 - rect[0]:2, c0 - rect[2]:c1 - rect[2]:2].ravel() for d in deltas])
+        r0, r1, c0, c1 = (v - o for v, o in zip(tile.rect, (rect[0], rect[0], rect[2], rect[2])))
+        sub = np.concatenate([d[-(-r0 // 2):-(-r1 // 2), -(-c0 // 2):-(-c1 // 2)].ravel() for d in deltas])
         if sub.size < 64:
             out.append(None)
             continue
@@ -426,23 +518,28 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
     cprep = tiles[central].prep
     runs = azimuth_runs(cprep)
     margin = int(cprep.margins.max())
-    stats = [proxy_statistic(img, _proxy(cprep.layout.full, run, margin), rect) for run in runs]
-    backgrounds = tile_backgrounds([d for _, d in stats], rect, tiles, trials)
+    proxies = [class_proxy(cprep, run, margin) for run in runs]
+    # the background: the first run's proxy at full resolution, in both modes
+    backgrounds = tile_backgrounds([proxy_statistic(img, proxies[0], rect, correlation=False, step=2)[1]], rect,
+                                   tiles, trials)
     subs = [np.s_[t.rect[0] - rect[0]:t.rect[1] - rect[0], t.rect[2] - rect[2]:t.rect[3] - rect[2]] for t in tiles]
     seeds = []
     if mode == "fast":          # per run, the centres near the peaks of its proxy's screened fit
-        for pr, pd in stats:
+        coarse, crect = img.coarse(), _coarse_rect(rect)
+        for run in runs:
+            pr, pd = proxy_statistic(coarse, class_proxy(cprep, run, margin, coarse=True), crect)
             keep = np.zeros(pr.shape, bool)
             for p in polarities:
                 sign = 1.0 if p == 0 else -1.0
                 score = np.full(pr.shape, -np.inf)
-                for sub, bg in zip(subs, backgrounds):
+                for tile, bg in zip(tiles, backgrounds):
+                    sub = _coarse_sub(tile.rect, crect)
                     passed = sign * pr[sub] >= t1 - SCREEN_FIT_SLACK
                     if bg is not None:
                         passed &= bg.significance(pd[sub], p) >= SCREEN_SIGNIFICANCE
                     score[sub] = np.where(passed, sign * pr[sub], -np.inf)
                 keep |= near_peaks(score)
-            seeds.append(keep)
+            seeds.append(_full_seeds(keep, crect, rect))
     for ti, tile in enumerate(tiles):
         r0, r1, c0, c1 = tile.rect
         bg = backgrounds[ti]
