@@ -29,11 +29,12 @@ comparators:
 # tuning seeds' frames of the conditions run.
 haar:
   window: 12                # targets are 8-50 px across: a 12 px window (crop 1.25 x size) reaches 10 px
-  stages: 24
-  max_windows_per_image: 1.0  # stop adding stages once the cascade passes at most this many background windows per frame
-  max_weak: 60
-  features: 4000
-  augment: 6
+  stages: 20
+  max_false_alarms_per_frame: 1.0   # add stages until the cascade declares at most 1 false alarm per tuning frame
+  min_hit_rate: 0.99
+  max_weak: 50
+  features: 2000
+  augment: 4
 
 splits:
   tuning: [1001, 1002, 1003, 1004, 1005, 1006, 1007, 1008, 1009, 1010, 1011, 1012,

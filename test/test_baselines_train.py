@@ -156,21 +156,21 @@ def test_evaluate_refuses_a_folder_that_is_not_a_model(bags, tmp_path, capsys):
     assert "not_a_model" in err[0] and "model.json" in err[0]
 
 
-def test_other_classes_are_negatives_and_training_stops_at_the_window_budget(model, bags, tmp_path):
+def test_other_classes_are_negatives_and_training_stops_at_the_false_alarm_budget(model, bags, tmp_path):
     meta = json.loads((model / "model.json").read_text())
     box = meta["classes"]["box"]
     spheres = int(meta["skipped"]["sphere"].split()[0])          # "N target views (need 5)"
     assert spheres >= 1 and box["cross_class_negatives"] == 4 * spheres
-    assert box["windows_per_image"] >= 0
+    assert box["false_alarms_per_frame"] >= 0
     # a budget every cascade meets after its first stage: training stops there and says so
     rc = train_main(["--bags", str(bags / "train.mcap"), "-o", str(tmp_path / "m"), "--window", "12",
                      "--stages", "4", "--features", "400", "--max-weak", "10", "--augment", "4",
-                     "--max-windows-per-image", "1e6", "--quiet"])
+                     "--max-false-alarms-per-frame", "1e6", "--quiet"])
     assert rc == 0
     short = json.loads((tmp_path / "m" / "model.json").read_text())["classes"]["box"]
-    assert short["stages"] == 1 and "background windows per image pass" in short["stopped"]
+    assert short["stages"] == 1 and "false alarms per training frame" in short["stopped"]
     assert train_main(["--bags", str(bags / "train.mcap"), "-o", str(tmp_path / "n"),
-                       "--max-windows-per-image", "-1", "--quiet"]) == 1
+                       "--max-false-alarms-per-frame", "-1", "--quiet"]) == 1
 
 
 def test_hard_negatives_are_mined_next_to_other_classes_not_next_to_the_own_class():
@@ -182,11 +182,33 @@ def test_hard_negatives_are_mined_next_to_other_classes_not_next_to_the_own_clas
     targets = [(40.0, 60.0, 24.0, 0), (120.0, 60.0, 24.0, 1)]     # (u, v, side, class_id)
 
     def near(miner, u):
-        rects = miner._accepted(miner._classifier(accept_all), image, targets)
+        rects, _ = miner._accepted(miner._classifier(accept_all), image, targets)
         return sum(abs(r[0] + r[2] / 2 - u) < 6 and abs(r[1] + r[3] / 2 - 60) < 6 for r in rects)
 
-    own = BackgroundMiner([(image, targets)], 12, (20, 28), class_id=0)
+    own = BackgroundMiner([(image, targets, None)], 12, (20, 28), class_id=0)
     assert near(own, 40.0) == 0 and near(own, 120.0) > 0
-    every = BackgroundMiner([(image, targets)], 12, (20, 28))
+    every = BackgroundMiner([(image, targets, None)], 12, (20, 28))
     assert near(every, 40.0) == 0 and near(every, 120.0) == 0
     assert own.rate(accept_all) > every.rate(accept_all) > 0
+
+
+def test_mined_windows_keep_to_the_sizes_a_target_could_have_where_they_are():
+    from atr_ros.baselines.haar import HaarCascade, HaarFeature, Stage, Stump
+    from atr_ros.baselines.samples import MARGIN, SIZE_TOLERANCE, BackgroundMiner, GroundScale
+    from atr_ros.core.camera import CameraPose, PinholeCamera
+    accept_all = HaarCascade(12, 12, [HaarFeature(((0, 0, 12, 12, 1.0),), "xml")],
+                             [Stage([Stump(0, 0.0, 1.0, 1.0)], 0.0)])
+    cam = PinholeCamera.from_fov(160, 120, 60.0)
+    scale = GroundScale(cam, CameraPose.looking_down([0, 0, 20.0], 90.0))
+    assert scale.at(np.array([80.0]), np.array([60.0]))[0] == pytest.approx(cam.fx / 20.0, rel=1e-3)
+    image = np.random.default_rng(1).integers(0, 255, (120, 160), dtype=np.uint8)
+    want = MARGIN * 2.0 * cam.fx / 20.0                          # a 2 m box's crop at nadir, 20 m
+    sized = BackgroundMiner([(image, [], scale)], 12, (12, 40), longer_side=2.0)
+    rects, weights = sized._accepted(sized._classifier(accept_all), image, [], scale)
+    assert len(rects) and np.all(rects[:, 2] >= want / SIZE_TOLERANCE - 1e-9)
+    assert np.all(rects[:, 2] <= want * SIZE_TOLERANCE + 1e-9)
+    anywhere, _ = sized._accepted(sized._classifier(accept_all), image, [], None)
+    assert anywhere[:, 2].max() > want * SIZE_TOLERANCE
+    # distinct false alarms: accepted windows clustered one per window side, far fewer than raw
+    peaks = BackgroundMiner.peaks(rects, weights)
+    assert 0 < len(peaks) < len(rects) and np.all(np.diff(weights[peaks]) <= 0)

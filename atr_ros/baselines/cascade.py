@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from atr_ros.baselines.haar import HaarCascade
-from atr_ros.baselines.samples import MARGIN, expected_size_px
+from atr_ros.baselines.samples import MARGIN, SIZE_TOLERANCE, expected_size_px
 from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
 from atr_ros.core.detect import DetectorConfig, cluster_maxima, compete
 from atr_ros.core.models import TargetModel
@@ -88,7 +88,7 @@ class HaarBaseline:
     """Frames in, DETECTION_DTYPE records out (best score first); see the module docstring."""
 
     def __init__(self, model_dir: str, models: list[TargetModel], scale_factor: float = 1.1,
-                 size_tolerance: float = 1.4, ground_height: float = 0.0,
+                 size_tolerance: float = SIZE_TOLERANCE, ground_height: float = 0.0,
                  class_overlap: float = DetectorConfig().class_overlap):
         self.models = models
         self.cascades, self.meta = load_model(model_dir, models)

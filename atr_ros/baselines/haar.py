@@ -462,7 +462,7 @@ def _stage_threshold(pos_sums: np.ndarray, min_hit_rate: float) -> float:
 def train_cascade(positives: np.ndarray, negative_pool: np.ndarray, n_stages: int = 10,
                   min_hit_rate: float = 0.995, max_false_alarm: float = 0.5, max_weak: int = 50,
                   n_features: int = 4000, n_negatives: int | None = None, seed: int = 0,
-                  progress=None, miner=None, max_windows_per_image: float | None = None) -> HaarCascade:
+                  progress=None, miner=None, max_false_alarms_per_frame: float | None = None) -> HaarCascade:
     """Train a cascade on uint8 windows: `positives` (P, h, w) and a pool of target-free windows.
 
     Stage k is trained on the positives that stages 0..k-1 accept and on up to `n_negatives`
@@ -470,10 +470,11 @@ def train_cascade(positives: np.ndarray, negative_pool: np.ndarray, n_stages: in
     k >= 1 first from `miner(cascade, n)` when given (hard negatives found by running the cascade
     so far over background images, as haartraining does), then from the pool's survivors. A stage stops
     growing at `max_weak` stumps. Training ends after `n_stages` or when fewer than 10 negatives
-    survive (the cascade then rejects everything it was shown), or, with `max_windows_per_image`
-    and a miner, once the cascade so far accepts at most that many background windows per image
-    (`miner.last_rate`); with a miner, `meta["windows_per_image"]` is the finished cascade's rate
-    over all the miner's images (`miner.rate`). `progress(stage, stats)` is called per stage.
+    survive (the cascade then rejects everything it was shown), or, with `max_false_alarms_per_frame`
+    and a miner, once the cascade so far declares at most that many false alarms per background
+    image (`miner.last_rate`); with a miner, `meta["false_alarms_per_frame"]` is the finished
+    cascade's rate over all the miner's images (`miner.rate`). `progress(stage, stats)` is called
+    per stage.
     """
     pos = np.asarray(positives)
     pool = np.asarray(negative_pool)
@@ -501,9 +502,9 @@ def train_cascade(positives: np.ndarray, negative_pool: np.ndarray, n_stages: in
         negs = np.zeros((0, height, width), np.uint8)
         if miner is not None and k > 0:
             negs = miner(cascade, n_neg)
-            if max_windows_per_image is not None and miner.last_rate <= max_windows_per_image:
-                cascade.meta["stopped"] = (f"after {k} stages: {miner.last_rate:.2f} background windows per "
-                                           f"image pass (at most {max_windows_per_image:g} wanted)")
+            if max_false_alarms_per_frame is not None and miner.last_rate <= max_false_alarms_per_frame:
+                cascade.meta["stopped"] = (f"after {k} stages: {miner.last_rate:.2f} false alarms per training "
+                                           f"frame (at most {max_false_alarms_per_frame:g} wanted)")
                 break
         if len(negs) < n_neg and len(survivors):      # topped up from the pool's survivors
             take = rng.choice(survivors, size=min(n_neg - len(negs), len(survivors)), replace=False)
@@ -539,7 +540,7 @@ def train_cascade(positives: np.ndarray, negative_pool: np.ndarray, n_stages: in
         stage.stats = {"weak": m, "hit_rate": float(np.mean(ps >= thr)), "false_alarm": fa,
                        "negatives": int(len(neg_vals)), "seconds": time.perf_counter() - t0}
         if miner is not None and k > 0 and hasattr(miner, "last_rate"):
-            stage.stats["windows_per_image"] = float(miner.last_rate)   # what stages 0..k-1 let through
+            stage.stats["false_alarms_per_frame"] = float(miner.last_rate)   # what stages 0..k-1 let through
         cascade.stages.append(stage)
         # survivors of the new stage (only the features it uses are evaluated on the pool)
         pos_alive[np.flatnonzero(pos_alive)[stage.sums(Xp) < thr]] = False
@@ -551,7 +552,7 @@ def train_cascade(positives: np.ndarray, negative_pool: np.ndarray, n_stages: in
         if progress is not None:
             progress(k, stage.stats)
     if miner is not None and cascade.stages and hasattr(miner, "rate"):
-        cascade.meta["windows_per_image"] = miner.rate(cascade)
+        cascade.meta["false_alarms_per_frame"] = miner.rate(cascade)
     cascade.meta["train_seconds"] = time.perf_counter() - t_start
     cascade.meta["pool_false_alarm"] = float(pool_alive.mean())
     cascade.meta["hit_rate"] = float(pos_alive.mean())

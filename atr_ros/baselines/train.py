@@ -6,8 +6,8 @@ mirrored: `atr_ros.baselines.samples`); negatives come from the same frames away
 target, from the target-free scenes of `--negatives`, and, for each class, the other classes'
 positives (so that a cascade learns its class, not "a target"). From the second stage on, hard
 negatives are mined: the windows the cascade so far accepts in the training frames away from the
-class's own targets (other classes' targets included). With `--max-windows-per-image` stages are
-added until at most that many background windows per frame get through. Each class with enough positives gets
+class's own targets (other classes' targets included). With `--max-false-alarms-per-frame` stages are
+added until at most that many false alarms per frame get through. Each class with enough positives gets
 a cascade (`atr_ros.baselines.haar.train_cascade`), written as OpenCV cascade XML
 (MODEL_DIR/<class>.xml, loadable by cv2.CascadeClassifier) with MODEL_DIR/model.json (classes,
 window, training time and size, per-stage statistics). Use bags simulated with other seeds than
@@ -51,9 +51,10 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--classes", nargs="+", metavar="NAME", help="only these classes")
     p.add_argument("--window", type=int, default=20, help="cascade window side, pixels (default 20)")
     p.add_argument("--stages", type=int, default=12, help="most stages per cascade (default 12)")
-    p.add_argument("--max-windows-per-image", type=float, default=None, metavar="W",
-                   help="stop adding stages once the cascade accepts at most W background windows per "
-                        "training frame (default: train all --stages)")
+    p.add_argument("--max-false-alarms-per-frame", type=float, default=None, metavar="F",
+                   help="stop adding stages once the cascade declares at most F false alarms per training "
+                        "frame (distinct windows of a plausible size away from the class's targets; default: "
+                        "train all --stages)")
     p.add_argument("--min-hit-rate", type=float, default=0.995, help="per stage (default 0.995)")
     p.add_argument("--max-false-alarm", type=float, default=0.5, help="per stage (default 0.5)")
     p.add_argument("--max-weak", type=int, default=40, help="most stumps per stage (default 40)")
@@ -72,8 +73,8 @@ def check_args(args) -> None:
             raise ValueError(f"{name} must be in [{lo}, {hi}], got {v}")
     if not 0 < args.min_hit_rate <= 1 or not 0 < args.max_false_alarm < 1:
         raise ValueError("--min-hit-rate must be in (0, 1] and --max-false-alarm in (0, 1)")
-    if args.max_windows_per_image is not None and not args.max_windows_per_image >= 0:
-        raise ValueError(f"--max-windows-per-image must be >= 0, got {args.max_windows_per_image}")
+    if args.max_false_alarms_per_frame is not None and not args.max_false_alarms_per_frame >= 0:
+        raise ValueError(f"--max-false-alarms-per-frame must be >= 0, got {args.max_false_alarms_per_frame}")
 
 
 def _negative_images(path: str):
@@ -144,18 +145,18 @@ def train(args) -> dict:
                 print(f"training {m.name}: {len(samples.positives[m.name])} positives "
                       f"({views} views), {len(samples.negatives)} negatives", file=sys.stderr)
             report = (lambda k, s: print(f"  stage {k}: {s['weak']} stumps, hit {s['hit_rate']:.3f}, "
-                                         f"false alarm {s['false_alarm']:.3f}, windows passed per "
-                                         f"image before it {s.get('windows_per_image', float('nan')):.1f}",
+                                         f"false alarm {s['false_alarm']:.3f}, false alarms per "
+                                         f"training frame before it {s.get('false_alarms_per_frame', float('nan')):.1f}",
                                          file=sys.stderr)) if not args.quiet else None
             sizes = np.asarray(samples.sizes[m.name]) * MARGIN
             miner = BackgroundMiner(samples.backgrounds, args.window, (0.8 * sizes.min(), 1.25 * sizes.max()),
-                                    seed=args.seed, class_id=cid)
+                                    seed=args.seed, class_id=cid, longer_side=m.longer_side)
             others = [samples.positives[o.name] for o in models if o.name != m.name and len(samples.positives[o.name])]
             pool = np.concatenate([samples.negatives, *others]) if others else samples.negatives
             c = train_cascade(samples.positives[m.name], pool, n_stages=args.stages,
                               min_hit_rate=args.min_hit_rate, max_false_alarm=args.max_false_alarm,
                               max_weak=args.max_weak, n_features=args.features, seed=args.seed,
-                              progress=report, miner=miner, max_windows_per_image=args.max_windows_per_image)
+                              progress=report, miner=miner, max_false_alarms_per_frame=args.max_false_alarms_per_frame)
             xml = f"{m.name}.xml"
             c.to_xml(os.path.join(tmp, xml))
             meta["classes"][m.name] = {
@@ -164,7 +165,7 @@ def train(args) -> dict:
                 "train_seconds": c.meta["train_seconds"], "hit_rate": c.meta["hit_rate"],
                 "pool_false_alarm": c.meta["pool_false_alarm"], "stopped": c.meta.get("stopped", ""),
                 "cross_class_negatives": int(sum(len(o) for o in others)),
-                "windows_per_image": c.meta.get("windows_per_image"),
+                "false_alarms_per_frame": c.meta.get("false_alarms_per_frame"),
                 "size_bytes": os.path.getsize(os.path.join(tmp, xml)),
                 "stage_stats": [s.stats for s in c.stages]}
         if not meta["classes"]:

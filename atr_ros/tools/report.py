@@ -41,6 +41,19 @@ def roc_figure(path: str, curves: dict[str, Sequence[SweepPoint]], normalised: b
     best Pd reachable within a false-alarm budget (the staircase the ROC area integrates), its
     swept points as dots, and the operating points of the configured thresholds as stars."""
     fig, ax = plt.subplots(figsize=(6.4, 4.6), dpi=110)
+    roc_axes(ax, curves, normalised, x_max, operating, title, aucs, xlabel)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def roc_axes(ax, curves: dict[str, Sequence[SweepPoint]], normalised: bool, x_max: float,
+             operating: dict[str, SweepPoint] | None = None, title: str = "",
+             aucs: dict[str, float] | None = None, xlabel: str | None = None, legend_size: float = 7,
+             colours: dict[str, str] | None = None) -> None:
+    """`roc_figure`'s plot, drawn into the matplotlib axes `ax`; `colours` (label -> colour)
+    overrides the colours by label prefix."""
+    colour = lambda label: (colours or {}).get(label) or _colour(label)
     styles = ("-", "--", "-.", ":")          # curves that coincide stay distinguishable
     for i, (label, pts) in enumerate(curves.items()):
         fa = [p.fa_rate if normalised else p.fa_per_frame for p in pts]
@@ -48,14 +61,14 @@ def roc_figure(path: str, curves: dict[str, Sequence[SweepPoint]], normalised: b
         xs = sorted({0.0, x_max, *[f for f in fa if f == f and f <= x_max]})
         ys = best_pd_at(fa, pd, xs)
         name = label if not aucs or label not in aucs else f"{label} (AUC {aucs[label]:.3f})"
-        ax.step(xs, ys, where="post", color=_colour(label), label=name, lw=2.6 - 0.4 * (i % 4),
+        ax.step(xs, ys, where="post", color=colour(label), label=name, lw=2.6 - 0.4 * (i % 4),
                 ls=styles[i % len(styles)])
         ax.plot([f for f in fa if f <= x_max], [p for f, p in zip(fa, pd) if f <= x_max], ".",
-                color=_colour(label), ms=3, alpha=0.5)
+                color=colour(label), ms=3, alpha=0.5)
     for label, op in (operating or {}).items():
         f = op.fa_rate if normalised else op.fa_per_frame
         if f == f and op.pd == op.pd:
-            ax.plot([min(f, x_max)], [op.pd], "*", ms=13, color=_colour(label), mec="k",
+            ax.plot([min(f, x_max)], [op.pd], "*", ms=13, color=colour(label), mec="k",
                     label=f"{label} at its thresholds (Pd {op.pd:.2f}, {f:.3g})")
     ax.set_xlim(0, x_max)
     ax.set_ylim(0, 1.02)
@@ -64,10 +77,7 @@ def roc_figure(path: str, curves: dict[str, Sequence[SweepPoint]], normalised: b
     ax.set_ylabel("probability of detection Pd")
     ax.grid(alpha=0.3)
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    ax.legend(fontsize=legend_size, loc="lower right")
 
 
 def threshold_figure(path: str, sweeps: dict[str, Sequence[SweepPoint]], title: str = "") -> None:

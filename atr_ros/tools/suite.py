@@ -54,7 +54,7 @@ STEP_COST = {"simulate": 0.1, "detect": 1.0, "evaluate": 0.3, "baselines": 1.5, 
 #: comparators atr evaluate runs with --compare (haar joins them with a model)
 BASELINES = ("single", "matchtemplate")
 #: train-baseline options config/suite.yaml's `haar` section may set
-HAAR_OPTIONS = ("window", "stages", "max_windows_per_image", "max_weak", "features", "augment",
+HAAR_OPTIONS = ("window", "stages", "max_false_alarms_per_frame", "max_weak", "features", "augment",
                 "min_hit_rate", "max_false_alarm", "seed")
 #: examples of each failure kind kept per condition in the report
 EXAMPLES = 4

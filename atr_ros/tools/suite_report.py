@@ -2,8 +2,10 @@
 folders, explains the detector's misses and false alarms, and writes DIR/report.
 
 Per condition: `SPLIT_CONDITION_roc.png` (every method's ROC on one plot, stars at the declared
-operating points), `SPLIT_CONDITION_confusion.png`; per split `SPLIT_overview.png`; and
-`summary.md`, `summary.html` (figures inline) and `suite.json` (every number).
+operating points), `SPLIT_CONDITION_confusion.png`; per split `SPLIT_overview.png`,
+`SPLIT_roc.png` (every condition's ROC side by side) and `SPLIT_confusion_VARIANT.png` (each
+detector variant's confusion in every condition); and `summary.md`, `summary.html` (figures
+inline) and `suite.json` (every number).
 
 Failure modes (`failure_modes`), for each detector variant at its declared operating point, with
 the evaluation's own matching (`atr_ros.core.evaluate`): a present target that no declared
@@ -40,7 +42,8 @@ from atr_ros.tools.thesis_report import read_score_sweeps
 
 #: comparator curves of a comparators' evaluation folder, in drawing order
 COMPARATORS = ("single", "matchtemplate", "haar")
-LABELS = {"single": "single statistic S", "matchtemplate": "OpenCV matchTemplate", "haar": "Haar cascade"}
+#: colours of the detector's variants after the first (which keeps the dual statistic's blue)
+VARIANT_COLOURS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
 
 
 # --- failure modes ------------------------------------------------------------------------------
@@ -197,7 +200,7 @@ def collect(suite) -> dict:
         out["haar"] = {"train_seconds": meta.get("train_seconds"), "size_bytes": meta.get("size_bytes"),
                        "frames": meta.get("frames"), "window": meta.get("window"),
                        "classes": {n: {k: c.get(k) for k in ("stages", "stumps", "positives", "views", "hit_rate",
-                                                             "pool_false_alarm", "windows_per_image", "stopped",
+                                                             "pool_false_alarm", "false_alarms_per_frame", "stopped",
                                                              "cross_class_negatives", "train_seconds", "size_bytes")}
                                    for n, c in meta.get("classes", {}).items()}}
     curves: dict = {}
@@ -275,6 +278,35 @@ def overview_figure(path: str, split: str, conds: dict, methods: list[str]) -> N
     plt.close(fig)
 
 
+def _colours(methods) -> dict:
+    duals = [m for m in methods if m.startswith("dual: ")]
+    out = {m: c for m, c in zip([d for d in duals[1:] if d != f"dual: {PROBE_VARIANT}"], VARIANT_COLOURS)}
+    out[f"dual: {PROBE_VARIANT}"] = "tab:gray"
+    return out
+
+
+def roc_grid(path: str, split: str, conds: dict, curves: dict) -> None:
+    """Every condition's ROC (all methods) side by side."""
+    import matplotlib.pyplot as plt
+    names = list(conds)
+    cols = min(3, len(names))
+    rows = -(-len(names) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.7 * rows), dpi=80, squeeze=False)
+    for ax, name in zip(axes.flat, names):
+        c = conds[name]
+        own = {m: curves[(split, name, m)] for m in c["methods"]}
+        report.roc_axes(ax, {m: pts for m, (pts, _) in own.items()}, False, 1.0,
+                        {m: op for m, (_, op) in own.items() if op is not None},
+                        f"{split} / {name} ({c['frames']} frames, {c['present']} targets)",
+                        {m: e["auc"] for m, e in c["methods"].items()}, legend_size=5.5,
+                        colours=_colours(c["methods"]))
+    for ax in list(axes.flat)[len(names):]:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def _blocks(res: dict) -> list[tuple]:
     variants = ", ".join(f"`{k}` ({'no params file' if v is None else os.path.basename(v)})"
                          for k, v in res["variants"].items() if k != PROBE_VARIANT)
@@ -300,7 +332,7 @@ def _blocks(res: dict) -> list[tuple]:
     if res["haar"]:
         h = res["haar"]
         rows = [[n, c["stages"], c["stumps"], c["positives"], c["cross_class_negatives"], _f(c["hit_rate"], ".3f"),
-                 _f(c["windows_per_image"]), c["stopped"] or "all stages", _f(c["train_seconds"], ".0f")]
+                 _f(c["false_alarms_per_frame"]), c["stopped"] or "all stages", _f(c["train_seconds"], ".0f")]
                 for n, c in h["classes"].items()]
         blocks += [("h2", "Haar cascade"),
                    ("p", f"{h['window']} px window, trained on {h['frames']} frames in {_f(h['train_seconds'], '.0f')} s, "
@@ -323,7 +355,10 @@ def _blocks(res: dict) -> list[tuple]:
                          f"{'/'.join(str(n) for n in sorted(n_frames))} frames per condition."),
                    ("table", ["condition", "method", "declared Pd / FA per frame", "Pd ≤ 0.05", "Pd ≤ 0.1",
                               "ROC area", "Pd class-correct / any class"], rows),
-                   ("img", f"{split}_overview.png", f"{split}: every condition at a glance")]
+                   ("img", f"{split}_overview.png", f"{split}: every condition at a glance"),
+                   ("img", f"{split}_roc.png", f"{split}: every condition's ROC")]
+        blocks += [("img", f"{split}_confusion_{m.split(': ')[1]}.png", f"{split}: {m}, class confusion in every condition")
+                   for m in methods if m.startswith("dual: ") and m != f"dual: {PROBE_VARIANT}"]
         for cname, c in conds.items():
             blocks += [("h2", f"{split} / {cname}"),
                        ("p", f"{c['frames']} frames, {c['present']} targets present (visible ≥ 0.5)."),
@@ -363,13 +398,23 @@ def write(suite) -> str:
             conds = sd["conditions"]
             methods = list(dict.fromkeys(m for c in conds.values() for m in c["methods"]))
             overview_figure(os.path.join(tmp, f"{split}_overview.png"), split, conds, methods)
+            roc_grid(os.path.join(tmp, f"{split}_roc.png"), split, conds, curves)
+            for m in methods:
+                if m.startswith("dual: ") and m != f"dual: {PROBE_VARIANT}":
+                    report.confusion_figure(os.path.join(tmp, f"{split}_confusion_{m.split(': ')[1]}.png"),
+                                            [(name, c["methods"][m]["confusion"]) for name, c in conds.items()
+                                             if c["methods"].get(m, {}).get("confusion")], f"{split}: {m}")
             for cname, c in conds.items():
                 own = {m: curves[(split, cname, m)] for m in c["methods"]}
-                report.roc_figure(os.path.join(tmp, f"{split}_{cname}_roc.png"),
-                                  {m: pts for m, (pts, _) in own.items()}, False, 1.0,
-                                  {m: op for m, (_, op) in own.items() if op is not None},
-                                  f"{split} / {cname}: {c['frames']} frames, {c['present']} targets",
-                                  {m: e["auc"] for m, e in c["methods"].items()})
+                import matplotlib.pyplot as plt
+                fig, ax = plt.subplots(figsize=(6.4, 4.6), dpi=110)
+                report.roc_axes(ax, {m: pts for m, (pts, _) in own.items()}, False, 1.0,
+                                {m: op for m, (_, op) in own.items() if op is not None},
+                                f"{split} / {cname}: {c['frames']} frames, {c['present']} targets",
+                                {m: e["auc"] for m, e in c["methods"].items()}, colours=_colours(c["methods"]))
+                fig.tight_layout()
+                fig.savefig(os.path.join(tmp, f"{split}_{cname}_roc.png"))
+                plt.close(fig)
                 panels = [(m, e["confusion"]) for m, e in c["methods"].items() if e.get("confusion")]
                 report.confusion_figure(os.path.join(tmp, f"{split}_{cname}_confusion.png"), panels,
                                         f"{split} / {cname}")
