@@ -22,7 +22,8 @@ from atr_ros.core.models import TargetModel
 
 #: crop side = MARGIN * the target's expected size (its longer side in pixels)
 MARGIN = 1.25
-#: targets smaller than this (pixels, longer side) are not used as positives
+#: targets smaller than this (pixels, longer side) are not used as positives; nor are those whose
+#: crop is smaller than the cascade's window (it never scans a window that small)
 MIN_TARGET_PX = 6.0
 #: a window may be a target's only if its side is within this factor of the crop side expected
 #: at its pixel (the cascade's runner and the miner apply the same rule)
@@ -124,7 +125,7 @@ class SampleCollector:
             side = MARGIN * s
             blocked.append((float(row["u"]), float(row["v"]), side, cid))
             inside = side / 2 <= row["u"] <= W - 1 - side / 2 and side / 2 <= row["v"] <= H - 1 - side / 2
-            if row["visible"] < self.min_visible or s < MIN_TARGET_PX or not inside:
+            if row["visible"] < self.min_visible or s < max(MIN_TARGET_PX, self.window / MARGIN) or not inside:
                 continue
             self.sizes[m.name].append(s)
             for k in range(self.augment):

@@ -364,6 +364,10 @@ def _blocks(res: dict) -> list[tuple]:
                        ("p", f"{c['frames']} frames, {c['present']} targets present (visible ≥ 0.5)."),
                        ("img", f"{split}_{cname}_roc.png", f"{split} / {cname}: ROC of every method"),
                        ("img", f"{split}_{cname}_confusion.png", f"{split} / {cname}: class confusion")]
+            if split == "evaluation":
+                blocks.append(("p", "The evaluation split is for reporting: its failure modes are left out here "
+                                    "(diagnose on the tuning split; suite.json keeps the counts)."))
+                continue
             for variant, fm in c["failures"].items():
                 rows = [[cls, r, e["count"], _rng(e["z1"]), _rng(e["z2"])]
                         for cls, reasons in fm["missed"].items() for r, e in reasons.items()]
