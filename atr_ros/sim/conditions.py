@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from atr_ros.core.camera import PinholeCamera, ground_points, project_world
+from atr_ros.core.camera import ground_points, project_world
 from atr_ros.core.models import TargetModel
 from atr_ros.sim.photos import PHOTOS
 

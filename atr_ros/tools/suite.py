@@ -27,14 +27,11 @@ import math
 import os
 import shutil
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
 import yaml
 
-from atr_ros.outputs import publish_dir
 from atr_ros.paths import config_path
 from atr_ros.sim.validate import Node, ScenarioError
 from atr_ros.tools.procs import run_logged, venv_bin
@@ -56,8 +53,6 @@ BASELINES = ("single", "matchtemplate")
 #: train-baseline options config/suite.yaml's `haar` section may set
 HAAR_OPTIONS = ("window", "stages", "max_false_alarms_per_frame", "max_weak", "features", "augment",
                 "min_hit_rate", "max_false_alarm", "seed")
-#: examples of each failure kind kept per condition in the report
-EXAMPLES = 4
 #: the code each product depends on (a change re-makes the product under --reuse)
 SIM_CODE = ("sim", "bag", "interfaces", "core/camera.py", "core/models.py", "core/records.py")
 #: left out of the digests: the scene generator (the scenes it draws are part of the key)
@@ -65,7 +60,10 @@ NOT_CODE = ("sim/conditions.py",)
 DETECT_CODE = SIM_CODE + ("core", "nodes", "tools/detect.py")
 #: (tools/report.py draws; the suite reads only the numbers atr evaluate writes)
 EVALUATE_CODE = ("core/evaluate.py", "tools/evaluate.py", "baselines/frames.py")
-COMPARE_CODE = DETECT_CODE + EVALUATE_CODE + ("baselines",)
+#: the comparators: S and matchTemplate, and the cascade's runner
+COMPARE_CODE = {"baselines": DETECT_CODE + EVALUATE_CODE + ("baselines/correlation.py",),
+                "haar": DETECT_CODE + EVALUATE_CODE + ("baselines/cascade.py", "baselines/haar.py",
+                                                       "baselines/samples.py")}
 
 
 # --- configuration ------------------------------------------------------------------------------
@@ -358,7 +356,6 @@ class Suite:
         self.training_cells: list[Cell] = []       # tuning cells simulated only to train the cascade
         self.steps: list[Step] = []
         self.haar_model = os.path.abspath(args.haar_model) if args.haar_model else None
-        self.train_log: str | None = None
 
     # --- plan -------------------------------------------------------------------------------
     def plan(self) -> None:
@@ -405,8 +402,8 @@ class Suite:
                                    lambda cells=tuning: fingerprint("haar", [_file_digest(c.sim) for c in cells],
                                                                     cfg.haar, targets_digest, baselines_code),
                                    lambda cells=tuning: self._train_haar(cells), n, "train"))
-        detect_code, eval_code, compare_code = (code_digest(DETECT_CODE), code_digest(EVALUATE_CODE),
-                                                code_digest(COMPARE_CODE))
+        detect_code, eval_code = code_digest(DETECT_CODE), code_digest(EVALUATE_CODE)
+        compare_code = {group: code_digest(parts) for group, parts in COMPARE_CODE.items()}
         compare = [] if self.args.no_baselines else list(BASELINES)
         for cell in self.cells:
             n = len(cell.seeds) * cfg.frames_per_seed
@@ -428,9 +425,9 @@ class Suite:
             for group, methods in groups:
                 folder = os.path.join(cell.folder, f"eval_{group}")
                 cell.compare[group] = folder
-                key = (lambda c=cell, m=methods: fingerprint(
+                key = (lambda c=cell, m=methods, g=group: fingerprint(
                     "compare", _file_digest(c.sim), m, _dir_digest(self.haar_model) if "haar" in m else None,
-                    _file_digest(self.comparator_params), targets_digest, compare_code))
+                    _file_digest(self.comparator_params), targets_digest, compare_code[g]))
                 self.steps.append(Step(f"{cell.split}/{cell.condition}: compare ({' '.join(methods)})", folder, key,
                                        lambda c=cell, g=group, m=methods: self._compare(c, g, m), n, group))
 
@@ -488,9 +485,8 @@ class Suite:
                     "--compare", *methods, *model, "--quiet"], os.path.join(cell.folder, f"compare_{group}.log"))
 
     def _train_haar(self, cells: list[Cell]) -> None:
-        self.train_log = self.haar_model + ".log"
         run_logged([self.atr, "train-baseline", "--bags", *[c.sim for c in cells], "-o", self.haar_model,
-                    "--targets", self.cfg.targets_file, *haar_flags(self.cfg.haar)], self.train_log)
+                    "--targets", self.cfg.targets_file, *haar_flags(self.cfg.haar)], self.haar_model + ".log")
 
     # --- running ----------------------------------------------------------------------------------
     def say(self, text: str) -> None:
