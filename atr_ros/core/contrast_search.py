@@ -328,7 +328,7 @@ class Proxy:
 
 
 #: Consecutive azimuths share a proxy while their intersection keeps this share of the largest.
-PROXY_OVERLAP = 0.45
+PROXY_OVERLAP = 0.6
 
 
 def _proxy(full, members, margin: int) -> Proxy:
