@@ -1,5 +1,6 @@
 """The fast search mode finds what the exhaustive one declares, at the same place, on the
-simulated thesis scenarios (issue 4: "at least 99% ... at the same place (±1 px)").
+simulated thesis scenarios: at least 99 % of the exhaustive declarations, at the same place (±1 px),
+and nothing of its own.
 
 Each sample bag in bags/ is read frame by frame and run through the detector as `atr detect`
 builds it (the shipped config/detector.yaml through step_from_params_file_values), once per

@@ -1,5 +1,5 @@
 """`atr evaluate` on small bags with known answers: truth and detection bags written here with
-BagWriter, detections placed by hand, Pd and false alarms checked exactly (issue 6)."""
+BagWriter, detections placed by hand, Pd and false alarms checked exactly."""
 from __future__ import annotations
 
 import csv

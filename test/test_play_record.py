@@ -283,7 +283,7 @@ def test_play_waits_for_subscribers_by_default_so_the_first_message_arrives(tmp_
 
 
 def test_simulated_bag_plays_into_record_every_message_byte_identical(tmp_path):
-    """The issue's case: a bag written by `atr simulate` (the kept sample bags/ci_small.mcap),
+    """A bag written by `atr simulate` (the kept sample bags/ci_small.mcap),
     played over DDS into `atr record`, comes back complete, in order per topic, byte-identical."""
     bag = Path(__file__).resolve().parents[1] / "bags" / "ci_small.mcap"
     with BagReader(bag) as r:

@@ -1,4 +1,4 @@
-"""Templates from 3-D models (atr_ros.core.silhouette, atr_ros.core.templates; issue 2)."""
+"""Templates from 3-D models (atr_ros.core.silhouette, atr_ros.core.templates)."""
 import math
 import time
 
@@ -95,7 +95,7 @@ def fresh_origin(t, cam, pose, g):
     return int(round(row0)), int(round(col0))
 
 
-# -- the issue's numbers ------------------------------------------------------------------------
+# -- the error bounds' numbers--------------------------------------------------------------------
 def test_box_at_nadir_has_the_projected_area():
     """Nadir view of a box centred under the camera: its silhouette is its top face, at distance
     h - box_height, so the area is f^2 w l / (h - box_height)^2 (f^2 w l / h^2 for a thin box)."""
@@ -470,7 +470,7 @@ def test_rendering_36_azimuths_of_3_classes_takes_tens_of_ms(models):
 
 @pytest.mark.parametrize("f,h,R", [(800.0, 60.0, 0.8), (1200.0, 100.0, 1.5), (600.0, 30.0, 0.5)])
 def test_sphere_disk_radius_is_f_R_over_h_within_a_pixel(f, h, R):
-    """The issue's statement: with h the camera's height above the sphere's centre, the disk's
+    """The silhouette's geometry: with h the camera's height above the sphere's centre, the disk's
     radius is f R / h to within 1 px (exactly f R / sqrt(h^2 - R^2), which differs by << 1 px)."""
     cam = camera(f=f)
     pose = CameraPose.looking_down([0.0, 0.0, h + R], 90.0, 0.0)

@@ -1,4 +1,4 @@
-"""The scenario simulator behind `atr simulate` (issue 3).
+"""The scenario simulator behind `atr simulate`.
 
 Pure layers (no ROS): `scenario` (YAML schema and validation), `scene` (object placement),
 `ground` and `noise` (procedural textures, runways), `trajectory`, `raster` and `render`

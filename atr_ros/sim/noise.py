@@ -53,14 +53,6 @@ def _sample(tile: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return ab + (cd - ab) * ty
 
 
-def value_noise(x, y, seed: int) -> np.ndarray:
-    """Smooth value noise, mean about 0.5, at real coordinates (x, y) in lattice units."""
-    x = np.asarray(x, dtype=np.float64)
-    y = np.asarray(y, dtype=np.float64)
-    x, y = np.broadcast_arrays(x, y)
-    return _sample(_tile(seed), x, y)
-
-
 def fractal_noise(x, y, scale: float, seed: int, octaves: int = 4, gain: float = 0.5,
                   footprint=None) -> np.ndarray:
     """Zero-mean fractal (fBm) value noise with unit standard deviation, at world coordinates
