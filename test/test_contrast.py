@@ -55,6 +55,29 @@ def test_both_evaluations_give_pearsons_r_over_the_pixels_inside_the_image(row, 
     assert at_d[0, 0] == pytest.approx(dense_d[0, row, col], abs=1e-4)
 
 
+def test_gathered_windows_of_templates_of_several_sizes_count_the_pixels_inside_the_frame():
+    """At centres whose windows reach past the frame, the gathered path (all templates of a class
+    at once) gives what the FFT path gives, for silhouettes of different sizes and centres."""
+    from atr_ros.core import contrast_search as cs
+    from atr_ros.core.search import prepare
+    rng = np.random.default_rng(5)
+    X = rng.random((50, 70)).astype(np.float32)
+    masks = [disk_mask(4), rectangle_mask(5, 11, 0.0), rectangle_mask(9, 3, 0.6), disk_mask(7)[:, 2:]]
+    ct = ClassTemplates(0, "t", [Template(m, 0.3 * k, (0.0, 0.0)) for k, m in enumerate(masks)])
+    prep = prepare(ct, 0.0)
+    prep.margins[:] = 2
+    img = cs.FrameImage(X, 24)
+    dense_r, dense_d = cs.dense_tile(img, prep, (0, 50, 0, 70))
+    rows = np.array([0, 1, 2, 49, 48, 25, 25, 0, 49, 10])
+    cols = np.array([0, 35, 69, 0, 69, 0, 68, 34, 40, 3])
+    for templates in (None, (3, 1)):
+        r, d = cs.evaluate_at(img, prep, rows, cols, templates)
+        idx = range(len(masks)) if templates is None else templates
+        for j, a in enumerate(idx):
+            assert r[:, j] == pytest.approx(dense_r[a, rows, cols], abs=1e-4)
+            assert d[:, j] == pytest.approx(dense_d[a, rows, cols], abs=1e-4)
+
+
 def test_gain_and_offset_change_nothing():
     rng = np.random.default_rng(4)
     X = (0.3 + 0.05 * rng.standard_normal((90, 110))).clip(0.1, 0.9).astype(np.float32)

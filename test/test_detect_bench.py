@@ -32,3 +32,42 @@ def test_bench_json_numbers():
 def test_bench_refuses_bad_arguments():
     out = subprocess.run([ATR, "bench", "--frames", "0"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "at least 1" in out.stderr and out.stdout == ""
+
+
+BAG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "bags", "ci_small.mcap")
+
+
+def test_bench_bag_times_every_stage_of_the_pipeline_the_node_runs():
+    """`atr bench --bag`: every frame of both UAVs through atr detect's step, the stages adding
+    up to the frame, the FFT floor measured beside it."""
+    from atr_ros.core.pipeline import STAGES
+    from atr_ros.tools.bench_bag import format_table as bag_table
+    out = subprocess.run([ATR, "bench", "--bag", BAG, "--json", "--quiet"], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout)
+    assert r["namespaces"] == ["/uav1", "/uav2"] and r["frame"] == [160, 120]
+    assert r["warmup_frames"] == 2 and r["frames"] == 4 and r["threads"] == 1 and len(r["cpus"]) == 1
+    assert list(r["stages"]) == ["decode", "view", *STAGES, "message"]
+    stage_sum = sum(s["mean_ms"] for s in r["stages"].values())
+    assert 0.9 * r["frame_ms"]["mean"] <= stage_sum <= r["frame_ms"]["mean"] + 1e-6
+    assert abs(sum(s["share"] for s in r["stages"].values()) - stage_sum / r["frame_ms"]["mean"]) < 1e-9
+    assert r["stages"]["first_stage"]["mean_ms"] > 0 and r["stages"]["message"]["mean_ms"] > 0
+    assert r["fft_floor_ms"] > 0 and abs(r["over_floor"] - r["frame_ms"]["median"] / r["fft_floor_ms"]) < 1e-9
+    assert r["warmup_ms"]["max"] > 0 and r["declared_per_frame"] >= 1
+    assert "frame / floor" in bag_table(r) and "first_stage" in bag_table(r)
+    two = subprocess.run([ATR, "bench", "--bag", BAG, "--ns", "uav2", "--frames", "1", "--warmup", "0",
+                          "--json", "--quiet"], capture_output=True, text=True, timeout=300)
+    assert two.returncode == 0, two.stderr
+    r2 = json.loads(two.stdout)
+    assert r2["namespaces"] == ["/uav2"] and r2["frames"] == 1 and r2["warmup_frames"] == 0
+
+
+def test_bench_bag_refuses_what_it_cannot_run(tmp_path):
+    out = subprocess.run([ATR, "bench", "--params", "config/detector.yaml"], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 2 and "need --bag" in out.stderr
+    missing = subprocess.run([ATR, "bench", "--bag", str(tmp_path / "none.mcap")], capture_output=True,
+                             text=True, timeout=60)
+    assert missing.returncode == 1 and len(missing.stderr.strip().splitlines()) == 1
+    assert "none.mcap" in missing.stderr

@@ -50,12 +50,18 @@ def integral(X: np.ndarray) -> np.ndarray:
     return out
 
 
-def _spans(n: int, size: int, anchor: int, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def clamp(x, lo, hi):
+    """np.clip(x, lo, hi) for the search's many small index arrays: the same values, without
+    np.clip's per-call overhead (its dtype-limit checks cost more than the clamping there)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
+def window_spans(n: int, size: int, anchor: int, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For window centres `centres` along one axis of an image of `n` pixels and a window of
     `size` elements whose centre element is `anchor`: the first and one-past-last window element
     inside the image."""
-    lo = np.clip(anchor - centres, 0, size)
-    hi = np.clip(n + anchor - centres, 0, size)
+    lo = clamp(anchor - centres, 0, size)
+    hi = clamp(n + anchor - centres, 0, size)
     return lo, np.maximum(hi, lo)
 
 
@@ -64,8 +70,8 @@ def valid_counts(shape: tuple[int, int], mask_integral: np.ndarray, anchor: tupl
     """Number of the mask's pixels inside an image of `shape` for a window centred at each
     (rows[k], cols[k]) (broadcast), from the mask's integral image: exact, O(1) per centre."""
     J, K = mask_integral.shape[0] - 1, mask_integral.shape[1] - 1
-    r0, r1 = _spans(shape[0], J, anchor[0], rows)
-    c0, c1 = _spans(shape[1], K, anchor[1], cols)
+    r0, r1 = window_spans(shape[0], J, anchor[0], rows)
+    c0, c1 = window_spans(shape[1], K, anchor[1], cols)
     I = mask_integral
     return I[r1, c1] - I[r0, c1] - I[r1, c0] + I[r0, c0]
 

@@ -157,8 +157,8 @@ class FrameImage:
         M, N = self.shape
         top = np.arange(r0, r1, step) - anchor[0]
         left = np.arange(c0, c1, step) - anchor[1]
-        rows_in = np.clip(top + h, 0, M) - np.clip(top, 0, M)
-        cols_in = np.clip(left + w, 0, N) - np.clip(left, 0, N)
+        rows_in = contrast.clamp(top + h, 0, M) - contrast.clamp(top, 0, M)
+        cols_in = contrast.clamp(left + w, 0, N) - contrast.clamp(left, 0, N)
         return box(I1), box(I2) if squares else None, rows_in[:, None] * cols_in[None, :]
 
 
@@ -189,6 +189,25 @@ def _mask_integral(prep: PreparedClass, a: int) -> np.ndarray:
     if hit is None:
         hit = contrast.integral(prep.masks[a])
         cache[a] = hit
+    return hit
+
+
+def _mask_integrals(prep: PreparedClass, templates: tuple[int, ...]):
+    """The mask integral images of some templates stacked (zero-padded to the largest), with
+    each one's mask rows, columns and centre element: `contrast.valid_counts` for all of them
+    at once. Cached on the class's layout by the templates' indices."""
+    key = ("integrals", templates)
+    cache = prep.layout.sub_layouts
+    hit = cache.get(key)
+    if hit is None:
+        ints = [_mask_integral(prep, a) for a in templates]
+        shape = np.max([i.shape for i in ints], axis=0)
+        stack = np.zeros((len(ints), shape[0], shape[1]), np.float64)
+        for k, i in enumerate(ints):
+            stack[k, :i.shape[0], :i.shape[1]] = i
+        sides = np.array([(i.shape[0] - 1, i.shape[1] - 1) for i in ints], np.int64)
+        hit = (stack, sides, prep.centres[list(templates)].astype(np.int64))
+        cache[key] = hit
     return hit
 
 
@@ -237,16 +256,17 @@ def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np
     I1, I2 = img.padded_integrals()
     s_w = I1[a1, b1] - I1[a0, b1] - I1[a1, b0] + I1[a0, b0]
     q_w = I2[a1, b1] - I2[a0, b1] - I2[a1, b0] + I2[a0, b0]
-    n_w = (np.clip(top + size[None, :, 0], 0, M) - np.clip(top, 0, M)) * \
-          (np.clip(left + size[None, :, 1], 0, N) - np.clip(left, 0, N))
+    n_w = (contrast.clamp(top + size[None, :, 0], 0, M) - contrast.clamp(top, 0, M)) * \
+          (contrast.clamp(left + size[None, :, 1], 0, N) - contrast.clamp(left, 0, N))
     n_in = np.broadcast_to(prep.inside[idx][None, :], (n, A)).copy()
     clipped = np.flatnonzero((n_w < size.prod(axis=1)[None, :]).any(axis=1))
     n_top = np.broadcast_to(layout.top_inside[None, :], (n, A)).copy()
     if len(clipped):        # windows that reach past the frame: count the silhouette's pixels inside it
-        for j, a in enumerate(idx):
-            n_in[clipped, j] = contrast.valid_counts(img.shape, _mask_integral(prep, int(a)),
-                                                     (int(prep.centres[a, 0]), int(prep.centres[a, 1])),
-                                                     rows[clipped], cols[clipped])
+        stack, sides, anchors = _mask_integrals(prep, tuple(int(a) for a in idx))
+        r0, r1 = contrast.window_spans(M, sides[None, :, 0], anchors[None, :, 0], rows[clipped][:, None])
+        c0, c1 = contrast.window_spans(N, sides[None, :, 1], anchors[None, :, 1], cols[clipped][:, None])
+        k = np.arange(A)[None, :]
+        n_in[clipped] = stack[k, r1, c1] - stack[k, r0, c1] - stack[k, r1, c0] + stack[k, r0, c0]
         n_top[n_in < prep.inside[idx][None, :]] = 0     # a silhouette cut by the border: one region
     return contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, size.prod(axis=1)[None, :].astype(np.float64),
                                         s_top if has_top else None, n_top if has_top else None)
@@ -480,9 +500,9 @@ def _full_seeds(keep: np.ndarray, crect, rect) -> np.ndarray:
         return out
     base_r, base_c = 2 * (ci + crect[0]) - r0, 2 * (cj + crect[2]) - c0
     for dr in range(-1, 3):
-        rr = np.clip(base_r + dr, 0, r1 - r0 - 1)
+        rr = contrast.clamp(base_r + dr, 0, r1 - r0 - 1)
         for dc in range(-1, 3):
-            out[rr, np.clip(base_c + dc, 0, c1 - c0 - 1)] = True
+            out[rr, contrast.clamp(base_c + dc, 0, c1 - c0 - 1)] = True
     return out
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 
@@ -51,6 +52,28 @@ class FrameReport:
     searched_pixels: int       # pixels of all tile crops (overlaps counted twice)
     candidates: int            # before the cross-tile dedupe
     duplicates: int            # removed by the dedupe
+    stage_s: dict = field(default_factory=dict)   # wall seconds per stage (STAGES), this frame
+
+
+#: The stages `process` times (FrameReport.stage_s): the tiling of the view, the templates of
+#: every tile (bank, held views, preparation), the padded frame, the first stage (the frame's
+#: integral images and spectra, made on first use; screen, exact z1, S1 and its clustering; the
+#: thesis statistic's whole tile search), the second metric at the kept centres and the records,
+#: the class competition, the geo-registration.
+STAGES = ("planning", "templates", "image", "first_stage", "second_metric", "competition", "registration")
+
+
+class _StageClock:
+    """Wall seconds per stage: `lap(name)` adds the time since the last lap to `name`."""
+
+    def __init__(self):
+        self.seconds = dict.fromkeys(STAGES, 0.0)
+        self._last = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.seconds[name] += now - self._last
+        self._last = now
 
 
 class DetectorPipeline:
@@ -116,6 +139,7 @@ class DetectorPipeline:
         """
         params = self._params
         self._check_image(gray, camera)
+        clock = _StageClock()
         geo = pose is not None
         if pose is None:
             if params.nominal_altitude <= 0:
@@ -124,18 +148,25 @@ class DetectorPipeline:
         tiles = self._tiles(camera, pose, params)
         config = params.detector_config()
         thresholds = self.class_thresholds(params)
+        clock.lap("planning")
         if config.statistic == "contrast":
             tile_classes = [self._tile_classes(camera, pose, tile, thresholds, params) for tile in tiles]
-            cands, gate = self._contrast_frame(gray, tiles, tile_classes, config)
+            cands, gate = self._contrast_frame(gray, tiles, tile_classes, config, clock)
             keep = compete(cands, gate, config.class_overlap, competition_rank(cands, config.a, config.competition),
                            declared_first=config.competition != "fit")
+            clock.lap("competition")
+            out = self._register(cands[keep], camera, pose if geo else None, params.ground_height)
+            clock.lap("registration")
             self.last_report = FrameReport(tiles=tiles, bands=len({t.band for t in tiles}), searched_pixels=gray.size,
-                                           candidates=len(cands), duplicates=0)
-            return self._register(cands[keep], camera, pose if geo else None, params.ground_height)
+                                           candidates=len(cands), duplicates=0, stage_s=clock.seconds)
+            return out
         found, gates, searched = [], [], 0
         for tile in tiles:
             classes = self._tile_classes(camera, pose, tile, thresholds, params)
+            clock.lap("templates")
+            # the thesis statistic searches tile by tile: its first and second metrics are one step
             cands, gate, pixels = self._search_tile(gray, tile, classes, config)
+            clock.lap("first_stage")
             searched += pixels
             found.append(cands)
             gates.append(gate)
@@ -148,11 +179,15 @@ class DetectorPipeline:
         keep[kept[~compete(cands[kept], gate[kept], config.class_overlap,
                            competition_rank(cands[kept], config.a, config.competition),
                            declared_first=config.competition != "fit")]] = False
+        clock.lap("competition")
+        out = self._register(cands[keep], camera, pose if geo else None, params.ground_height)
+        clock.lap("registration")
         self.last_report = FrameReport(tiles=tiles, bands=len({t.band for t in tiles}), searched_pixels=searched,
-                                       candidates=len(cands), duplicates=int(len(cands) - keep.sum()))
-        return self._register(cands[keep], camera, pose if geo else None, params.ground_height)
+                                       candidates=len(cands), duplicates=int(len(cands) - keep.sum()),
+                                       stage_s=clock.seconds)
+        return out
 
-    def _contrast_frame(self, gray, tiles, tile_classes, config):
+    def _contrast_frame(self, gray, tiles, tile_classes, config, clock: _StageClock):
         """Candidates of the contrast statistic over the frame (`atr_ros.core.contrast_search`):
         per class, each range band's tiles searched together (one background, one screen), the
         window centres clustered frame-wide, z2 at the kept ones; with their J + K gates."""
@@ -162,9 +197,11 @@ class DetectorPipeline:
         prepared = [[search.prepare(c, config.margin) if c.templates else None for c in classes]
                     for classes in tile_classes]
         preps = [p for row in prepared for p in row if p is not None]
+        clock.lap("templates")
         if not preps:
             return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0)
         img = cs.FrameImage(gray, contrast_pad(preps))
+        clock.lap("image")
         bands: dict[int, list[int]] = {}
         for i, t in enumerate(tiles):
             bands.setdefault(t.band, []).append(i)
@@ -200,8 +237,10 @@ class DetectorPipeline:
                 s1 = cs.S1.concat(parts[p])
                 exp = np.concatenate(expected[p]) if expected[p] else np.zeros(0)
                 keep = cluster_s1(s1, members, config.cluster_factor)
+                clock.lap("first_stage")
                 recs, gate = cs.records(img, members, s1, keep, cid, t2, p, config, exp[keep] if len(exp) else exp,
                                         share)
+                clock.lap("second_metric")
                 found.append(recs)
                 gates.append(gate)
         return np.concatenate(found), np.concatenate(gates)

@@ -13,7 +13,7 @@ import functools
 import threading
 import time
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -108,6 +108,9 @@ class FrameResult:
     camera: PinholeCamera
     pose: CameraPose | None
     frame_time_s: float             # pipeline time of this frame
+    #: wall seconds per stage: 'decode' (message to X), 'view' (camera_info, pose, geometry
+    #: checks), then the pipeline's (`atr_ros.core.pipeline.STAGES`)
+    stage_s: dict = field(default_factory=dict)
 
 
 class DetectorFrameStep:
@@ -218,10 +221,12 @@ class DetectorFrameStep:
     def process_image(self, msg: Image) -> FrameResult:
         """Detections for one image; SkipFrame(reason) when the frame cannot be processed."""
         stamp = stamp_to_ns(msg.header.stamp)
+        t_decode = time.perf_counter()
         try:
             gray = image_to_gray(msg)
         except ValueError as e:
             raise SkipFrame("bad_image", f"bad image: {e}") from None
+        t_view = time.perf_counter()
         camera = self._camera_for(stamp)
         if gray.shape != (camera.height, camera.width):
             raise SkipFrame("image_size_mismatch", f"image is {gray.shape[1]}x{gray.shape[0]} but "
@@ -239,7 +244,9 @@ class DetectorFrameStep:
                 detections = self.pipeline.process(gray, camera, pose)
         except NoGroundInView as e:
             raise SkipFrame(e.reason, str(e)) from None
-        return FrameResult(stamp, detections, gray, camera, pose, time.perf_counter() - t0)
+        stages = {"decode": t_view - t_decode, "view": t0 - t_view}
+        stages.update(self.pipeline.last_report.stage_s)
+        return FrameResult(stamp, detections, gray, camera, pose, time.perf_counter() - t0, stages)
 
     # --- outputs ----------------------------------------------------------------------------
 

@@ -217,15 +217,44 @@ def format_table(r: dict) -> str:
 
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="atr bench", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--frames", type=int, default=20, help="timed frames of the fast mode (default 20)")
+    ap.add_argument("--frames", type=int, help="timed frames (fixed benchmark: of the fast mode, default 20; "
+                    "--bag: at most this many after the warm-up, default all)")
     ap.add_argument("--exhaustive-frames", type=int, default=3,
                     help="timed frames of the exhaustive mode (default 3; it is slow)")
     ap.add_argument("--seed", type=int, default=7, help="scene and noise seed (default 7)")
+    ap.add_argument("--bag", help="time the whole pipeline (atr detect's, the node's) on this bag's frames "
+                    "instead, per stage (atr_ros.tools.bench_bag)")
+    ap.add_argument("--params", help="with --bag: the detector's params file")
+    ap.add_argument("--targets", help="with --bag: targets file (overrides the params file's)")
+    ap.add_argument("--ns", nargs="+", metavar="NS", help="with --bag: only these namespaces")
+    ap.add_argument("--warmup", type=int, default=1,
+                    help="with --bag: first frames of each namespace timed apart (default 1)")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="with --bag: CPUs, BLAS and FFT threads (default 1: one core)")
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
+    ap.add_argument("--quiet", action="store_true", help="with --bag: no progress line")
     args = ap.parse_args(argv)
-    if args.frames < 1 or args.exhaustive_frames < 1:
-        print("atr bench: --frames and --exhaustive-frames must be at least 1", file=sys.stderr)
+    if args.frames is not None and args.frames < 1 or args.exhaustive_frames < 1 or args.warmup < 0 \
+            or args.threads < 1:
+        print("atr bench: --frames, --exhaustive-frames and --threads must be at least 1, --warmup at least 0",
+              file=sys.stderr)
         return 2
-    result = run_benchmark(args.frames, args.exhaustive_frames, args.seed)
+    bag_only = [o for o, v in (("--params", args.params), ("--targets", args.targets), ("--ns", args.ns))
+                if v is not None]
+    if args.bag is None and bag_only:
+        print(f"atr bench: {', '.join(bag_only)} need --bag", file=sys.stderr)
+        return 2
+    if args.bag is not None:
+        from atr_ros.bag import BagError
+        from atr_ros.tools import bench_bag
+        try:
+            result = bench_bag.run_bag_benchmark(args.bag, args.params, args.targets, args.ns, args.frames,
+                                                 args.warmup, args.threads, quiet=args.quiet)
+        except (BagError, ValueError, OSError) as e:
+            print(f"atr bench: {e}", file=sys.stderr)
+            return 1
+        print(json.dumps(result, indent=2) if args.json else bench_bag.format_table(result))
+        return 0
+    result = run_benchmark(args.frames or 20, args.exhaustive_frames, args.seed)
     print(json.dumps(result, indent=2) if args.json else format_table(result))
     return 0

@@ -1,0 +1,175 @@
+"""`atr bench --bag BAG`: the detector's whole per-frame pipeline on the frames of a bag, timed.
+
+Every namespace's messages go through the same `DetectorFrameStep` and input ordering as
+`atr detect` (and the node): per image the decode, the view (camera_info, pose, geometry
+checks), the pipeline's stages (`atr_ros.core.pipeline.STAGES`) and the output messages
+(detections and markers built and serialized as the node publishes them). The first
+`--warmup` frames of each namespace (templates rendered for new views) are timed apart.
+Between the frames the FFT floor is measured under the same load and thread limits: one rfft2 of
+the frame and one irfft2 per class, float32, at the frame size. The run is pinned to `--threads`
+CPUs (the first ones this process may use) with as many BLAS and scipy.fft threads.
+"""
+from __future__ import annotations
+
+import os
+import statistics as stats
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from atr_ros.tools.detect import DetectRun, parse_args as detect_args
+
+
+def _percentile(values, q: float) -> float:
+    return float(np.percentile(values, q)) if len(values) else float("nan")
+
+
+class _BenchRun(DetectRun):
+    """`atr detect`'s run with each frame timed and its messages serialized instead of written."""
+
+    def __init__(self, args, warmup: int, max_frames: int | None, floor_every: bool = True):
+        super().__init__(args)
+        self.warmup, self.max_frames = warmup, max_frames
+        self.frames: list[dict] = []              # timed frames (after each namespace's warm-up)
+        self.first: list[dict] = []               # warm-up frames
+        self.floor_s: list[float] = []
+        self.floor_cpu_s: list[float] = []
+        self._floor_input = None
+        self._seen: dict[str, int] = {}
+
+    def _process(self, writer, run, msg, log_time: int) -> None:
+        from rclpy.serialization import serialize_message
+        from atr_ros.nodes.detector_step import SkipFrame
+        if self.max_frames is not None and len(self.frames) >= self.max_frames:
+            return
+        c0, t0 = time.process_time(), time.perf_counter()
+        try:
+            result = run.step.process_image(msg)
+        except SkipFrame as e:
+            run.skipped[e.reason] = run.skipped.get(e.reason, 0) + 1
+            return
+        t1 = time.perf_counter()
+        serialize_message(run.step.detections_message(result))
+        serialize_message(run.step.markers_message(result))
+        t2 = time.perf_counter()
+        frame = dict(result.stage_s, message=t2 - t1)
+        frame["total"] = t2 - t0
+        frame["cpu"] = time.process_time() - c0
+        frame["candidates"] = len(result.detections)
+        frame["declared"] = int(result.detections["declared"].sum())
+        frame["shape"] = result.gray.shape
+        run.processed += 1
+        n = self._seen.get(run.ns, 0)
+        self._seen[run.ns] = n + 1
+        (self.first if n < self.warmup else self.frames).append(frame)
+        self._floor(result.gray.shape, len(run.step.pipeline.models))
+        self._progress()
+
+    def _floor(self, shape, n_classes: int) -> None:
+        import scipy.fft as sfft
+        if self._floor_input is None or self._floor_input.shape != shape:
+            self._floor_input = np.random.default_rng(0).random(shape, dtype=np.float32)
+        x = self._floor_input
+        c0, t0 = time.process_time(), time.perf_counter()
+        spec = sfft.rfft2(x)
+        for _ in range(n_classes):
+            sfft.irfft2(spec, s=shape)
+        self.floor_s.append(time.perf_counter() - t0)
+        self.floor_cpu_s.append(time.process_time() - c0)
+
+    def _progress(self, final: bool = False) -> None:
+        if self.args.quiet or final:
+            return
+        now = time.monotonic()
+        if now - self._last_progress < 0.5:
+            return
+        self._last_progress = now
+        done = len(self.frames) + len(self.first)
+        print(f"\ratr bench: {done} frames ({done / max(now - self._started, 1e-6):.1f}/s)",
+              end="", file=sys.stderr, flush=True)
+
+
+def _pin(threads: int) -> list[int]:
+    """Pin this process to `threads` of the CPUs it may use (the lowest numbered); the CPUs."""
+    if not hasattr(os, "sched_getaffinity"):
+        return []
+    allowed = sorted(os.sched_getaffinity(0))
+    chosen = allowed[:threads]
+    os.sched_setaffinity(0, chosen)
+    return chosen
+
+
+def run_bag_benchmark(bag: str, params: str | None = None, targets: str | None = None,
+                      namespaces: list[str] | None = None, frames: int | None = None, warmup: int = 1,
+                      threads: int = 1, quiet: bool = True) -> dict:
+    """The numbers of `atr bench --bag` (see the module docstring). Raises BagError or
+    ValueError for a bag, params or targets file the detector refuses."""
+    import scipy.fft as sfft
+    from threadpoolctl import threadpool_limits
+    from atr_ros.core.pipeline import STAGES
+
+    cpus = _pin(threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        argv = [bag, "-o", os.path.join(tmp, "out.mcap")] + (["--params", params] if params else []) \
+            + (["--targets", targets] if targets else []) + (["--ns", *namespaces] if namespaces else []) \
+            + (["--quiet"] if quiet else [])
+        run = _BenchRun(detect_args(argv), warmup, frames)
+        with threadpool_limits(limits=threads), sfft.set_workers(threads):
+            run.run()
+    if not quiet:
+        print(file=sys.stderr)
+    timed = run.frames
+    if not timed:
+        raise ValueError(f"{bag}: no frame was processed after the warm-up of {warmup} per namespace "
+                         f"({len(run.first)} warm-up frames)")
+    names = ("decode", "view") + STAGES + ("message",)
+    totals = [f["total"] for f in timed]
+    mean_total = float(np.mean(totals))
+    floor = stats.median(run.floor_s)
+    stages = {k: {"median_ms": 1e3 * stats.median(f[k] for f in timed),
+                  "mean_ms": 1e3 * float(np.mean([f[k] for f in timed])),
+                  "share": float(np.mean([f[k] for f in timed])) / mean_total} for k in names}
+    median = stats.median(totals)
+    return {
+        "bag": str(bag), "params": params, "threads": threads, "cpus": cpus,
+        "namespaces": sorted(run.runs), "frame": list(timed[0]["shape"][::-1]),
+        "classes": [m.name for m in next(iter(run.runs.values())).step.pipeline.models],
+        "frames": len(timed), "warmup_frames": len(run.first),
+        "skipped": {ns: r.skipped for ns, r in run.runs.items() if r.skipped},
+        "frame_ms": {"median": 1e3 * median, "mean": 1e3 * mean_total, "p95": 1e3 * _percentile(totals, 95),
+                     "max": 1e3 * max(totals)},
+        "cpu_ms": {"median": 1e3 * stats.median(f["cpu"] for f in timed)},
+        "fps": 1.0 / median,
+        "warmup_ms": {"median": 1e3 * stats.median(f["total"] for f in run.first),
+                      "max": 1e3 * max(f["total"] for f in run.first)} if run.first else None,
+        "stages": stages,
+        "fft_floor_ms": 1e3 * floor, "fft_floor_cpu_ms": 1e3 * stats.median(run.floor_cpu_s),
+        "over_floor": median / floor, "p95_over_floor": _percentile(totals, 95) / floor,
+        "candidates_per_frame": float(np.mean([f["candidates"] for f in timed])),
+        "declared_per_frame": float(np.mean([f["declared"] for f in timed])),
+        "load_average": [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None,
+    }
+
+
+def format_table(r: dict) -> str:
+    w, h = r["frame"]
+    lines = [f"atr bench --bag {r['bag']}: {r['frames']} frames of {w}x{h} ({', '.join(r['namespaces'])}), "
+             f"classes {', '.join(r['classes'])}, params {r['params'] or '(defaults)'}, "
+             f"{r['threads']} thread(s) on CPU {','.join(map(str, r['cpus'])) or '?'}",
+             "", f"{'stage':<16}{'median ms':>11}{'mean ms':>10}{'share':>8}"]
+    for name, s in r["stages"].items():
+        lines.append(f"{name:<16}{s['median_ms']:>11.2f}{s['mean_ms']:>10.2f}{100 * s['share']:>7.1f}%")
+    f = r["frame_ms"]
+    lines += ["", f"{'frame':<16}{f['median']:>11.2f}{f['mean']:>10.2f}    p95 {f['p95']:.2f}, max {f['max']:.2f} ms,"
+                  f" cpu {r['cpu_ms']['median']:.2f} ms",
+              f"frames/s {r['fps']:.1f}; FFT floor (1 rfft2 + {len(r['classes'])} irfft2 at {w}x{h}) "
+              f"{r['fft_floor_ms']:.2f} ms: frame / floor {r['over_floor']:.2f}x (p95 {r['p95_over_floor']:.2f}x)"]
+    if r["warmup_ms"]:
+        lines.append(f"warm-up ({r['warmup_frames']} frames, templates for new views): median "
+                     f"{r['warmup_ms']['median']:.1f} ms, max {r['warmup_ms']['max']:.1f} ms")
+    lines.append(f"{r['candidates_per_frame']:.1f} candidates, {r['declared_per_frame']:.2f} declared per frame"
+                 + "".join(f"; {ns} skipped {s}" for ns, s in r["skipped"].items())
+                 + (f"; load average {r['load_average'][0]:.2f} on {os.cpu_count()} cores" if r["load_average"] else ""))
+    return "\n".join(lines)
