@@ -184,6 +184,10 @@ def test_a_running_detector_reports_stale_lost_images_slow_input_and_ok(tmp_path
             st = _wait_level(peer, OK, "processing at")
             assert float(st["expected_rate_hz"]) == pytest.approx(10.0, rel=0.3)
             assert st["expected_rate_source"] == "camera_info"
+            from atr_ros.core.pipeline import STAGES
+            stages = {k.split(".", 1)[1]: float(v) for k, v in st.items() if k.startswith("stage_ms.")}
+            assert set(stages) == {"decode", "view", *STAGES} and all(v >= 0 for v in stages.values())
+            assert sum(stages.values()) > 0
         finally:
             sender.stop()
             peer.close()

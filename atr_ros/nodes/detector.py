@@ -289,6 +289,8 @@ class DetectorNode(Node):
         if report is not None:
             self.health.set_value("range_bands", report.bands)
             self.health.set_value("search_tiles", len(report.tiles))
+        for stage, seconds in result.stage_s.items():
+            self.health.set_value(f"stage_ms.{stage}", f"{seconds * 1e3:.2f}")
         self.health.set_value("last_detections", len(result.detections))
         self.health.set_value("last_declared", int(result.detections["declared"].sum()))
         self.health.note_processed(result.frame_time_s, time.monotonic() - received)
