@@ -119,10 +119,11 @@ def test_a_signal_during_a_frame_ends_the_node_silently_with_status_0(tmp_path, 
     from test_detector_support import DetectorPeer, frame_messages
 
     import numpy as np
-    # the first frame of a view renders every class's templates: 2-3 s for the five shipped classes
-    camera = PinholeCamera.from_fov(320, 240, 60.0)
+    # the first frame of an oblique view renders every tile's templates of the five shipped
+    # classes: many seconds, longer than the node waits for a frame in progress at shutdown
+    camera = PinholeCamera.from_fov(640, 480, 60.0)
     pose = CameraPose.looking_down([0.0, 0.0, 40.0], 60.0)
-    gray = (0.15 + 0.03 * np.random.default_rng(3).standard_normal((240, 320))).astype(np.float32)
+    gray = (0.15 + 0.03 * np.random.default_rng(3).standard_normal((480, 640))).astype(np.float32)
     ns = f"/sig_{sig.lower()}"
     with ProcessGroup(tmp_path / "logs", env=ros_env(tmp_path)) as procs:
         proc = procs.start("detector", [venv_bin("detector"), "--ros-args", "-r", f"__ns:={ns}",
@@ -147,6 +148,7 @@ def test_a_signal_during_a_frame_ends_the_node_silently_with_status_0(tmp_path, 
     assert rc == 0, log[-2000:]
     after_ready = log.split("detector ready", 1)[1]
     assert "ERROR" not in after_ready and "Traceback" not in after_ready and "failed" not in after_ready, after_ready
+    assert "stopped during a frame, which is abandoned" in after_ready, after_ready
 
 
 def test_fusion_takes_qos_overrides_of_uavs_that_join_later(tmp_path):

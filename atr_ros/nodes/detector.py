@@ -300,15 +300,17 @@ class DetectorNode(Node):
     def _publish_diagnostics(self) -> None:
         self.pub_diagnostics.publish(self.health.array(Header(stamp=self.get_clock().now().to_msg())))
 
-    def stop(self) -> None:
+    def stop(self) -> bool:
         """No new frame is taken; a frame in progress may finish (and publish) for STOP_WAIT_S,
-        then it is abandoned: nothing is published once this returns."""
+        then it is abandoned: nothing is published once this returns. False when the worker is
+        still in that frame (`run_node` then leaves without the interpreter's shutdown)."""
         with self._mailbox_lock:
             self._stopping = True
             self._mailbox_lock.notify_all()
         self._worker.join(timeout=STOP_WAIT_S)
         with self._publish_lock:
             self._closed = True
+        return not self._worker.is_alive()
 
 
 def help_text() -> str:

@@ -104,6 +104,7 @@ def run_node(name: str, make_node: Callable[[], object], argv: list[str] | None 
     stop = threading.Event()
     old_handlers = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     node = None
+    abandoned = False
     try:
         try:
             node = make_node()
@@ -132,11 +133,19 @@ def run_node(name: str, make_node: Callable[[], object], argv: list[str] | None 
         if node is not None:
             node_stop = getattr(node, "stop", None)
             if callable(node_stop):
-                node_stop()
+                abandoned = node_stop() is False
             node.destroy_node()
         rclpy.try_shutdown()
         for s, h in old_handlers.items():
             signal.signal(s, h)
+    if abandoned:
+        # a worker thread still inside a frame (numpy, scipy's C++ FFT) would be torn down by the
+        # interpreter's shutdown, which aborts the process ("exception not rethrown"): the frame
+        # is abandoned anyway, so leave now with the status a clean stop has
+        print(f"{name}: stopped during a frame, which is abandoned", file=sys.stderr)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
     return 0
 
 
