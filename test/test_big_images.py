@@ -4,7 +4,7 @@ config/fastdds.xml and docs/detector.md "Large images"). A real bag of 1920x1080
 `atr play` to a `detector` process:
 
 - without the shipped profile the detector's best-effort subscription receives few of them,
-  and its /diagnostics says ERROR: camera_info arrives but no image;
+  and its /diagnostics says so: camera_info arrives but no image, or fewer images than camera_infos;
 - with the profile (what the launch files set) every image arrives;
 - without the profile but with a qos_overrides params file making the image subscription
   reliable, every image arrives too.
@@ -74,12 +74,13 @@ class DiagnosticsListener(SpinningNode):
             return dict(self.seen[-1]) if self.seen else {}
 
 
-def run_case(tmp_path, bag, profile: bool, params: str | None = None) -> tuple[dict, list[dict]]:
+def run_case(tmp_path, bag, profile: bool, params: str | None = None, diagnostics_period: float = 0.2
+             ) -> tuple[dict, list[dict]]:
     env = ros_env(tmp_path)
     env.pop("FASTRTPS_DEFAULT_PROFILES_FILE", None)
     if profile:
         env["FASTRTPS_DEFAULT_PROFILES_FILE"] = config_path("fastdds.xml")
-    args = ["-p", "diagnostics_period:=0.2", "-p", "enabled:=true"]
+    args = ["-p", f"diagnostics_period:={diagnostics_period}", "-p", "enabled:=true"]
     if params is not None:
         p = tmp_path / "params.yaml"
         p.write_text(params)
@@ -102,13 +103,15 @@ def run_case(tmp_path, bag, profile: bool, params: str | None = None) -> tuple[d
 
 def test_without_the_profile_large_images_are_lost_and_diagnostics_say_so(tmp_path, big_bag):
     # how many of the fragmented samples Fast DDS drops depends on the machine's load: without
-    # the profile some are lost (most, on a quiet machine), and /diagnostics must say so
-    last, during = run_case(tmp_path, big_bag, profile=False)
+    # the profile some are lost (most, on a quiet machine), and /diagnostics must say so. A 3 s
+    # window holds every camera_info of the 2 s play; one image fewer than camera_infos is within
+    # the count's slack (the image of the latest camera_info may be on its way), two or more are not
+    last, during = run_case(tmp_path, big_bag, profile=False, diagnostics_period=0.6)
     received = int(last["frames_received"])
     assert received < FRAMES, last
     said = [d for d in during if d["level"] in (b"\x01", b"\x02") and
             ("while camera_info arrives" in d["message"] or "below the expected" in d["message"])]
-    assert said, [(d["level"], d["message"]) for d in during]
+    assert said or received == FRAMES - 1, [(d["level"], d["message"]) for d in during]
 
 
 def test_with_the_shipped_profile_every_large_image_arrives(tmp_path, big_bag):

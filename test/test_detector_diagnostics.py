@@ -71,6 +71,23 @@ def test_the_image_rate_is_graded_against_the_camera_info_rate(image_rate, level
     assert got == level and words in message, message
 
 
+def test_images_fewer_than_their_camera_infos_are_seen_before_a_window_has_passed_and_at_low_rates():
+    h = health()                                  # a 5 s window, 2 Hz: the rate's slack hides 1 Hz
+    t0 = h.received._start
+    for k in range(4):
+        h.note_reference(t0 + 0.5 * k)
+    h.note_received(t0 + 0.1)
+    h.begin_frame(t0 + 0.1)
+    h.note_processed(0.01, 0.02, now=t0 + 0.12)
+    level, message, _ = h.grade(now=t0 + 1.6)
+    assert level == ERROR and "only 1 of 4 images arrived in the last 5 s (one per camera_info): below the " \
+                              "expected, about 75 % do not arrive" in message, message
+    h.note_received(t0 + 0.6)
+    h.note_received(t0 + 1.1)
+    level, message, _ = h.grade(now=t0 + 1.6)      # one image in flight is not a loss
+    assert "do not arrive" not in message, message
+
+
 def test_an_expected_rate_parameter_wins_and_a_faster_input_is_a_warning():
     h = health()
     h.expected_rate_hz = 2.0

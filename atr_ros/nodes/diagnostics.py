@@ -5,15 +5,20 @@ way diagnostic_updater's FrequencyStatus does: over a window of the last five up
 diagnostics periods) it measures the input rate against an expected rate (a parameter, or, with
 none given, the rate of a reference stream: a camera driver publishes one camera_info per image,
 so camera_info arriving without images means the images are lost on the way), with a tolerance
-of 10 % and one event of slack for the window's quantisation. It also counts frames dropped
+of 10 % and one event of slack for the window's quantisation. Against a reference stream it also
+compares the counts in the window directly (inputs against reference messages, one of slack), so
+a loss shows before a whole window has passed since the first input, and at rates too low for
+the rate's own slack to see it. It also counts frames dropped
 (superseded by a newer one before they were processed), frames skipped and messages rejected,
 each by reason, the frame time and latency (receive -> publish) of recent frames, and the frame
 in progress. Levels (the worst condition wins; the message names it):
 
 - STALE: no input (nor reference) in the window;
-- ERROR: the reference arrives but no input; input below half the expected rate; input arrives
+- ERROR: the reference arrives but no input; input below half the expected rate (or half the
+  reference's count in the window); input arrives
   but every frame of the window was skipped, or none was processed and none is in progress;
-- WARN: input below (1 - tolerance) or above (1 + tolerance) times the expected rate; one frame
+- WARN: input below (1 - tolerance) or above (1 + tolerance) times the expected rate, or more
+  than one (and than the tolerance) fewer inputs than reference messages in the window; one frame
   in progress for longer than the window; frames dropped or skipped, messages rejected;
 - OK: "processing at N Hz", "starting" (less than one window since the first input), "paused".
 
@@ -261,6 +266,14 @@ class PipelineHealth:
             elif rate > snap["max_acceptable_rate_hz"]:
                 found.append((DiagnosticStatus.WARN, f"{self.input_name} rate {rate:.2f} Hz is above the "
                                                      f"expected {expected:.2f} Hz ({snap['expected_rate_source']})"))
+        if received and ref_count and not self.expected_rate_hz > 0 and \
+                not any("below the expected" in m for _, m in found):
+            missing = ref_count - received
+            if missing > max(1.0, self.tolerance * ref_count):
+                level = DiagnosticStatus.ERROR if received < ERROR_RATE_FRACTION * ref_count else DiagnosticStatus.WARN
+                found.append((level, f"only {received} of {ref_count} {self.input_name}s arrived in the last "
+                                     f"{w:g} s (one per {self.reference_name}): below the expected, about "
+                                     f"{100.0 * missing / ref_count:.0f} % do not arrive"))
         busy = snap["busy_s"]
         if busy > w:
             found.append((DiagnosticStatus.WARN, f"one frame in progress for {busy:.1f} s"))
