@@ -70,6 +70,26 @@ def test_oblique_frame_uses_range_bands_and_finds_near_and_far_targets(models):
     assert match(single_dets, [(c, x, y) for c, x, y, _ in truth], 1.0)[0] < len(truth)
 
 
+def test_worker_threads_change_nothing_but_who_does_the_work(models):
+    """The classes searched side by side (threads 3) give byte for byte what one thread gives,
+    bright and dark structure, range bands and all; the stages still account for the frame."""
+    from atr_ros.core.pipeline import STAGES
+    models = models[:3]                                          # box, sphere, truck
+    pose = CameraPose.looking_down([0.0, 0.0, 40.0], 50.0)
+    truth = [(0, -2.0, 30.0, 0.2), (2, 5.0, 42.0, 0.5), (1, 6.0, 33.0, 0.0)]
+    gray = synthetic_frame(models, CAM, pose, truth, seed=6)
+    gray[40:200, 300:330] = 1.0 - gray[40:200, 300:330]          # a light strip: dark structure too
+    one = DetectorPipeline(models, DetectorParams(threads=1))
+    many = DetectorPipeline(models, DetectorParams(threads=3))
+    assert one.workers == 1 and many.workers == 3
+    a, b = one.process(gray, CAM, pose), many.process(gray, CAM, pose)
+    assert a.tobytes() == b.tobytes() and a["declared"].sum() >= 2
+    stages = many.last_report.stage_s
+    assert list(stages) == list(STAGES) and stages["first_stage"] > 0 and stages["second_metric"] > 0
+    many.close()
+    assert many.process(gray, CAM, pose).tobytes() == a.tobytes()   # closed: on the calling thread
+
+
 @pytest.mark.parametrize("axis", ["row", "col"])
 def test_target_on_a_tile_boundary_is_reported_once(models, axis):
     from atr_ros.core.bands import search_tiles

@@ -21,8 +21,10 @@ Pure: numpy and the core only; the detector node and `atr detect` both call `pro
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 
@@ -75,6 +77,22 @@ class _StageClock:
         self.seconds[name] += now - self._last
         self._last = now
 
+    def lap_shared(self, work: dict[str, float]) -> None:
+        """The time since the last lap, spent by worker threads side by side: shared among the
+        stages in proportion to the seconds the workers spent in each (`work`)."""
+        now = time.perf_counter()
+        total = sum(work.values())
+        for name, seconds in work.items():
+            self.seconds[name] += (now - self._last) * (seconds / total if total > 0 else 1.0 / len(work))
+        self._last = now
+
+
+def worker_count(threads: int) -> int:
+    """Worker threads for the `threads` parameter: itself, or with 0 the CPUs this process may use."""
+    if threads > 0:
+        return int(threads)
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
 
 class DetectorPipeline:
     """Range bands, template bank, detect, geo-registration (see the module docstring)."""
@@ -98,6 +116,14 @@ class DetectorPipeline:
         self._tile_views: OrderedDict[tuple, _HeldView] = OrderedDict()
         self._layout = None        # (camera, params, up, height, tiles) of the last tiling
         self.held_views = 0        # tile lookups served by a held view (see _tile_classes)
+        self.workers = worker_count(params.threads)
+        self._pool = ThreadPoolExecutor(self.workers, thread_name_prefix="atr-search") if self.workers > 1 else None
+
+    def close(self) -> None:
+        """Stop the worker threads (a pipeline that is closed searches on the calling thread)."""
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=True)
 
     # --- parameters (thread-safe: a frame in progress keeps the params it started with) -------
 
@@ -205,8 +231,12 @@ class DetectorPipeline:
         bands: dict[int, list[int]] = {}
         for i, t in enumerate(tiles):
             bands.setdefault(t.band, []).append(i)
-        found, gates = [], []
-        for cid in range(n_classes):
+
+        def search_one_class(cid: int):
+            """One class over every band: its records and gates per polarity, and the seconds
+            spent in the first stage and the second metric."""
+            t_first = t_second = 0.0
+            t0 = time.perf_counter()
             t1, t2 = tile_classes[0][cid].t1, tile_classes[0][cid].t2
             members: list[cs.TileClass] = []
             parts: dict[int, list] = {p: [] for p in pol}
@@ -233,16 +263,36 @@ class DetectorPipeline:
                     parts[p].append(s1)
                     expected[p].append(exp)
                 members.extend(tcs)
+            out_found, out_gates = [], []
             for p in pol:
                 s1 = cs.S1.concat(parts[p])
                 exp = np.concatenate(expected[p]) if expected[p] else np.zeros(0)
                 keep = cluster_s1(s1, members, config.cluster_factor)
-                clock.lap("first_stage")
+                t_mid = time.perf_counter()
+                t_first += t_mid - t0
                 recs, gate = cs.records(img, members, s1, keep, cid, t2, p, config, exp[keep] if len(exp) else exp,
                                         share)
-                clock.lap("second_metric")
-                found.append(recs)
-                gates.append(gate)
+                t0 = time.perf_counter()
+                t_second += t0 - t_mid
+                out_found.append(recs)
+                out_gates.append(gate)
+            return out_found, out_gates, t_first, t_second
+
+        if self._pool is not None and n_classes > 1:
+            # the frame's shared arrays made once, before the workers read them
+            img.padded_integrals()
+            if config.mode == "fast":
+                img.coarse().padded_integrals()
+            results = list(self._pool.map(search_one_class, range(n_classes)))
+            clock.lap_shared({"first_stage": sum(r[2] for r in results),
+                              "second_metric": sum(r[3] for r in results)})
+        else:
+            results = []
+            for cid in range(n_classes):
+                results.append(search_one_class(cid))
+                clock.lap_shared({"first_stage": results[-1][2], "second_metric": results[-1][3]})
+        found = [recs for r in results for recs in r[0]]
+        gates = [gate for r in results for gate in r[1]]
         return np.concatenate(found), np.concatenate(gates)
 
     @staticmethod
