@@ -310,7 +310,10 @@ class DetectorNode(Node):
         self._worker.join(timeout=STOP_WAIT_S)
         with self._publish_lock:
             self._closed = True
-        return not self._worker.is_alive()
+        finished = not self._worker.is_alive()
+        if finished:
+            self.pipeline.close()
+        return finished
 
 
 def help_text() -> str:
