@@ -107,6 +107,12 @@ def test_target_on_a_tile_boundary_is_reported_once(models, axis):
     dets = pipe.process(gray, CAM, pose)
     near = dets[np.hypot(dets["x"] - g[0, 0], dets["y"] - g[0, 1]) < 2.0]
     assert len(near) == 1 and near["declared"][0] == 1
+    # the correlation baselines share the tile loop: one peak there too, and the best of all
+    from atr_ros.baselines.correlation import CorrelationBaseline
+    for method in ("single", "matchtemplate"):
+        found = CorrelationBaseline(pipe, method).process(gray, CAM, pose)
+        near = found[np.hypot(found["x"] - g[0, 0], found["y"] - g[0, 1]) < 2.0]
+        assert len(near) == 1 and near["score"][0] == found["score"].max(), method
 
 
 def test_tiles_fit_the_perspective_at_the_image_edge(models):

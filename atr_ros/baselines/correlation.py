@@ -20,7 +20,6 @@ Polarity follows the detector's params (dark targets: the inverted image; both: 
 """
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import cv2
@@ -28,11 +27,10 @@ import numpy as np
 from scipy.ndimage import maximum_filter
 
 from atr_ros.core.bands import search_tiles
-from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
+from atr_ros.core.camera import CameraPose, PinholeCamera
 from atr_ros.core.detect import cluster_maxima, compete
 from atr_ros.core.operators import decision_statistic, window_centre
-from atr_ros.core.pipeline import DetectorPipeline, dedupe_across_tiles, with_surround
-from atr_ros.core.records import DETECTION_DTYPE, empty
+from atr_ros.core.pipeline import DetectorPipeline, search_by_tiles, with_surround
 from atr_ros.core.types import CANDIDATE_DTYPE
 
 METHODS = ("single", "matchtemplate")
@@ -84,41 +82,23 @@ class CorrelationBaseline:
         p = self.pipeline.params
         tiles = search_tiles(camera, pose, p.ground_height, p.max_range, p.band_tolerance,
                              p.view_tolerance_deg, p.min_band_rows, p.min_tile_px)
-        found, gates, tile_of = [], [], []
-        for i, tile in enumerate(tiles):
-            cands, gate = self._tile(gray, tile, self.classes(camera, pose, tile))
-            found.append(cands)
-            gates.append(gate)
-            tile_of.append(np.full(len(cands), i))
-        cands = np.concatenate(found) if found else np.zeros(0, CANDIDATE_DTYPE)
-        gate = np.concatenate(gates) if gates else np.zeros(0)
-        # the pipeline's clustering radius: cluster_factor * (J + K), within and across tiles
-        keep = dedupe_across_tiles(cands, gate * p.cluster_factor,
-                                   np.concatenate(tile_of) if tile_of else np.zeros(0, int))
-        return _register(cands[keep], camera, pose, p.ground_height)
+        # the pipeline's tile loop and clustering radius, cluster_factor * (J + K), within and
+        # across tiles; the templates already carry the surround (margin 0 here)
+        cands, gate, _, _ = search_by_tiles(gray, tiles, lambda tile: self.classes(camera, pose, tile),
+                                            self._peaks, 0.0, p.cluster_factor)
+        keep = compete(cands, gate, p.detector_config().class_overlap)
+        # no thresholds of their own: nothing is declared
+        return DetectorPipeline.register(cands[keep], camera, pose, p.ground_height)
 
-    def _tile(self, gray, tile, classes):
-        """Peaks whose footprint centre lies in the tile. Each class is searched on the tile
-        widened by its templates' half-size plus their largest window-to-footprint offset (the
-        pipeline's crop, taken per class: the same windows, smaller transforms)."""
-        H, W = gray.shape
-        out, gates = [], []
+    def _peaks(self, crop: np.ndarray, classes: list) -> np.ndarray:
+        """Per class, the best `per_class` peaks of the statistic in the crop (candidate records
+        in its pixels, the pipeline's clustering)."""
+        out = []
         for c in classes:
-            if not c.templates:
-                continue
-            reach_r = max(math.ceil(t.mask.shape[0] / 2) + math.ceil(abs(t.offset[0])) for t in c.templates)
-            reach_c = max(math.ceil(t.mask.shape[1] / 2) + math.ceil(abs(t.offset[1])) for t in c.templates)
-            top, bottom = max(0, tile.row0 - reach_r), min(H, tile.row1 + reach_r)
-            left, right = max(0, tile.col0 - reach_c), min(W, tile.col1 + reach_c)
-            crop = np.ascontiguousarray(gray[top:bottom, left:right])
-            ok = [k for k, t in enumerate(c.templates)
-                  if t.mask.shape[0] <= crop.shape[0] and t.mask.shape[1] <= crop.shape[1]]
-            if not ok:
-                continue
             best = np.full(crop.shape, -np.inf, np.float32)
             arg = np.zeros(crop.shape, np.int32)
-            for k in ok:
-                v = self._value(crop, c.templates[k].mask)
+            for k, t in enumerate(c.templates):
+                v = self._value(crop, t.mask)
                 better = v > best
                 best[better], arg[better] = v[better], k
             peak = (best == maximum_filter(best, size=3, mode="nearest")) & np.isfinite(best)
@@ -131,39 +111,16 @@ class CorrelationBaseline:
             k = arg[rows, cols]
             off = np.array([c.templates[i].offset for i in k], dtype=float).reshape(-1, 2)
             size = np.array([sum(c.templates[i].mask.shape) for i in k], dtype=float)
-            frow, fcol = rows + off[:, 0] + top, cols + off[:, 1] + left
+            frow, fcol = rows + off[:, 0], cols + off[:, 1]
             kept = cluster_maxima(frow, fcol, vals, size * self.pipeline.params.cluster_factor,
                                   order_key=rows * crop.shape[1] + cols)[: self.per_class]
             rec = np.zeros(len(kept), CANDIDATE_DTYPE)
-            rec["wrow"], rec["wcol"] = rows[kept] + top, cols[kept] + left
+            rec["wrow"], rec["wcol"] = rows[kept], cols[kept]
             rec["row"], rec["col"] = frow[kept], fcol[kept]
             rec["class_id"] = c.class_id
             rec["template"] = k[kept]
             rec["azimuth"] = [c.templates[i].azimuth for i in k[kept]]
             rec["score"] = vals[kept]
             rec["z1"] = rec["z2"] = np.nan
-            own = (rec["row"] >= tile.row0 - 0.5) & (rec["row"] < tile.row1 - 0.5) & \
-                  (rec["col"] >= tile.col0 - 0.5) & (rec["col"] < tile.col1 - 0.5)
-            out.append(rec[own])
-            gates.append(size[kept][own])
-        if not out:
-            return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0)
-        cands, gate = np.concatenate(out), np.concatenate(gates)
-        keep = compete(cands, gate, self.pipeline.params.detector_config().class_overlap)
-        return cands[keep], gate[keep]
-
-
-def _register(cands: np.ndarray, camera, pose, ground_height) -> np.ndarray:
-    """Detection records with world footprint centres, best score first (declared = 0: these
-    baselines have no configured thresholds)."""
-    cands = cands[np.argsort(-cands["score"], kind="stable")]
-    out = empty(DETECTION_DTYPE, len(cands))
-    for name in ("score", "z1", "z2", "azimuth", "class_id"):
-        out[name] = cands[name]
-    out["declared"] = 0
-    if len(cands):
-        uv = np.stack([cands["col"], cands["row"]], axis=1).astype(float)
-        pts, _ = ground_points(camera, pose, uv, ground_height)
-        out["u"], out["v"] = uv[:, 0], uv[:, 1]
-        out["x"], out["y"], out["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
-    return out
+            out.append(rec)
+        return np.concatenate(out) if out else np.zeros(0, CANDIDATE_DTYPE)

@@ -181,35 +181,34 @@ class DetectorPipeline:
             keep = compete(cands, gate, config.class_overlap, competition_rank(cands, config.a, config.competition),
                            declared_first=config.competition != "fit")
             clock.lap("competition")
-            out = self._register(cands[keep], camera, pose if geo else None, params.ground_height)
+            out = self.register(cands[keep], camera, pose if geo else None, params.ground_height)
             clock.lap("registration")
             self.last_report = FrameReport(tiles=tiles, bands=len({t.band for t in tiles}), searched_pixels=gray.size,
                                            candidates=len(cands), duplicates=0, stage_s=clock.seconds)
             return out
-        found, gates, searched = [], [], 0
-        for tile in tiles:
+        frame_pixels = gray.size
+
+        def classes_of(tile):
             classes = self._tile_classes(camera, pose, tile, thresholds, params)
             clock.lap("templates")
+            return classes
+
+        def score(crop, classes):
             # the thesis statistic searches tile by tile: its first and second metrics are one step
-            cands, gate, pixels = self._search_tile(gray, tile, classes, config)
+            found = detect(crop, classes, config, frame_pixels=frame_pixels)
             clock.lap("first_stage")
-            searched += pixels
-            found.append(cands)
-            gates.append(gate)
-        cands = np.concatenate(found) if found else np.zeros(0, CANDIDATE_DTYPE)
-        gate = np.concatenate(gates) if gates else np.zeros(0)
-        tile_of = np.concatenate([np.full(len(c), i) for i, c in enumerate(found)]) if found else np.zeros(0, int)
-        keep = dedupe_across_tiles(cands, gate * config.cluster_factor, tile_of)
+            return found
+
+        cands, gate, searched, duplicates = search_by_tiles(gray, tiles, classes_of, score, config.margin,
+                                                            config.cluster_factor)
         # classes compete across tile boundaries as they do inside a tile (detect's own rule)
-        kept = np.flatnonzero(keep)
-        keep[kept[~compete(cands[kept], gate[kept], config.class_overlap,
-                           competition_rank(cands[kept], config.a, config.competition),
-                           declared_first=config.competition != "fit")]] = False
+        keep = compete(cands, gate, config.class_overlap, competition_rank(cands, config.a, config.competition),
+                       declared_first=config.competition != "fit")
         clock.lap("competition")
-        out = self._register(cands[keep], camera, pose if geo else None, params.ground_height)
+        out = self.register(cands[keep], camera, pose if geo else None, params.ground_height)
         clock.lap("registration")
         self.last_report = FrameReport(tiles=tiles, bands=len({t.band for t in tiles}), searched_pixels=searched,
-                                       candidates=len(cands), duplicates=int(len(cands) - keep.sum()),
+                                       candidates=len(cands) + duplicates, duplicates=duplicates,
                                        stage_s=clock.seconds)
         return out
 
@@ -358,64 +357,7 @@ class DetectorPipeline:
         return [replace(c, t1=thresholds[c.class_id][0], t2=thresholds[c.class_id][1]) for c in classes]
 
     @staticmethod
-    def _search_tile(gray, tile: SearchTile, classes: list[ClassTemplates], config):
-        """Candidates whose footprint centre lies in the tile.
-
-        The detector sees the tile widened by a template half-size plus the largest
-        window-to-footprint offset and the surround ring, so every window whose footprint falls in the tile lies
-        inside the searched crop (or meets the real image border, where the detector pads with
-        the image mean as the thesis' windowing does). Tiles overlap: each keeps candidates up to
-        a quarter template beyond its edges, so a target on a boundary is found by both
-        neighbours and `dedupe_across_tiles` keeps one. Returns the candidates in
-        full-image pixels, each one's dedupe gate (J + K of its template, the thesis' cluster
-        distance) and the number of pixels searched.
-        """
-        H, W = gray.shape
-        reach_r = reach_c = 0
-        for c in classes:
-            for t in c.templates:
-                J, K = t.mask.shape
-                ring = surround_px(t.mask.shape, config.margin)
-                reach_r = max(reach_r, math.ceil(J / 2) + math.ceil(abs(t.offset[0])) + ring + _slack(J))
-                reach_c = max(reach_c, math.ceil(K / 2) + math.ceil(abs(t.offset[1])) + ring + _slack(K))
-        top, bottom = max(0, tile.row0 - reach_r), min(H, tile.row1 + reach_r)
-        left, right = max(0, tile.col0 - reach_c), min(W, tile.col1 + reach_c)
-        crop = gray[top:bottom, left:right]
-        # templates taller or wider than the crop cannot be searched here (the image is smaller
-        # than the target): leave them out rather than fail the frame
-        search, originals = [], {}
-        for c in classes:
-            idx = [i for i, t in enumerate(c.templates)
-                   if t.mask.shape[0] <= crop.shape[0] and t.mask.shape[1] <= crop.shape[1]]
-            if idx:
-                search.append(c if len(idx) == len(c.templates) else
-                              replace(c, templates=[c.templates[i] for i in idx]))
-                originals[c.class_id] = (c, idx)
-        if not search:
-            return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0), 0
-        cands = np.array(detect(np.ascontiguousarray(crop), search, config, frame_pixels=H * W),
-                         dtype=CANDIDATE_DTYPE, copy=True)
-        cands["row"] += top
-        cands["wrow"] += top
-        cands["col"] += left
-        cands["wcol"] += left
-        gate = np.zeros(len(cands))
-        for k in range(len(cands)):
-            c, idx = originals[int(cands["class_id"][k])]
-            t = idx[int(cands["template"][k])]       # back to the bank's template index
-            cands["template"][k] = t
-            gate[k] = sum(c.templates[t].mask.shape)
-        # a target on a tile boundary is placed a pixel or two apart by the two tiles' templates:
-        # each tile keeps what falls within a quarter template of its edges, the dedupe keeps one
-        shapes = np.array([originals[int(c)][0].templates[int(t)].mask.shape
-                           for c, t in zip(cands["class_id"], cands["template"])]).reshape(-1, 2)
-        sr, sc = _slack(shapes[:, 0]), _slack(shapes[:, 1])
-        own = (cands["row"] >= tile.row0 - 0.5 - sr) & (cands["row"] < tile.row1 - 0.5 + sr) & \
-              (cands["col"] >= tile.col0 - 0.5 - sc) & (cands["col"] < tile.col1 - 0.5 + sc)
-        return cands[own], gate[own], crop.size
-
-    @staticmethod
-    def _register(cands: np.ndarray, camera, pose, ground_height) -> np.ndarray:
+    def register(cands: np.ndarray, camera, pose, ground_height) -> np.ndarray:
         """Detection records: world footprint centre on the ground, best score first."""
         order = np.lexsort((cands["col"], cands["row"], cands["class_id"], -cands["score"]))
         cands = cands[order]
@@ -473,6 +415,84 @@ def with_surround(t: Template, margin: float) -> Template:
     if m == 0:
         return t
     return Template(mask=np.pad(t.mask, m), azimuth=t.azimuth, offset=t.offset)
+
+
+def search_tile(gray: np.ndarray, tile: SearchTile, classes: list[ClassTemplates], score, margin: float):
+    """Candidates whose footprint centre lies in the tile, by `score(crop, classes)` (candidate
+    records, CANDIDATE_DTYPE, in the crop's pixels, `template` indexing the classes given).
+
+    The scorer sees the tile widened by a template half-size plus the largest
+    window-to-footprint offset and the surround ring (`margin`, `surround_px`), so every window
+    whose footprint falls in the tile lies inside the searched crop (or meets the real image
+    border). Tiles overlap: each keeps candidates up to a quarter template beyond its edges, so
+    a target on a boundary is found by both neighbours and `dedupe_across_tiles` keeps one.
+    Returns the candidates in full-image pixels (template indices back to the classes'), each
+    one's dedupe gate (J + K of its template, the thesis' cluster distance) and the number of
+    pixels searched.
+    """
+    H, W = gray.shape
+    reach_r = reach_c = 0
+    for c in classes:
+        for t in c.templates:
+            J, K = t.mask.shape
+            ring = surround_px(t.mask.shape, margin)
+            reach_r = max(reach_r, math.ceil(J / 2) + math.ceil(abs(t.offset[0])) + ring + _slack(J))
+            reach_c = max(reach_c, math.ceil(K / 2) + math.ceil(abs(t.offset[1])) + ring + _slack(K))
+    top, bottom = max(0, tile.row0 - reach_r), min(H, tile.row1 + reach_r)
+    left, right = max(0, tile.col0 - reach_c), min(W, tile.col1 + reach_c)
+    crop = gray[top:bottom, left:right]
+    # templates taller or wider than the crop cannot be searched here (the image is smaller
+    # than the target): leave them out rather than fail the frame
+    search, originals = [], {}
+    for c in classes:
+        idx = [i for i, t in enumerate(c.templates)
+               if t.mask.shape[0] <= crop.shape[0] and t.mask.shape[1] <= crop.shape[1]]
+        if idx:
+            search.append(c if len(idx) == len(c.templates) else
+                          replace(c, templates=[c.templates[i] for i in idx]))
+            originals[c.class_id] = (c, idx)
+    if not search:
+        return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0), 0
+    cands = np.array(score(np.ascontiguousarray(crop), search), dtype=CANDIDATE_DTYPE, copy=True)
+    cands["row"] += top
+    cands["wrow"] += top
+    cands["col"] += left
+    cands["wcol"] += left
+    gate = np.zeros(len(cands))
+    for k in range(len(cands)):
+        c, idx = originals[int(cands["class_id"][k])]
+        t = idx[int(cands["template"][k])]       # back to the bank's template index
+        cands["template"][k] = t
+        gate[k] = sum(c.templates[t].mask.shape)
+    # a target on a tile boundary is placed a pixel or two apart by the two tiles' templates:
+    # each tile keeps what falls within a quarter template of its edges, the dedupe keeps one
+    shapes = np.array([originals[int(c)][0].templates[int(t)].mask.shape
+                       for c, t in zip(cands["class_id"], cands["template"])]).reshape(-1, 2)
+    sr, sc = _slack(shapes[:, 0]), _slack(shapes[:, 1])
+    own = (cands["row"] >= tile.row0 - 0.5 - sr) & (cands["row"] < tile.row1 - 0.5 + sr) & \
+          (cands["col"] >= tile.col0 - 0.5 - sc) & (cands["col"] < tile.col1 - 0.5 + sc)
+    return cands[own], gate[own], crop.size
+
+
+def search_by_tiles(gray: np.ndarray, tiles: list[SearchTile], classes_of, score, margin: float,
+                    cluster_factor: float):
+    """The tile loop of every search over the frame (the thesis statistic's, the correlation
+    baselines'): each tile's classes (`classes_of(tile)`) scored on its crop (`search_tile`),
+    then of two same-class candidates from different tiles closer than cluster_factor x the
+    smaller J + K only the better one kept (`dedupe_across_tiles`). Returns the candidates,
+    their gates (J + K), the pixels searched and the number of duplicates removed."""
+    found, gates, tile_of, searched = [], [], [], 0
+    for i, tile in enumerate(tiles):
+        cands, gate, pixels = search_tile(gray, tile, classes_of(tile), score, margin)
+        searched += pixels
+        found.append(cands)
+        gates.append(gate)
+        tile_of.append(np.full(len(cands), i))
+    if not found:
+        return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0), 0, 0
+    cands, gate, tile_of = np.concatenate(found), np.concatenate(gates), np.concatenate(tile_of)
+    keep = dedupe_across_tiles(cands, gate * cluster_factor, tile_of)
+    return cands[keep], gate[keep], searched, int(len(cands) - keep.sum())
 
 
 def dedupe_across_tiles(cands: np.ndarray, gate: np.ndarray, tile_of: np.ndarray) -> np.ndarray:
