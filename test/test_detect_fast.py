@@ -165,3 +165,19 @@ def test_patch_refinement_keeps_every_s1_centre_and_drops_the_rest():
     assert refined_any                                     # the patch path ran and pruned
     assert set(blob.tolist()) & s1 <= set(np.concatenate(
         [search.refine_by_patch(img, g, blob, cls.t1) for g in prep.layout.groups]).tolist())
+
+
+def test_layouts_are_cached_for_frozen_masks_only():
+    """The layout cache keys by the masks' identity: a frozen mask (the bank's) gets the same
+    layout back; a writeable one may have changed, so its layout is made from its pixels anew."""
+    from atr_ros.core.search import LAYOUTS
+    frozen = np.zeros((5, 7), np.float32)
+    frozen[1:4, 2:6] = 1
+    frozen.flags.writeable = False
+    assert LAYOUTS.get([frozen]) is LAYOUTS.get([frozen])
+    mask = np.zeros((5, 7), np.float32)
+    mask[1:4, 2:6] = 1
+    first = LAYOUTS.get([mask])
+    assert first.full.inside[0] == 12
+    mask[0, :] = 1                                   # edited in place
+    assert LAYOUTS.get([mask]).full.inside[0] == 19

@@ -247,8 +247,10 @@ def _class_layout(masks, tops=None) -> ClassLayout:
 class _LayoutCache:
     """ClassLayout per list of template masks, keyed by the masks' identity: the template bank
     hands out the same cached mask arrays frame after frame (inside fresh Template /
-    ClassTemplates objects carrying that frame's azimuth labels and thresholds). Weak references
-    guard against a recycled id; the cache is bounded (least recently used out)."""
+    ClassTemplates objects carrying that frame's azimuth labels and thresholds). Only read-only
+    masks are cached (the bank freezes its own): a writeable one may change between calls, so
+    its layout is made anew each time. Weak references guard against a recycled id; the cache
+    is bounded (least recently used out)."""
 
     def __init__(self, capacity: int = 128):
         self.capacity = capacity
@@ -257,6 +259,8 @@ class _LayoutCache:
     def get(self, masks: list, tops: list | None = None) -> ClassLayout:
         """The ClassLayout of these masks; `tops` (their templates' top regions) come with the
         masks they were rendered with, so the masks' identity keys both."""
+        if any(not isinstance(m, np.ndarray) or m.flags.writeable for m in masks):
+            return _class_layout(masks, tops)
         key = tuple(id(m) for m in masks)
         hit = self._items.get(key)
         if hit is not None:
