@@ -259,6 +259,7 @@ class Demo:
 
     def __init__(self, args: argparse.Namespace, steps: Steps):
         self.args, self.steps = args, steps
+        self.scenario = None            # the loaded scenario, once run() has read it
         self.output = os.path.abspath(args.output)
         if os.path.exists(self.output) and not os.path.isdir(self.output):
             raise ValueError(f"{args.output}: exists and is not a folder")
@@ -606,7 +607,7 @@ class Demo:
             r["done"] = f"{len(self.annotated)} annotated frames" + (", fused map" if self.map_counts else "")
 
     def scenario_name(self) -> str:
-        return getattr(self, "_scenario", None).name if getattr(self, "_scenario", None) else \
+        return self.scenario.name if self.scenario is not None else \
             os.path.splitext(os.path.basename(self.args.scenario))[0]
 
     def write_summary(self) -> None:
@@ -623,10 +624,10 @@ class Demo:
     def run(self) -> str:
         from atr_ros.sim.scenario import load_scenario
         try:
-            self._scenario = load_scenario(self.args.scenario)
+            self.scenario = load_scenario(self.args.scenario)
         except ValueError as e:
             raise DemoError(f"{' '.join(str(e).split())}") from None
-        self.steps.say(f"atr demo: scenario {self._scenario.name}, ROS_DOMAIN_ID {self.info['ros_domain_id']}, "
+        self.steps.say(f"atr demo: scenario {self.scenario.name}, ROS_DOMAIN_ID {self.info['ros_domain_id']}, "
                        f"playback x{self.args.rate:g}; work folder {self.work}")
         with ProcessGroup(os.path.join(self.report, "logs"), env=self.env) as procs:
             self.procs = procs

@@ -158,7 +158,7 @@ def summary_blocks(demo) -> list[tuple]:
     """The one-page summary (report.write_summary blocks) of a finished `Demo` run."""
     ev = demo.evaluation
     m = ev["methods"]
-    sc = demo._scenario
+    sc = demo.scenario
     info = demo.info
     dual = m["dual"]
     blocks: list[tuple] = [
