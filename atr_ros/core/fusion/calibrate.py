@@ -109,20 +109,6 @@ def fit_detection_curve(apparent_px, detected, iterations: int = 4000) -> dict:
             "smallest_px": float(a.min())}
 
 
-def target_outcomes(frame, outcome: np.ndarray) -> np.ndarray:
-    """Per target of a `prepare_frame` frame: whether a HIT candidate of `match` took it (the same
-    greedy rule: by score, each hit takes the nearest free present target it may match)."""
-    from atr_ros.core.evaluate import HIT
-    taken = ~frame.present.copy()
-    found = np.zeros(len(frame.truth), bool)
-    idx = np.flatnonzero(outcome == HIT)
-    for d in idx[np.argsort(-np.asarray(frame.candidates["score"])[idx], kind="stable")]:
-        free = np.where(taken, np.inf, frame.distance[d])
-        t = int(np.argmin(free))
-        taken[t] = found[t] = True
-    return found
-
-
 def label_candidates(truth: np.ndarray, candidates: np.ndarray, models, camera=None, pose=None
                      ) -> tuple[np.ndarray, int, int]:
     """(outcome per candidate, present targets, present targets hit) of one frame, with the
@@ -140,11 +126,13 @@ def present_target_sizes(truth: np.ndarray, candidates: np.ndarray, models, came
                          ) -> tuple[np.ndarray, np.ndarray]:
     """(apparent size in pixels, found by a HIT candidate) of each present target of one frame
     (the sizes as the fusion computes them: `FrameView.pixel_extent` of the class' longer side)."""
-    from atr_ros.core.evaluate import ground_gates, match, pixel_gates, prepare_frame
+    from atr_ros.core.evaluate import assign, ground_gates, pixel_gates, prepare_frame
     from atr_ros.core.footprint import FrameView
     fr = prepare_frame("", 0, truth, candidates, ground_gates(truth["class_id"], models),
                        pixel_gates(truth, models, camera, pose))
-    found = target_outcomes(fr, match(fr))
+    took = assign(fr)[1]
+    found = np.zeros(len(truth), bool)
+    found[took[took >= 0]] = True
     keep = fr.present
     xy = np.column_stack([truth["x"], truth["y"]]).astype(float)[keep]
     size = np.array([models[int(c)].longer_side for c in truth["class_id"][keep]], float)
