@@ -21,8 +21,10 @@ Pure: numpy and the core only; the detector node and `atr detect` both call `pro
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 
@@ -75,6 +77,22 @@ class _StageClock:
         self.seconds[name] += now - self._last
         self._last = now
 
+    def lap_shared(self, work: dict[str, float]) -> None:
+        """The time since the last lap, spent by worker threads side by side: shared among the
+        stages in proportion to the seconds the workers spent in each (`work`)."""
+        now = time.perf_counter()
+        total = sum(work.values())
+        for name, seconds in work.items():
+            self.seconds[name] += (now - self._last) * (seconds / total if total > 0 else 1.0 / len(work))
+        self._last = now
+
+
+def worker_count(threads: int) -> int:
+    """Worker threads for the `threads` parameter: itself, or with 0 the CPUs this process may use."""
+    if threads > 0:
+        return int(threads)
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
 
 class DetectorPipeline:
     """Range bands, template bank, detect, geo-registration (see the module docstring)."""
@@ -98,6 +116,14 @@ class DetectorPipeline:
         self._tile_views: OrderedDict[tuple, _HeldView] = OrderedDict()
         self._layout = None        # (camera, params, up, height, tiles) of the last tiling
         self.held_views = 0        # tile lookups served by a held view (see _tile_classes)
+        self.workers = worker_count(params.threads)
+        self._pool = ThreadPoolExecutor(self.workers, thread_name_prefix="atr-search") if self.workers > 1 else None
+
+    def close(self) -> None:
+        """Stop the worker threads (a pipeline that is closed searches on the calling thread)."""
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=True)
 
     # --- parameters (thread-safe: a frame in progress keeps the params it started with) -------
 
@@ -155,35 +181,34 @@ class DetectorPipeline:
             keep = compete(cands, gate, config.class_overlap, competition_rank(cands, config.a, config.competition),
                            declared_first=config.competition != "fit")
             clock.lap("competition")
-            out = self._register(cands[keep], camera, pose if geo else None, params.ground_height)
+            out = self.register(cands[keep], camera, pose if geo else None, params.ground_height)
             clock.lap("registration")
             self.last_report = FrameReport(tiles=tiles, bands=len({t.band for t in tiles}), searched_pixels=gray.size,
                                            candidates=len(cands), duplicates=0, stage_s=clock.seconds)
             return out
-        found, gates, searched = [], [], 0
-        for tile in tiles:
+        frame_pixels = gray.size
+
+        def classes_of(tile):
             classes = self._tile_classes(camera, pose, tile, thresholds, params)
             clock.lap("templates")
+            return classes
+
+        def score(crop, classes):
             # the thesis statistic searches tile by tile: its first and second metrics are one step
-            cands, gate, pixels = self._search_tile(gray, tile, classes, config)
+            found = detect(crop, classes, config, frame_pixels=frame_pixels)
             clock.lap("first_stage")
-            searched += pixels
-            found.append(cands)
-            gates.append(gate)
-        cands = np.concatenate(found) if found else np.zeros(0, CANDIDATE_DTYPE)
-        gate = np.concatenate(gates) if gates else np.zeros(0)
-        tile_of = np.concatenate([np.full(len(c), i) for i, c in enumerate(found)]) if found else np.zeros(0, int)
-        keep = dedupe_across_tiles(cands, gate * config.cluster_factor, tile_of)
+            return found
+
+        cands, gate, searched, duplicates = search_by_tiles(gray, tiles, classes_of, score, config.margin,
+                                                            config.cluster_factor)
         # classes compete across tile boundaries as they do inside a tile (detect's own rule)
-        kept = np.flatnonzero(keep)
-        keep[kept[~compete(cands[kept], gate[kept], config.class_overlap,
-                           competition_rank(cands[kept], config.a, config.competition),
-                           declared_first=config.competition != "fit")]] = False
+        keep = compete(cands, gate, config.class_overlap, competition_rank(cands, config.a, config.competition),
+                       declared_first=config.competition != "fit")
         clock.lap("competition")
-        out = self._register(cands[keep], camera, pose if geo else None, params.ground_height)
+        out = self.register(cands[keep], camera, pose if geo else None, params.ground_height)
         clock.lap("registration")
         self.last_report = FrameReport(tiles=tiles, bands=len({t.band for t in tiles}), searched_pixels=searched,
-                                       candidates=len(cands), duplicates=int(len(cands) - keep.sum()),
+                                       candidates=len(cands) + duplicates, duplicates=duplicates,
                                        stage_s=clock.seconds)
         return out
 
@@ -205,8 +230,12 @@ class DetectorPipeline:
         bands: dict[int, list[int]] = {}
         for i, t in enumerate(tiles):
             bands.setdefault(t.band, []).append(i)
-        found, gates = [], []
-        for cid in range(n_classes):
+
+        def search_one_class(cid: int):
+            """One class over every band: its records and gates per polarity, and the seconds
+            spent in the first stage and the second metric."""
+            t_first = t_second = 0.0
+            t0 = time.perf_counter()
             t1, t2 = tile_classes[0][cid].t1, tile_classes[0][cid].t2
             members: list[cs.TileClass] = []
             parts: dict[int, list] = {p: [] for p in pol}
@@ -233,16 +262,36 @@ class DetectorPipeline:
                     parts[p].append(s1)
                     expected[p].append(exp)
                 members.extend(tcs)
+            out_found, out_gates = [], []
             for p in pol:
                 s1 = cs.S1.concat(parts[p])
                 exp = np.concatenate(expected[p]) if expected[p] else np.zeros(0)
                 keep = cluster_s1(s1, members, config.cluster_factor)
-                clock.lap("first_stage")
+                t_mid = time.perf_counter()
+                t_first += t_mid - t0
                 recs, gate = cs.records(img, members, s1, keep, cid, t2, p, config, exp[keep] if len(exp) else exp,
                                         share)
-                clock.lap("second_metric")
-                found.append(recs)
-                gates.append(gate)
+                t0 = time.perf_counter()
+                t_second += t0 - t_mid
+                out_found.append(recs)
+                out_gates.append(gate)
+            return out_found, out_gates, t_first, t_second
+
+        if self._pool is not None and n_classes > 1:
+            # the frame's shared arrays made once, before the workers read them
+            img.padded_integrals()
+            if config.mode == "fast":
+                img.coarse().padded_integrals()
+            results = list(self._pool.map(search_one_class, range(n_classes)))
+            clock.lap_shared({"first_stage": sum(r[2] for r in results),
+                              "second_metric": sum(r[3] for r in results)})
+        else:
+            results = []
+            for cid in range(n_classes):
+                results.append(search_one_class(cid))
+                clock.lap_shared({"first_stage": results[-1][2], "second_metric": results[-1][3]})
+        found = [recs for r in results for recs in r[0]]
+        gates = [gate for r in results for gate in r[1]]
         return np.concatenate(found), np.concatenate(gates)
 
     @staticmethod
@@ -308,64 +357,7 @@ class DetectorPipeline:
         return [replace(c, t1=thresholds[c.class_id][0], t2=thresholds[c.class_id][1]) for c in classes]
 
     @staticmethod
-    def _search_tile(gray, tile: SearchTile, classes: list[ClassTemplates], config):
-        """Candidates whose footprint centre lies in the tile.
-
-        The detector sees the tile widened by a template half-size plus the largest
-        window-to-footprint offset and the surround ring, so every window whose footprint falls in the tile lies
-        inside the searched crop (or meets the real image border, where the detector pads with
-        the image mean as the thesis' windowing does). Tiles overlap: each keeps candidates up to
-        a quarter template beyond its edges, so a target on a boundary is found by both
-        neighbours and `dedupe_across_tiles` keeps one. Returns the candidates in
-        full-image pixels, each one's dedupe gate (J + K of its template, the thesis' cluster
-        distance) and the number of pixels searched.
-        """
-        H, W = gray.shape
-        reach_r = reach_c = 0
-        for c in classes:
-            for t in c.templates:
-                J, K = t.mask.shape
-                ring = surround_px(t.mask.shape, config.margin)
-                reach_r = max(reach_r, math.ceil(J / 2) + math.ceil(abs(t.offset[0])) + ring + _slack(J))
-                reach_c = max(reach_c, math.ceil(K / 2) + math.ceil(abs(t.offset[1])) + ring + _slack(K))
-        top, bottom = max(0, tile.row0 - reach_r), min(H, tile.row1 + reach_r)
-        left, right = max(0, tile.col0 - reach_c), min(W, tile.col1 + reach_c)
-        crop = gray[top:bottom, left:right]
-        # templates taller or wider than the crop cannot be searched here (the image is smaller
-        # than the target): leave them out rather than fail the frame
-        search, originals = [], {}
-        for c in classes:
-            idx = [i for i, t in enumerate(c.templates)
-                   if t.mask.shape[0] <= crop.shape[0] and t.mask.shape[1] <= crop.shape[1]]
-            if idx:
-                search.append(c if len(idx) == len(c.templates) else
-                              replace(c, templates=[c.templates[i] for i in idx]))
-                originals[c.class_id] = (c, idx)
-        if not search:
-            return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0), 0
-        cands = np.array(detect(np.ascontiguousarray(crop), search, config, frame_pixels=H * W),
-                         dtype=CANDIDATE_DTYPE, copy=True)
-        cands["row"] += top
-        cands["wrow"] += top
-        cands["col"] += left
-        cands["wcol"] += left
-        gate = np.zeros(len(cands))
-        for k in range(len(cands)):
-            c, idx = originals[int(cands["class_id"][k])]
-            t = idx[int(cands["template"][k])]       # back to the bank's template index
-            cands["template"][k] = t
-            gate[k] = sum(c.templates[t].mask.shape)
-        # a target on a tile boundary is placed a pixel or two apart by the two tiles' templates:
-        # each tile keeps what falls within a quarter template of its edges, the dedupe keeps one
-        shapes = np.array([originals[int(c)][0].templates[int(t)].mask.shape
-                           for c, t in zip(cands["class_id"], cands["template"])]).reshape(-1, 2)
-        sr, sc = _slack(shapes[:, 0]), _slack(shapes[:, 1])
-        own = (cands["row"] >= tile.row0 - 0.5 - sr) & (cands["row"] < tile.row1 - 0.5 + sr) & \
-              (cands["col"] >= tile.col0 - 0.5 - sc) & (cands["col"] < tile.col1 - 0.5 + sc)
-        return cands[own], gate[own], crop.size
-
-    @staticmethod
-    def _register(cands: np.ndarray, camera, pose, ground_height) -> np.ndarray:
+    def register(cands: np.ndarray, camera, pose, ground_height) -> np.ndarray:
         """Detection records: world footprint centre on the ground, best score first."""
         order = np.lexsort((cands["col"], cands["row"], cands["class_id"], -cands["score"]))
         cands = cands[order]
@@ -423,6 +415,84 @@ def with_surround(t: Template, margin: float) -> Template:
     if m == 0:
         return t
     return Template(mask=np.pad(t.mask, m), azimuth=t.azimuth, offset=t.offset)
+
+
+def search_tile(gray: np.ndarray, tile: SearchTile, classes: list[ClassTemplates], score, margin: float):
+    """Candidates whose footprint centre lies in the tile, by `score(crop, classes)` (candidate
+    records, CANDIDATE_DTYPE, in the crop's pixels, `template` indexing the classes given).
+
+    The scorer sees the tile widened by a template half-size plus the largest
+    window-to-footprint offset and the surround ring (`margin`, `surround_px`), so every window
+    whose footprint falls in the tile lies inside the searched crop (or meets the real image
+    border). Tiles overlap: each keeps candidates up to a quarter template beyond its edges, so
+    a target on a boundary is found by both neighbours and `dedupe_across_tiles` keeps one.
+    Returns the candidates in full-image pixels (template indices back to the classes'), each
+    one's dedupe gate (J + K of its template, the thesis' cluster distance) and the number of
+    pixels searched.
+    """
+    H, W = gray.shape
+    reach_r = reach_c = 0
+    for c in classes:
+        for t in c.templates:
+            J, K = t.mask.shape
+            ring = surround_px(t.mask.shape, margin)
+            reach_r = max(reach_r, math.ceil(J / 2) + math.ceil(abs(t.offset[0])) + ring + _slack(J))
+            reach_c = max(reach_c, math.ceil(K / 2) + math.ceil(abs(t.offset[1])) + ring + _slack(K))
+    top, bottom = max(0, tile.row0 - reach_r), min(H, tile.row1 + reach_r)
+    left, right = max(0, tile.col0 - reach_c), min(W, tile.col1 + reach_c)
+    crop = gray[top:bottom, left:right]
+    # templates taller or wider than the crop cannot be searched here (the image is smaller
+    # than the target): leave them out rather than fail the frame
+    search, originals = [], {}
+    for c in classes:
+        idx = [i for i, t in enumerate(c.templates)
+               if t.mask.shape[0] <= crop.shape[0] and t.mask.shape[1] <= crop.shape[1]]
+        if idx:
+            search.append(c if len(idx) == len(c.templates) else
+                          replace(c, templates=[c.templates[i] for i in idx]))
+            originals[c.class_id] = (c, idx)
+    if not search:
+        return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0), 0
+    cands = np.array(score(np.ascontiguousarray(crop), search), dtype=CANDIDATE_DTYPE, copy=True)
+    cands["row"] += top
+    cands["wrow"] += top
+    cands["col"] += left
+    cands["wcol"] += left
+    gate = np.zeros(len(cands))
+    for k in range(len(cands)):
+        c, idx = originals[int(cands["class_id"][k])]
+        t = idx[int(cands["template"][k])]       # back to the bank's template index
+        cands["template"][k] = t
+        gate[k] = sum(c.templates[t].mask.shape)
+    # a target on a tile boundary is placed a pixel or two apart by the two tiles' templates:
+    # each tile keeps what falls within a quarter template of its edges, the dedupe keeps one
+    shapes = np.array([originals[int(c)][0].templates[int(t)].mask.shape
+                       for c, t in zip(cands["class_id"], cands["template"])]).reshape(-1, 2)
+    sr, sc = _slack(shapes[:, 0]), _slack(shapes[:, 1])
+    own = (cands["row"] >= tile.row0 - 0.5 - sr) & (cands["row"] < tile.row1 - 0.5 + sr) & \
+          (cands["col"] >= tile.col0 - 0.5 - sc) & (cands["col"] < tile.col1 - 0.5 + sc)
+    return cands[own], gate[own], crop.size
+
+
+def search_by_tiles(gray: np.ndarray, tiles: list[SearchTile], classes_of, score, margin: float,
+                    cluster_factor: float):
+    """The tile loop of every search over the frame (the thesis statistic's, the correlation
+    baselines'): each tile's classes (`classes_of(tile)`) scored on its crop (`search_tile`),
+    then of two same-class candidates from different tiles closer than cluster_factor x the
+    smaller J + K only the better one kept (`dedupe_across_tiles`). Returns the candidates,
+    their gates (J + K), the pixels searched and the number of duplicates removed."""
+    found, gates, tile_of, searched = [], [], [], 0
+    for i, tile in enumerate(tiles):
+        cands, gate, pixels = search_tile(gray, tile, classes_of(tile), score, margin)
+        searched += pixels
+        found.append(cands)
+        gates.append(gate)
+        tile_of.append(np.full(len(cands), i))
+    if not found:
+        return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0), 0, 0
+    cands, gate, tile_of = np.concatenate(found), np.concatenate(gates), np.concatenate(tile_of)
+    keep = dedupe_across_tiles(cands, gate * cluster_factor, tile_of)
+    return cands[keep], gate[keep], searched, int(len(cands) - keep.sum())
 
 
 def dedupe_across_tiles(cands: np.ndarray, gate: np.ndarray, tile_of: np.ndarray) -> np.ndarray:
