@@ -61,6 +61,14 @@ def test_bench_bag_times_every_stage_of_the_pipeline_the_node_runs():
     assert two.returncode == 0, two.stderr
     r2 = json.loads(two.stdout)
     assert r2["namespaces"] == ["/uav2"] and r2["frames"] == 1 and r2["warmup_frames"] == 0
+    assert r["search_workers"] == 1 and r2["search_workers"] == 1
+    if len(os.sched_getaffinity(0)) >= 2:
+        both = subprocess.run([ATR, "bench", "--bag", BAG, "--ns", "uav2", "--frames", "1", "--warmup", "0",
+                               "--threads", "2", "--json", "--quiet"], capture_output=True, text=True, timeout=300)
+        assert both.returncode == 0, both.stderr
+        r3 = json.loads(both.stdout)
+        assert r3["threads"] == 2 and len(r3["cpus"]) == 2 and r3["search_workers"] == 2
+        assert r3["declared_per_frame"] == r2["declared_per_frame"]
 
 
 def test_bench_bag_refuses_what_it_cannot_run(tmp_path):

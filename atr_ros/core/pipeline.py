@@ -116,7 +116,14 @@ class DetectorPipeline:
         self._tile_views: OrderedDict[tuple, _HeldView] = OrderedDict()
         self._layout = None        # (camera, params, up, height, tiles) of the last tiling
         self.held_views = 0        # tile lookups served by a held view (see _tile_classes)
-        self.workers = worker_count(params.threads)
+        self.workers, self._pool = 1, None
+        self.set_workers(params.threads)
+
+    def set_workers(self, threads: int) -> None:
+        """Search with `threads` worker threads from the next frame on (`worker_count`: 0 is one
+        per CPU); the `threads` parameter's value at construction, or a benchmark's choice."""
+        self.close()
+        self.workers = worker_count(threads)
         self._pool = ThreadPoolExecutor(self.workers, thread_name_prefix="atr-search") if self.workers > 1 else None
 
     def close(self) -> None:

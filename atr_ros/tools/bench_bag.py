@@ -7,7 +7,8 @@ checks), the pipeline's stages (`atr_ros.core.pipeline.STAGES`) and the output m
 `--warmup` frames of each namespace (templates rendered for new views) are timed apart.
 Between the frames the FFT floor is measured under the same load and thread limits: one rfft2 of
 the frame and one irfft2 per class, float32, at the frame size. The run is pinned to `--threads`
-CPUs (the first ones this process may use) with as many BLAS and scipy.fft threads.
+CPUs (the first ones this process may use) with as many BLAS and scipy.fft threads; with more
+than one, the detector searches with as many worker threads too (its `threads` parameter).
 """
 from __future__ import annotations
 
@@ -29,15 +30,21 @@ def _percentile(values, q: float) -> float:
 class _BenchRun(DetectRun):
     """`atr detect`'s run with each frame timed and its messages serialized instead of written."""
 
-    def __init__(self, args, warmup: int, max_frames: int | None, floor_every: bool = True):
+    def __init__(self, args, warmup: int, max_frames: int | None, threads: int | None = None):
         super().__init__(args)
-        self.warmup, self.max_frames = warmup, max_frames
+        self.warmup, self.max_frames, self.threads = warmup, max_frames, threads
         self.frames: list[dict] = []              # timed frames (after each namespace's warm-up)
         self.first: list[dict] = []               # warm-up frames
         self.floor_s: list[float] = []
         self.floor_cpu_s: list[float] = []
         self._floor_input = None
         self._seen: dict[str, int] = {}
+
+    def _make_runs(self, bag_topics) -> None:
+        super()._make_runs(bag_topics)
+        if self.threads is not None:
+            for run in self.runs.values():
+                run.step.pipeline.set_workers(self.threads)
 
     def _process(self, writer, run, msg, log_time: int) -> None:
         from rclpy.serialization import serialize_message
@@ -115,7 +122,7 @@ def run_bag_benchmark(bag: str, params: str | None = None, targets: str | None =
         argv = [bag, "-o", os.path.join(tmp, "out.mcap")] + (["--params", params] if params else []) \
             + (["--targets", targets] if targets else []) + (["--ns", *namespaces] if namespaces else []) \
             + (["--quiet"] if quiet else [])
-        run = _BenchRun(detect_args(argv), warmup, frames)
+        run = _BenchRun(detect_args(argv), warmup, frames, threads if threads > 1 else None)
         with threadpool_limits(limits=threads), sfft.set_workers(threads):
             run.run()
     if not quiet:
@@ -136,6 +143,7 @@ def run_bag_benchmark(bag: str, params: str | None = None, targets: str | None =
         "bag": str(bag), "params": params, "threads": threads, "cpus": cpus,
         "namespaces": sorted(run.runs), "frame": list(timed[0]["shape"][::-1]),
         "classes": [m.name for m in next(iter(run.runs.values())).step.pipeline.models],
+        "search_workers": next(iter(run.runs.values())).step.pipeline.workers,
         "frames": len(timed), "warmup_frames": len(run.first),
         "skipped": {ns: r.skipped for ns, r in run.runs.items() if r.skipped},
         "frame_ms": {"median": 1e3 * median, "mean": 1e3 * mean_total, "p95": 1e3 * _percentile(totals, 95),
@@ -157,7 +165,8 @@ def format_table(r: dict) -> str:
     w, h = r["frame"]
     lines = [f"atr bench --bag {r['bag']}: {r['frames']} frames of {w}x{h} ({', '.join(r['namespaces'])}), "
              f"classes {', '.join(r['classes'])}, params {r['params'] or '(defaults)'}, "
-             f"{r['threads']} thread(s) on CPU {','.join(map(str, r['cpus'])) or '?'}",
+             f"{r['threads']} thread(s) on CPU {','.join(map(str, r['cpus'])) or '?'}, "
+             f"{r['search_workers']} search worker(s)",
              "", f"{'stage':<16}{'median ms':>11}{'mean ms':>10}{'share':>8}"]
     for name, s in r["stages"].items():
         lines.append(f"{name:<16}{s['median_ms']:>11.2f}{s['mean_ms']:>10.2f}{100 * s['share']:>7.1f}%")
