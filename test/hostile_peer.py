@@ -9,7 +9,9 @@ Each attack publishes detections the way a misbehaving or malicious peer would:
 - ``evil``: a fake target on /evil/atr/detections (a namespace the fusion is not told to trust)
 - ``flood``: one frame of 600 candidates on /uav8/atr/detections, then three of 400 (at FLOOD_XY)
 - ``class``: a frame with class_id 999 on /uav7/atr/detections
-- ``rate``: 200 frames per second for 2 s on /uav6/atr/detections
+- ``rate``: 400 frames on /uav6/atr/detections 2 ms apart (stamps 5 ms apart): a few hundred a
+  second even on a loaded machine (paced at 5 ms, a loaded sender fell under the fusion's limit;
+  unpaced, the writer's history overwrote most of them before delivery)
 - ``second=NS``: fake targets on NS/atr/detections, where the real UAV already publishes (from
   `SECOND_DELAY_S` after matching: a message that comes before the fusion's graph shows the
   second publisher cannot be told from the UAV's own, see docs/fusion.md)
@@ -110,7 +112,7 @@ def main(argv: list[str]) -> int:
             empty = fake(0)
             for n in range(400):
                 send(p, now + n * 5_000_000, empty)
-                time.sleep(0.005)
+                time.sleep(0.002)
             n = 400
         else:
             p = pub(attack.split("=", 1)[1])

@@ -37,7 +37,9 @@ ROS_IMPORTS = {"rclpy", "rcl_interfaces", "ament_index_python", "rosidl_parser",
 #: what `ros2 launch atr_ros *.launch.xml` needs: the command, the XML front-end, <node> and $(find-pkg-share)
 LAUNCH_KEYS = {"ros2launch", "launch_xml", "launch_ros"}
 #: pinned in requirements.txt for another package's sake, not imported by us
-PINNED_FOR = {"zstandard": "mcap writes zstd-compressed chunks with it"}
+PINNED_FOR = {"zstandard": "mcap writes zstd-compressed chunks with it",
+              "pytest-xdist": "scripts/test runs two test processes with it (a pytest plugin)",
+              "execnet": "pytest-xdist talks to its worker processes with it"}
 
 
 def declared() -> dict[str, set[str]]:
