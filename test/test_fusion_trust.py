@@ -21,6 +21,10 @@ from hostile_peer import FAKE_XY, FLOOD_XY  # noqa: E402
 
 UAV = "/uavh1"
 OK, ERROR = 0, 2
+#: the fusion's max_frame_rate here: twice the real UAV's 10 Hz, and low enough that the rate
+#: attack exceeds it even when a loaded fusion takes only a fifth of the attack's frames (its
+#: subscription keeps the newest while it is busy)
+MAX_RATE = 20.0
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +34,7 @@ def rig(tmp_path_factory):
     with ProcessGroup(tmp / "logs", env=ros_env(tmp)) as procs:
         procs.start("fusion", [venv_bin("fusion"), "--ros-args", "--params-file", params,
                                "-p", "publish_rate:=5.0", "-p", "stale_timeout:=30.0", "-p", "reorder_window:=0.2",
-                               "-p", "max_tracks_per_uav:=100"])
+                               "-p", "max_tracks_per_uav:=100", "-p", f"max_frame_rate:={MAX_RATE}"])
         assert procs.wait_for_log("fusion", "fusion ready", 30), procs.procs["fusion"].tail()
         peer = FusionPeer("fusion_trust_peer")
         try:
@@ -112,9 +116,11 @@ def test_floods_foreign_namespaces_unknown_classes_and_fast_senders_are_refused(
     flood = recs[(recs["x"] >= FLOOD_XY[0] - 1.0) & (recs["y"] >= FLOOD_XY[1] - 1.0)]
     assert 0 < len(flood) <= 100, len(flood)
     assert _status(peer, "/uav8", "frames_fused") == 3
-    # the rate: at most one second's burst and 60 Hz after it, of 400 frames in about 2 s
-    assert _status(peer, "/uav6", "frames_fused") <= 60 + 60 * (time.time_ns() - t_attack) / 1e9
-    assert _status(peer, "/uav6", "refused.rate_limited") >= 100
+    # the rate: at most one second's burst and MAX_RATE after it; every other frame taken is refused
+    budget = MAX_RATE + MAX_RATE * (time.time_ns() - t_attack) / 1e9
+    taken = _status(peer, "/uav6", "messages")
+    assert _status(peer, "/uav6", "frames_fused") <= budget
+    assert _status(peer, "/uav6", "refused.rate_limited") >= taken - budget, peer.statuses.get("/uav6")
 
 
 def test_a_second_publisher_on_a_uavs_topic_is_refused_until_it_leaves(rig):
