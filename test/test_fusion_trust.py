@@ -21,10 +21,11 @@ from hostile_peer import FAKE_XY, FLOOD_XY  # noqa: E402
 
 UAV = "/uavh1"
 OK, ERROR = 0, 2
-#: the fusion's max_frame_rate here: twice the real UAV's 10 Hz, and low enough that the rate
-#: attack exceeds it even when a loaded fusion takes only a fifth of the attack's frames (its
-#: subscription keeps the newest while it is busy)
-MAX_RATE = 20.0
+#: the fusion's max_frame_rate here: its one second's burst holds the real UAV's four frames (sent
+#: at 10 Hz), and it is low enough that the rate attack exceeds it even when a loaded fusion takes
+#: only a tenth of the attack's 400 frames (its subscription keeps the newest while it is busy:
+#: 31 taken, in a full test run here)
+MAX_RATE = 5.0
 
 
 @pytest.fixture(scope="module")
