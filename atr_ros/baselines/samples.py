@@ -215,11 +215,11 @@ class BackgroundMiner:
         rects = np.asarray(rects, dtype=int).reshape(-1, 4)
         if not ranked:
             weights = np.zeros(len(rects))
-        # OpenCV's worker threads report windows in any order; tied sums then pick other peaks
-        order = np.lexsort((rects[:, 3], rects[:, 2], rects[:, 0], rects[:, 1])) if len(rects) else []
-        rects, weights = rects[order], weights[order]
         if not len(rects):
             return rects, weights
+        # OpenCV's worker threads report windows in any order; tied sums then pick other peaks
+        order = np.lexsort((rects[:, 3], rects[:, 2], rects[:, 0], rects[:, 1]))
+        rects, weights = rects[order], weights[order]
         cu, cv = rects[:, 0] + (rects[:, 2] - 1) / 2.0, rects[:, 1] + (rects[:, 3] - 1) / 2.0
         keep = np.ones(len(rects), bool)
         if scale is not None and self.longer_side is not None:

@@ -284,19 +284,16 @@ class DetectorPipeline:
                 out_gates.append(gate)
             return out_found, out_gates, t_first, t_second
 
+        run = map
         if self._pool is not None and n_classes > 1:
             # the frame's shared arrays made once, before the workers read them
             img.padded_integrals()
             if config.mode == "fast":
                 img.coarse().padded_integrals()
-            results = list(self._pool.map(search_one_class, range(n_classes)))
-            clock.lap_shared({"first_stage": sum(r[2] for r in results),
-                              "second_metric": sum(r[3] for r in results)})
-        else:
-            results = []
-            for cid in range(n_classes):
-                results.append(search_one_class(cid))
-                clock.lap_shared({"first_stage": results[-1][2], "second_metric": results[-1][3]})
+            run = self._pool.map
+        results = list(run(search_one_class, range(n_classes)))
+        clock.lap_shared({"first_stage": sum(r[2] for r in results),
+                          "second_metric": sum(r[3] for r in results)})
         found = [recs for r in results for recs in r[0]]
         gates = [gate for r in results for gate in r[1]]
         return np.concatenate(found), np.concatenate(gates)

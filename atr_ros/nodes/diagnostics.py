@@ -244,6 +244,7 @@ class PipelineHealth:
         if self.paused:
             return DiagnosticStatus.OK, "paused (enabled is false): subscribed to nothing", snap
         found: list[tuple[int, str]] = []
+        rate_low = False
         received, processed = snap["received_in_window"], snap["processed_in_window"]
         ref_count = snap.get(f"{self.reference_name}_in_window", 0) if self.reference_name else 0
         expected = 0.0 if math.isnan(snap["expected_rate_hz"]) else snap["expected_rate_hz"]
@@ -259,6 +260,7 @@ class PipelineHealth:
         elif expected > 0 and first_input is not None and now - first_input >= w:
             rate = received / w
             if rate < snap["min_acceptable_rate_hz"]:
+                rate_low = True
                 level = DiagnosticStatus.ERROR if rate < ERROR_RATE_FRACTION * expected else DiagnosticStatus.WARN
                 found.append((level, f"{self.input_name} rate {rate:.2f} Hz is below the expected "
                                      f"{expected:.2f} Hz ({snap['expected_rate_source']}): about "
@@ -266,8 +268,7 @@ class PipelineHealth:
             elif rate > snap["max_acceptable_rate_hz"]:
                 found.append((DiagnosticStatus.WARN, f"{self.input_name} rate {rate:.2f} Hz is above the "
                                                      f"expected {expected:.2f} Hz ({snap['expected_rate_source']})"))
-        if received and ref_count and not self.expected_rate_hz > 0 and \
-                not any("below the expected" in m for _, m in found):
+        if received and ref_count and not self.expected_rate_hz > 0 and not rate_low:
             missing = ref_count - received
             if missing > max(1.0, self.tolerance * ref_count):
                 level = DiagnosticStatus.ERROR if received < ERROR_RATE_FRACTION * ref_count else DiagnosticStatus.WARN

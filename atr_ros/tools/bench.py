@@ -87,13 +87,15 @@ def build_benchmark(n_frames: int, seed: int = 7) -> Benchmark:
     return Benchmark(camera, pose, classes, frames, truth)
 
 
-def _fft_pair(x: np.ndarray) -> tuple[float, float, float]:
-    """Wall seconds of one rfft2 and of one irfft2 of `x` (float32), and CPU seconds of both."""
+def fft_floor(x: np.ndarray, inverses: int = 1) -> tuple[float, float, float]:
+    """Wall seconds of one rfft2 of `x` (float32) and of `inverses` irfft2 of its spectrum, and
+    CPU seconds of them all: the FFT floor both benchmarks compare the search with."""
     import scipy.fft as sfft
     c0, t0 = time.process_time(), time.perf_counter()
     spec = sfft.rfft2(x)
     t1 = time.perf_counter()
-    sfft.irfft2(spec, s=x.shape)
+    for _ in range(inverses):
+        sfft.irfft2(spec, s=x.shape)
     t2 = time.perf_counter()
     return t1 - t0, t2 - t1, time.process_time() - c0
 
@@ -114,7 +116,7 @@ def _run(frames, classes, config, floor_classes: int = 0):
         dt, dc = time.perf_counter() - t0, time.process_time() - c0
         pc = 0.0
         for _ in range(floor_classes):
-            f, i, c = _fft_pair(x)
+            f, i, c = fft_floor(x)
             pc += c
             if k:
                 fwd.append(f)

@@ -38,7 +38,6 @@ class _BenchRun(DetectRun):
         self.floor_s: list[float] = []
         self.floor_cpu_s: list[float] = []
         self._floor_input = None
-        self._seen: dict[str, int] = {}
 
     def _make_runs(self, bag_topics) -> None:
         super()._make_runs(bag_topics)
@@ -67,24 +66,18 @@ class _BenchRun(DetectRun):
         frame["candidates"] = len(result.detections)
         frame["declared"] = int(result.detections["declared"].sum())
         frame["shape"] = result.gray.shape
+        (self.first if run.processed < self.warmup else self.frames).append(frame)
         run.processed += 1
-        n = self._seen.get(run.ns, 0)
-        self._seen[run.ns] = n + 1
-        (self.first if n < self.warmup else self.frames).append(frame)
         self._floor(result.gray.shape, len(run.step.pipeline.models))
         self._progress()
 
     def _floor(self, shape, n_classes: int) -> None:
-        import scipy.fft as sfft
+        from atr_ros.tools.bench import fft_floor
         if self._floor_input is None or self._floor_input.shape != shape:
             self._floor_input = np.random.default_rng(0).random(shape, dtype=np.float32)
-        x = self._floor_input
-        c0, t0 = time.process_time(), time.perf_counter()
-        spec = sfft.rfft2(x)
-        for _ in range(n_classes):
-            sfft.irfft2(spec, s=shape)
-        self.floor_s.append(time.perf_counter() - t0)
-        self.floor_cpu_s.append(time.process_time() - c0)
+        forward, inverse, cpu = fft_floor(self._floor_input, n_classes)
+        self.floor_s.append(forward + inverse)
+        self.floor_cpu_s.append(cpu)
 
     def _progress(self, final: bool = False) -> None:
         if self.args.quiet or final:
