@@ -101,14 +101,25 @@ def run_case(tmp_path, bag, profile: bool, params: str | None = None, diagnostic
         return listener.last(), during
 
 
+#: Plays of the no-profile case: one must lose images (under load all may arrive in one play).
+LOSS_TRIES = 3
+
+
 def test_without_the_profile_large_images_are_lost_and_diagnostics_say_so(tmp_path, big_bag):
     # how many of the fragmented samples Fast DDS drops depends on the machine's load: without
-    # the profile some are lost (most, on a quiet machine), and /diagnostics must say so. A 3 s
+    # the profile some are lost (most, on a quiet machine; on a loaded one a play may get them
+    # all, so it is played again, up to LOSS_TRIES times), and /diagnostics must say so. A 3 s
     # window holds every camera_info of the 2 s play; one image fewer than camera_infos is within
     # the count's slack (the image of the latest camera_info may be on its way), two or more are not
-    last, during = run_case(tmp_path, big_bag, profile=False, diagnostics_period=0.6)
-    received = int(last["frames_received"])
-    assert received < FRAMES, last
+    plays = []
+    for k in range(LOSS_TRIES):
+        (tmp_path / f"play{k}").mkdir()
+        last, during = run_case(tmp_path / f"play{k}", big_bag, profile=False, diagnostics_period=0.6)
+        received = int(last["frames_received"])
+        plays.append(received)
+        if received < FRAMES:
+            break
+    assert received < FRAMES, f"every image arrived in each of {LOSS_TRIES} plays without the profile: {plays}"
     said = [d for d in during if d["level"] in (b"\x01", b"\x02") and
             ("while camera_info arrives" in d["message"] or "below the expected" in d["message"])]
     assert said or received == FRAMES - 1, [(d["level"], d["message"]) for d in during]
