@@ -167,17 +167,43 @@ def test_patch_refinement_keeps_every_s1_centre_and_drops_the_rest():
         [search.refine_by_patch(img, g, blob, cls.t1) for g in prep.layout.groups]).tolist())
 
 
-def test_layouts_are_cached_for_frozen_masks_only():
-    """The layout cache keys by the masks' identity: a frozen mask (the bank's) gets the same
-    layout back; a writeable one may have changed, so its layout is made from its pixels anew."""
+def test_layouts_are_kept_by_the_banks_layout_key_only():
+    """The layout cache keys by the bank's explicit layout key: the same key gets the same layout
+    back; templates made by hand (no key) get a layout made from their pixels on every call, so a
+    mask edited in place between calls is seen."""
     from atr_ros.core.search import LAYOUTS
+    from atr_ros.core.types import ClassTemplates, Template
     frozen = np.zeros((5, 7), np.float32)
     frozen[1:4, 2:6] = 1
     frozen.flags.writeable = False
-    assert LAYOUTS.get([frozen]) is LAYOUTS.get([frozen])
+    keyed = ClassTemplates(0, "a", [Template(mask=frozen, azimuth=0.0, offset=(0.0, 0.0))],
+                           meta={"layout_key": ("test", 1, 0)})
+    again = ClassTemplates(0, "a", [Template(mask=frozen, azimuth=1.0, offset=(0.0, 0.0))],
+                           meta={"layout_key": ("test", 1, 0)})
+    assert LAYOUTS.get(keyed) is LAYOUTS.get(again)
     mask = np.zeros((5, 7), np.float32)
     mask[1:4, 2:6] = 1
-    first = LAYOUTS.get([mask])
+    hand = ClassTemplates(0, "a", [Template(mask=mask, azimuth=0.0, offset=(0.0, 0.0))])
+    first = LAYOUTS.get(hand)
     assert first.full.inside[0] == 12
     mask[0, :] = 1                                   # edited in place
-    assert LAYOUTS.get([mask]).full.inside[0] == 19
+    assert LAYOUTS.get(hand).full.inside[0] == 19
+    assert LAYOUTS.get(hand) is not LAYOUTS.get(hand)
+
+
+def test_the_bank_keys_each_class_of_each_view_apart():
+    """Two banks (other models, other masks) never share a layout key; one bank's key is its view
+    key and class, the same for every lookup of that view."""
+    from atr_ros.core.camera import CameraPose, PinholeCamera
+    from atr_ros.core.models import build_model
+    from atr_ros.core.templates import TemplateBank
+    camera = PinholeCamera.from_fov(320, 240, 60.0)
+    pose = CameraPose.looking_down([0.0, 0.0, 30.0], 90.0)
+    models = [build_model({"name": "box", "shape": "box", "size": [3.0, 1.5, 1.0]}),
+              build_model({"name": "sphere", "shape": "sphere", "radius": 0.8})]
+    one, two = TemplateBank(models), TemplateBank(models)
+    a, b = one.for_view(camera, pose, [0, 0, 0]), one.for_view(camera, pose, [0, 0, 0])
+    c = two.for_view(camera, pose, [0, 0, 0])
+    assert [x.meta["layout_key"] for x in a] == [x.meta["layout_key"] for x in b]
+    assert a[0].meta["layout_key"] != a[1].meta["layout_key"]
+    assert not {x.meta["layout_key"] for x in a} & {x.meta["layout_key"] for x in c}

@@ -32,7 +32,6 @@ both and merges them through the class competition; `polarity` in the output say
 from __future__ import annotations
 
 import math
-import weakref
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -156,6 +155,10 @@ def check_classes(classes, shape: tuple[int, int]) -> list[ClassTemplates]:
         _unit(f"{where}: t2", c.t2)
         if not c.templates:
             continue
+        # a TemplateBank's (its layout key in meta): the renderer's frozen 0/1 masks, checked
+        # once there rather than every frame here
+        rendered = isinstance(c.meta, dict) and c.meta.get("layout_key") is not None and \
+            all(isinstance(t.mask, np.ndarray) and not t.mask.flags.writeable for t in c.templates)
         for k, t in enumerate(c.templates):
             m = np.asarray(t.mask)
             tw = f"{where} template {k}"
@@ -164,7 +167,7 @@ def check_classes(classes, shape: tuple[int, int]) -> list[ClassTemplates]:
                                  f"{shape[0]}x{shape[1]} image)")
             if not all(math.isfinite(float(v)) for v in (*t.offset, t.azimuth)):
                 raise ValueError(f"{tw}: offset and azimuth must be finite")
-            if _VALID_MASKS.seen(m):
+            if rendered:
                 continue
             if m.dtype == object or m.dtype.kind not in "fbiu":
                 raise ValueError(f"{tw}: mask must be a 0/1 array, got dtype {m.dtype}")
@@ -174,34 +177,7 @@ def check_classes(classes, shape: tuple[int, int]) -> list[ClassTemplates]:
                 raise ValueError(f"{tw}: mask must hold only 0 and 1 (NaN or other values found)")
             if not m.any():
                 raise ValueError(f"{tw}: mask has no pixel inside the silhouette")
-            _VALID_MASKS.add(m)
     return [c for c in out if c.templates]
-
-
-class _ValidMasks:
-    """Read-only mask arrays already checked (the template bank shares its masks, frozen, across
-    frames): checking their values again every frame costs more than the search of a class.
-    Writeable masks are checked every time, since they may have changed."""
-
-    def __init__(self, capacity: int = 4096):
-        self.capacity = capacity
-        self._refs: dict = {}
-
-    def seen(self, m: np.ndarray) -> bool:
-        ref = self._refs.get(id(m))
-        return ref is not None and ref() is m and not m.flags.writeable
-
-    def add(self, m: np.ndarray) -> None:
-        if isinstance(m, np.ndarray) and not m.flags.writeable:
-            if len(self._refs) >= self.capacity:
-                self._refs.clear()
-            try:
-                self._refs[id(m)] = weakref.ref(m)
-            except TypeError:
-                pass
-
-
-_VALID_MASKS = _ValidMasks()
 
 
 def _image(image) -> np.ndarray:

@@ -49,7 +49,6 @@ All arrays are float32. Pure numpy / scipy: no ROS here.
 from __future__ import annotations
 
 import math
-import weakref
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
@@ -235,7 +234,8 @@ def azimuth_groups(layout: Layout, ratio: float = GROUP_RATIO) -> list[list[int]
     return sorted(groups)
 
 
-def _class_layout(masks, tops=None) -> ClassLayout:
+def class_layout(masks, tops=None) -> ClassLayout:
+    """The ClassLayout of these template masks (and top regions): all of them and their azimuth groups."""
     full = layout_of(masks, tops)
     groups = []
     for idx in azimuth_groups(full, GROUP_RATIO):
@@ -244,43 +244,36 @@ def _class_layout(masks, tops=None) -> ClassLayout:
     return ClassLayout(full=full, groups=groups)
 
 
-class _LayoutCache:
-    """ClassLayout per list of template masks, keyed by the masks' identity: the template bank
-    hands out the same cached mask arrays frame after frame (inside fresh Template /
-    ClassTemplates objects carrying that frame's azimuth labels and thresholds). Only read-only
-    masks are cached (the bank freezes its own): a writeable one may change between calls, so
-    its layout is made anew each time. Weak references guard against a recycled id; the cache
-    is bounded (least recently used out)."""
+class LayoutCache:
+    """ClassLayouts by an explicit key: the `layout_key` a TemplateBank puts in the meta of every
+    ClassTemplates it hands out, (the bank's serial number, its ViewKey, the class id). One key
+    means one rendering of one class for one quantised view, so the layout made from its masks
+    serves every frame that view recurs (the ClassTemplates around it are fresh each lookup,
+    with that frame's azimuth labels and thresholds). ClassTemplates without a key (made by
+    hand) get a layout made from their masks anew on each call. Bounded: least recently used
+    out."""
 
     def __init__(self, capacity: int = 128):
         self.capacity = capacity
         self._items: OrderedDict = OrderedDict()
 
-    def get(self, masks: list, tops: list | None = None) -> ClassLayout:
-        """The ClassLayout of these masks; `tops` (their templates' top regions) come with the
-        masks they were rendered with, so the masks' identity keys both."""
-        if any(not isinstance(m, np.ndarray) or m.flags.writeable for m in masks):
-            return _class_layout(masks, tops)
-        key = tuple(id(m) for m in masks)
+    def get(self, ct: ClassTemplates) -> ClassLayout:
+        masks, tops = [t.mask for t in ct.templates], [t.top for t in ct.templates]
+        key = ct.meta.get("layout_key") if isinstance(ct.meta, dict) else None
+        if key is None:
+            return class_layout(masks, tops)
         hit = self._items.get(key)
-        if hit is not None:
-            refs, layout = hit
-            if all(r() is m for r, m in zip(refs, masks)):
-                self._items.move_to_end(key)
-                return layout
-        layout = _class_layout(masks, tops)
-        try:
-            refs = [weakref.ref(m) for m in masks]
-        except TypeError:           # objects that cannot be weakly referenced: do not cache
-            return layout
-        self._items[key] = (refs, layout)
-        self._items.move_to_end(key)
+        if hit is not None and len(hit.full.masks) == len(masks):
+            self._items.move_to_end(key)
+            return hit
+        layout = class_layout(masks, tops)
+        self._items[key] = layout
         while len(self._items) > self.capacity:
             self._items.popitem(last=False)
         return layout
 
 
-LAYOUTS = _LayoutCache()
+LAYOUTS = LayoutCache()
 
 
 @dataclass
@@ -328,7 +321,7 @@ class PreparedClass:
 def prepare(ct: ClassTemplates, margin: float = 0.0) -> PreparedClass:
     """A class ready to search; `margin` = border of the second metric's window as a fraction of
     the silhouette box's mean side (J + K) / 2, rounded up (0: the template as given)."""
-    layout = LAYOUTS.get([t.mask for t in ct.templates], [t.top for t in ct.templates])
+    layout = LAYOUTS.get(ct)
     half_sides = layout.full.shapes.sum(axis=1) / 2.0
     margins = np.ceil(margin * half_sides - 1e-9).astype(np.int64) if margin > 0 \
         else np.zeros(len(half_sides), np.int64)

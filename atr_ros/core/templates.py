@@ -47,6 +47,7 @@ change is a geometry change that matters.
 """
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 import time
@@ -64,6 +65,8 @@ from atr_ros.core.types import ClassTemplates, Template
 
 _UP_CAM = np.array([0.0, -1.0, 0.0])   # image "up" (-v) in the optical frame
 AZIMUTH_STEP = DETECTOR_SPECS["azimuth_step_deg"]
+#: Serial numbers of banks: a layout key names the bank whose rendering it keys.
+_BANK_SERIALS = itertools.count(1)
 
 
 @dataclass(frozen=True)
@@ -184,7 +187,10 @@ class TemplateBank:
     `templates` list and `meta['refused']` says why (the detector skips it for that view).
 
     `meta` of each ClassTemplates: view_key, phi, r, beta (see the module docstring), refused,
-    dropped (templates dropped for size), cached (whether this lookup was a cache hit).
+    dropped (templates dropped for size), cached (whether this lookup was a cache hit), and
+    layout_key = (this bank's serial number, view_key, class_id): the search keeps the layout of
+    the masks by it (`atr_ros.core.search.LayoutCache`), and takes masks under such a key as the
+    renderer's own (valid 0/1 arrays, frozen).
     """
 
     def __init__(self, models: list[TargetModel], azimuth_step_deg: float = 10.0, cache_size: int = 64, *,
@@ -212,6 +218,7 @@ class TemplateBank:
         self._cache: OrderedDict[ViewKey, list[_Canonical]] = OrderedDict()
         self._lock = threading.Lock()   # a node may look up from several callback threads
         self.stats = BankStats()
+        self.serial = next(_BANK_SERIALS)
 
     # -- geometry -------------------------------------------------------------------------
     def relative_yaws(self, model: TargetModel) -> list[float]:
@@ -323,8 +330,8 @@ class TemplateBank:
                          for yaw, t in zip(canon.yaws, canon.templates)]
             result.append(ClassTemplates(
                 class_id=class_id, name=model.name, templates=templates,
-                meta={"view_key": key, "phi": geo.phi, "r": geo.r, "beta": geo.beta,
-                      "refused": canon.refused, "dropped": canon.dropped, "cached": hit}))
+                meta={"view_key": key, "layout_key": (self.serial, key, class_id), "phi": geo.phi, "r": geo.r,
+                      "beta": geo.beta, "refused": canon.refused, "dropped": canon.dropped, "cached": hit}))
         return result
 
     def clear_cache(self) -> None:
