@@ -20,7 +20,6 @@ Polarity follows the detector's params (dark targets: the inverted image; both: 
 """
 from __future__ import annotations
 
-from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -75,7 +74,7 @@ class CorrelationBaseline:
     def classes(self, camera: PinholeCamera, pose: CameraPose, tile) -> list:
         """The templates the pipeline searches this tile with (bank + surround margin)."""
         margin = self.pipeline.params.template_margin
-        return [replace(c, templates=[with_surround(t, margin) for t in c.templates])
+        return [c.with_templates([with_surround(t, margin) for t in c.templates])
                 for c in self.pipeline.bank.for_view(camera, pose, tile.ground_point)]
 
     def process(self, gray: np.ndarray, camera: PinholeCamera, pose: CameraPose) -> np.ndarray:

@@ -453,7 +453,7 @@ def search_tile(gray: np.ndarray, tile: SearchTile, classes: list[ClassTemplates
                if t.mask.shape[0] <= crop.shape[0] and t.mask.shape[1] <= crop.shape[1]]
         if idx:
             search.append(c if len(idx) == len(c.templates) else
-                          replace(c, templates=[c.templates[i] for i in idx]))
+                          c.with_templates([c.templates[i] for i in idx]))
             originals[c.class_id] = (c, idx)
     if not search:
         return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0), 0

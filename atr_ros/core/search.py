@@ -263,7 +263,10 @@ class LayoutCache:
         if key is None:
             return class_layout(masks, tops)
         hit = self._items.get(key)
-        if hit is not None and len(hit.full.masks) == len(masks):
+        # the key names a rendering; a layout made from other arrays (the view rendered again
+        # after the bank let it go) is made anew
+        if hit is not None and len(hit.full.masks) == len(masks) and all(
+                a is b for a, b in zip(hit.full.masks, masks)):
             self._items.move_to_end(key)
             return hit
         layout = class_layout(masks, tops)

@@ -3,7 +3,7 @@ detector, candidates (from the detector) into the pipeline that geo-registers th
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -47,6 +47,12 @@ class ClassTemplates:
     t1: float = 0.8
     t2: float = 0.7
     meta: dict = field(default_factory=dict)
+
+    def with_templates(self, templates: list[Template]) -> "ClassTemplates":
+        """This class with other templates (a subset, or masks changed): the bank's layout key
+        no longer names them, so it is dropped."""
+        return replace(self, templates=list(templates),
+                       meta={k: v for k, v in self.meta.items() if k != "layout_key"})
 
 
 #: What the detector returns for each kept candidate (one row per cluster maximum).
