@@ -37,7 +37,7 @@ from typing import Sequence
 
 import numpy as np
 
-from atr_ros.core import contrast, search
+from atr_ros.core import search
 from atr_ros.core.choices import COMPETITION_RULES, MODES, POLARITIES, STATISTICS
 from atr_ros.core.detector_params import SPECS
 from atr_ros.core.operators import as_image, check_weight
@@ -106,6 +106,7 @@ class DetectorConfig:
     statistic: str = SPECS["statistic"].default
     min_surround_inside: float = SPECS["min_surround_inside"].default
     false_alarm_budget: float = SPECS["false_alarm_budget"].default
+    class_temperature: float = SPECS["class_temperature"].default
 
     def __post_init__(self):
         check_weight(self.a)
@@ -128,6 +129,7 @@ class DetectorConfig:
         b = self.false_alarm_budget
         if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) or b < 0:
             raise ValueError(f"false_alarm_budget must be a number >= 0, got {b!r}")
+        _unit("class_temperature", self.class_temperature)
         if self.competition not in COMPETITION_RULES:
             raise ValueError(f"competition must be one of {', '.join(COMPETITION_RULES)}, got {self.competition!r}")
         m = self.margin
@@ -248,6 +250,31 @@ def compete(cands: np.ndarray, gates: np.ndarray, overlap: float, rank: np.ndarr
     return keep
 
 
+def class_posterior(cands: np.ndarray, gates: np.ndarray, overlap: float, keep: np.ndarray,
+                    temperature: float) -> np.ndarray:
+    """Per kept candidate, the probability that its class is the one in view among the classes
+    that competed for the place: exp(z1 / tau) over the sum of it and each other class's
+    exp(best z1 there / tau) (candidates of its polarity within the competition radius,
+    `compete`'s), tau = `temperature`. 1 where no other class competed; all ones with
+    temperature 0. Of two classes whose silhouettes fit a place equally well (a sphere and an
+    upright cylinder of nearly one size, seen from above) the winner is a coin toss, and its
+    score should say so rather than rank with the sure ones."""
+    out = np.ones(len(cands))
+    if temperature <= 0 or len(cands) < 2:
+        return out[keep]
+    z1 = cands["z1"].astype(np.float64)
+    cls = cands["class_id"].astype(np.int64)
+    for i in np.flatnonzero(keep):
+        d2 = (cands["row"] - cands["row"][i]) ** 2 + (cands["col"] - cands["col"][i]) ** 2
+        r = overlap * np.minimum(gates, gates[i])
+        near = (d2 < r * r) & (cls != cls[i]) & (cands["polarity"] == cands["polarity"][i])
+        if not near.any():
+            continue
+        best = [z1[near & (cls == c)].max() for c in np.unique(cls[near])]
+        out[i] = 1.0 / (1.0 + np.sum(np.exp((np.array(best) - z1[i]) / temperature)))
+    return out[keep]
+
+
 def _records(img, prep, ct, polarity, flat, a_idx, z1, config) -> tuple[np.ndarray, np.ndarray]:
     """Candidate records (and their J + K gates) of one class's kept window centres."""
     N = img.X.shape[1]
@@ -296,8 +323,12 @@ def detect(image, classes: Sequence[ClassTemplates], config: DetectorConfig | No
         found, gates = _thesis_candidates(X, classes, preps, config)
     cands = np.concatenate(found)
     gate = np.concatenate(gates)
-    cands = cands[compete(cands, gate, config.class_overlap, competition_rank(cands, config.a, config.competition),
-                          declared_first=config.competition != "fit")]
+    keep = compete(cands, gate, config.class_overlap, competition_rank(cands, config.a, config.competition),
+                   declared_first=config.competition != "fit")
+    posterior = class_posterior(cands, gate, config.class_overlap, keep, config.class_temperature) \
+        if config.statistic == "contrast" else 1.0
+    cands = cands[keep]
+    cands["score"] *= posterior
     order = np.lexsort((cands["col"], cands["row"], cands["class_id"], -cands["score"].astype(np.float64)))
     return cands[order]
 
