@@ -9,9 +9,10 @@ from atr_ros.core.models import build_model, load_targets
 from atr_ros.paths import config_path
 
 
-def l_prism(width=1.0, height=1.5) -> trimesh.Trimesh:
-    """A closed, non-convex L-shaped prism: footprint [0,3]x[0,1] plus [0,1]x[0,2] (4 m^2)."""
-    xy = np.array([(0, 0), (3, 0), (3, 1), (1, 1), (1, 2), (0, 2)], float) * width
+def l_prism(width=1.0, height=1.5, shift=(0.0, 0.0)) -> trimesh.Trimesh:
+    """A closed, non-convex L-shaped prism: footprint [0,3]x[0,1] plus [0,1]x[0,2] (4 m^2 at width
+    1), moved by `shift` (metres) in x, y."""
+    xy = np.array([(0, 0), (3, 0), (3, 1), (1, 1), (1, 2), (0, 2)], float) * width + np.asarray(shift, float)
     verts = np.vstack([np.c_[xy, np.zeros(6)], np.c_[xy, np.full(6, height)]])
     cap = [(0, 1, 2), (0, 2, 3), (0, 3, 4), (0, 4, 5)]
     faces = [(c, b, a) for a, b, c in cap] + [(a + 6, b + 6, c + 6) for a, b, c in cap]

@@ -5,7 +5,6 @@ import time
 import cv2
 import numpy as np
 import pytest
-import trimesh
 
 from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points, project_world
 from atr_ros.core.models import TargetModel, build_model, load_targets
@@ -32,14 +31,8 @@ def box(lx, ly, lz, name="b"):
 
 def l_prism_model() -> TargetModel:
     """A closed non-convex mesh (an L-shaped prism) as a mesh file would give it."""
-    xy = np.array([(0, 0), (3, 0), (3, 1), (1, 1), (1, 2), (0, 2)], float) - (1.5, 1.0)
-    verts = np.vstack([np.c_[xy, np.zeros(6)], np.c_[xy, np.full(6, 1.5)]])
-    cap = [(0, 1, 2), (0, 2, 3), (0, 3, 4), (0, 4, 5)]
-    faces = [(c, b, a) for a, b, c in cap] + [(a + 6, b + 6, c + 6) for a, b, c in cap]
-    for i in range(6):
-        j = (i + 1) % 6
-        faces += [(i, j, j + 6), (i, j + 6, i + 6)]
-    mesh = trimesh.Trimesh(verts, faces, process=True)
+    from test_models import l_prism
+    mesh = l_prism(1.0, 1.5, shift=(-1.5, -1.0))
     return TargetModel(name="ell", shape="mesh", mesh=mesh, symmetry=2 * math.pi)
 
 
