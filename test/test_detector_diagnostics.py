@@ -182,9 +182,11 @@ def test_a_running_detector_reports_stale_lost_images_slow_input_and_ok(tmp_path
     targets.write_text(SMALL_TARGETS)
     gray = np.full((120, 160), 0.15, np.float32)
     with ProcessGroup(tmp_path / "logs", env=ros_env(tmp_path)) as procs:
+        # the three topics of a frame keep no order between them: on a loaded machine an image
+        # often comes before its pose, so it waits for it (pose_wait) rather than being skipped
         procs.start("detector", [venv_bin("detector"), "--ros-args", "-r", f"__ns:={NS}",
                                  "-p", f"targets_file:={targets}", "-p", "diagnostics_period:=0.2",
-                                 "-p", "pose_wait:=0.0"])
+                                 "-p", "pose_wait:=0.5"])
         assert procs.wait_for_log("detector", "detector ready", 30), procs.procs["detector"].tail()
         peer = DetectorPeer(NS, name="diag_peer")
         sender = FrameSender(peer, gray)
