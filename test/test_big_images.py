@@ -120,9 +120,15 @@ def test_without_the_profile_large_images_are_lost_and_diagnostics_say_so(tmp_pa
         if received < FRAMES:
             break
     assert received < FRAMES, f"every image arrived in each of {LOSS_TRIES} plays without the profile: {plays}"
-    said = [d for d in during if d["level"] in (b"\x01", b"\x02") and
+    # the detector knows of a loss by the camera_infos that came without their images: every
+    # status whose window holds two or more such camera_infos must say so (the fragments of the
+    # images can take the small camera_infos with them, and then fewer of them tell)
+    told = [d for d in during if int(d.get("camera_info_in_window", 0)) - int(d.get("received_in_window", 0)) >= 2]
+    said = [d for d in told if d["level"] in (b"\x01", b"\x02") and
             ("while camera_info arrives" in d["message"] or "below the expected" in d["message"])]
-    assert said or received == FRAMES - 1, [(d["level"], d["message"]) for d in during]
+    assert len(said) == len(told), [(d["level"], d["message"]) for d in told if d not in said]
+    assert told or received >= FRAMES - 1 or max(int(d.get("camera_info_in_window", 0)) for d in during) < FRAMES, \
+        [(d["level"], d["message"], d.get("camera_info_in_window")) for d in during]
 
 
 def test_with_the_shipped_profile_every_large_image_arrives(tmp_path, big_bag):
