@@ -275,6 +275,18 @@ def class_posterior(cands: np.ndarray, gates: np.ndarray, overlap: float, keep: 
     return out[keep]
 
 
+def settle_classes(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig") -> np.ndarray:
+    """The candidates the class competition keeps (`compete`, ranked by `config.competition`),
+    with the contrast statistic's scores times their class posterior (`class_posterior`); the
+    thesis statistic's scores stay its own."""
+    keep = compete(cands, gates, config.class_overlap, competition_rank(cands, config.a, config.competition),
+                   declared_first=config.competition != "fit")
+    kept = cands[keep]
+    if config.statistic == "contrast":
+        kept["score"] *= class_posterior(cands, gates, config.class_overlap, keep, config.class_temperature)
+    return kept
+
+
 def _records(img, prep, ct, polarity, flat, a_idx, z1, config) -> tuple[np.ndarray, np.ndarray]:
     """Candidate records (and their J + K gates) of one class's kept window centres."""
     N = img.X.shape[1]
@@ -323,12 +335,7 @@ def detect(image, classes: Sequence[ClassTemplates], config: DetectorConfig | No
         found, gates = _thesis_candidates(X, classes, preps, config)
     cands = np.concatenate(found)
     gate = np.concatenate(gates)
-    keep = compete(cands, gate, config.class_overlap, competition_rank(cands, config.a, config.competition),
-                   declared_first=config.competition != "fit")
-    posterior = class_posterior(cands, gate, config.class_overlap, keep, config.class_temperature) \
-        if config.statistic == "contrast" else 1.0
-    cands = cands[keep]
-    cands["score"] *= posterior
+    cands = settle_classes(cands, gate, config)
     order = np.lexsort((cands["col"], cands["row"], cands["class_id"], -cands["score"].astype(np.float64)))
     return cands[order]
 

@@ -34,7 +34,7 @@ from atr_ros.core.bands import SearchTile, search_tiles, tiles_at
 from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
 from atr_ros.core import contrast_search as cs
 from atr_ros.core import search
-from atr_ros.core.detect import class_posterior, cluster_s1, compete, competition_rank, contrast_pad, detect
+from atr_ros.core.detect import cluster_s1, contrast_pad, detect, settle_classes
 from atr_ros.core.detector_params import BANK_FIELDS, SPECS, DetectorParams, class_thresholds
 from atr_ros.core.models import TargetModel
 from atr_ros.core.records import DETECTION_DTYPE, empty
@@ -185,11 +185,7 @@ class DetectorPipeline:
         if config.statistic == "contrast":
             tile_classes = [self._tile_classes(camera, pose, tile, thresholds, params) for tile in tiles]
             cands, gate = self._contrast_frame(gray, tiles, tile_classes, config, clock)
-            keep = compete(cands, gate, config.class_overlap, competition_rank(cands, config.a, config.competition),
-                           declared_first=config.competition != "fit")
-            kept = cands[keep]
-            # how sure each is of its class (the thesis statistic's scores stay its own)
-            kept["score"] *= class_posterior(cands, gate, config.class_overlap, keep, config.class_temperature)
+            kept = settle_classes(cands, gate, config)
             clock.lap("competition")
             out = self.register(kept, camera, pose if geo else None, params.ground_height)
             clock.lap("registration")
@@ -212,10 +208,9 @@ class DetectorPipeline:
         cands, gate, searched, duplicates = search_by_tiles(gray, tiles, classes_of, score, config.margin,
                                                             config.cluster_factor)
         # classes compete across tile boundaries as they do inside a tile (detect's own rule)
-        keep = compete(cands, gate, config.class_overlap, competition_rank(cands, config.a, config.competition),
-                       declared_first=config.competition != "fit")
+        kept = settle_classes(cands, gate, config)
         clock.lap("competition")
-        out = self.register(cands[keep], camera, pose if geo else None, params.ground_height)
+        out = self.register(kept, camera, pose if geo else None, params.ground_height)
         clock.lap("registration")
         self.last_report = FrameReport(tiles=tiles, bands=len({t.band for t in tiles}), searched_pixels=searched,
                                        candidates=len(cands) + duplicates, duplicates=duplicates,
