@@ -224,6 +224,14 @@ def competition_rank(cands: np.ndarray, a: float, rule: str = "score") -> np.nda
     raise ValueError(f"competition must be one of {', '.join(COMPETITION_RULES)}, got {rule!r}")
 
 
+def within_reach(cands: np.ndarray, gates: np.ndarray, overlap: float, i: int, others) -> np.ndarray:
+    """Which of the candidates `others` (indices, or a mask or slice) lie within candidate i's
+    competition radius, `overlap` times the smaller of the two gates J + K."""
+    d2 = (cands["row"][others] - cands["row"][i]) ** 2 + (cands["col"][others] - cands["col"][i]) ** 2
+    r = overlap * np.minimum(gates[others], gates[i])
+    return d2 < r * r
+
+
 def compete(cands: np.ndarray, gates: np.ndarray, overlap: float, rank: np.ndarray | None = None,
             declared_first: bool = True) -> np.ndarray:
     """Mask of candidates kept by the class competition (module docstring): visited declared
@@ -241,9 +249,7 @@ def compete(cands: np.ndarray, gates: np.ndarray, overlap: float, rank: np.ndarr
     for i in order:
         if kept:
             k = np.array(kept)
-            d2 = (cands["row"][k] - cands["row"][i]) ** 2 + (cands["col"][k] - cands["col"][i]) ** 2
-            r = overlap * np.minimum(gates[k], gates[i])
-            if np.any((group[k] != group[i]) & (d2 < r * r)):
+            if np.any((group[k] != group[i]) & within_reach(cands, gates, overlap, i, k)):
                 keep[i] = False
                 continue
         kept.append(int(i))
@@ -265,9 +271,8 @@ def class_posterior(cands: np.ndarray, gates: np.ndarray, overlap: float, keep: 
     z1 = cands["z1"].astype(np.float64)
     cls = cands["class_id"].astype(np.int64)
     for i in np.flatnonzero(keep):
-        d2 = (cands["row"] - cands["row"][i]) ** 2 + (cands["col"] - cands["col"][i]) ** 2
-        r = overlap * np.minimum(gates, gates[i])
-        near = (d2 < r * r) & (cls != cls[i]) & (cands["polarity"] == cands["polarity"][i])
+        near = within_reach(cands, gates, overlap, i, slice(None)) & (cls != cls[i]) & \
+            (cands["polarity"] == cands["polarity"][i])
         if not near.any():
             continue
         best = [z1[near & (cls == c)].max() for c in np.unique(cls[near])]
