@@ -78,6 +78,65 @@ def test_gathered_windows_of_templates_of_several_sizes_count_the_pixels_inside_
             assert d[:, j] == pytest.approx(dense_d[a, rows, cols], abs=1e-4)
 
 
+def test_tiles_evaluated_together_give_each_tile_s_own_values_bit_for_bit():
+    """The fast mode evaluates a band's tiles in one pass (`evaluate_tiles`): every centre gets
+    exactly what `evaluate_at` with its own tile's templates gives, at the border too, with top
+    regions in some tiles only."""
+    from atr_ros.core import contrast_search as cs
+    from atr_ros.core.search import prepare
+    rng = np.random.default_rng(11)
+    X = rng.random((60, 90)).astype(np.float32)
+    preps = []
+    for k, (a, b) in enumerate([(5, 9), (7, 7), (4, 12)]):
+        masks = [rectangle_mask(a, b, 0.4 * j) for j in range(3)]
+        tops = [m.copy() if k != 1 else None for m in masks]
+        for t in tops:
+            if t is not None:
+                t[: t.shape[0] // 2] = 0
+        ct = ClassTemplates(0, "t", [Template(m, 0.4 * j, (0.0, 0.0), top=t) for j, (m, t) in enumerate(zip(masks, tops))])
+        prep = prepare(ct, 0.2)
+        preps.append(prep)
+    img = cs.FrameImage(X, 24)
+    rows = rng.integers(0, 60, 300)
+    cols = rng.integers(0, 90, 300)
+    rows[:6], cols[:6] = [0, 59, 1, 30, 0, 59], [0, 89, 45, 0, 89, 2]
+    tile = rng.integers(0, 3, 300)
+    r, d = cs.evaluate_tiles(img, preps, tile, rows, cols)
+    for t, prep in enumerate(preps):
+        sel = tile == t
+        want_r, want_d = cs.evaluate_at(img, prep, rows[sel], cols[sel])
+        assert np.array_equal(r[sel], want_r) and np.array_equal(d[sel], want_d)
+
+
+def test_the_proxy_at_single_centres_equals_the_proxy_over_the_rectangle():
+    """The full-resolution screen's `proxy_at` gives the dense proxy statistic's values at the
+    centres it is asked for, borders included."""
+    from atr_ros.core import contrast_search as cs
+    rng = np.random.default_rng(2)
+    X = rng.random((70, 90)).astype(np.float32)
+    proxy = cs.Proxy(disk_mask(5), (5, 5), 3)
+    img = cs.FrameImage(X, 20)
+    rect = (4, 66, 0, 90)
+    s_in = cs.proxy_correlation(img, proxy, rect)
+    dense_r, dense_d = cs.proxy_statistic(img, proxy, rect, s_in=s_in)
+    rows, cols = np.nonzero(rng.random(dense_r.shape) < 0.2)
+    r, d = cs.proxy_at(img, proxy, s_in, rect, rows, cols)
+    assert np.allclose(r, dense_r[rows, cols], rtol=0, atol=1e-12)
+    assert np.allclose(d, dense_d[rows, cols], rtol=0, atol=1e-12)
+    grid_r, _ = cs.proxy_statistic(img, proxy, rect, step=2, s_in=s_in)
+    assert np.array_equal(grid_r, dense_r[::2, ::2])
+
+
+def test_the_background_s_median_and_spread_are_numpy_s():
+    from atr_ros.core import contrast_search as cs
+    rng = np.random.default_rng(4)
+    for n in (64, 65, 101, 3813, 3814):
+        x = rng.normal(size=n) * rng.random() + rng.random()
+        centre = float(np.median(x))
+        spread = float(np.quantile(np.abs(x - centre), cs.SPREAD_QUANTILE)) / cs.SPREAD_NORMAL
+        assert cs._median_and_spread(x) == (centre, spread)
+
+
 def test_gain_and_offset_change_nothing():
     rng = np.random.default_rng(4)
     X = (0.3 + 0.05 * rng.standard_normal((90, 110))).clip(0.1, 0.9).astype(np.float32)

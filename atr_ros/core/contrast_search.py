@@ -11,11 +11,15 @@ band share one background and, in the fast mode, one screen.
   frame's borders (`contrast.dense_correlation`).
 - fast: per class and band, one correlation with a proxy template, the intersection of the
   class's silhouettes over its azimuths (the pixels every azimuth covers: a disk for a box or a
-  truck, the silhouette itself for a sphere). A target of any azimuth fills the proxy as it fills
-  its own silhouette, so its proxy contrast is about its own; window centres whose proxy contrast
-  reaches `SCREEN_SIGNIFICANCE` (below the floor, for slack) and whose proxy correlation reaches
-  t1 - `SCREEN_FIT_SLACK` are evaluated exactly, every
-  template of their tile at once (gathered windows times the templates, one matrix product).
+  truck, the silhouette itself for a sphere), over the band's crop at full resolution (the
+  crop's spectrum shared by every class of the band). A target of any azimuth fills the proxy
+  as it fills its own silhouette, so its proxy contrast is about its own. On every other window
+  centre (the grid the background is measured on) the centres whose proxy contrast reaches
+  `SCREEN_SIGNIFICANCE` (below the floor, for slack) and whose proxy correlation reaches
+  t1 - `SCREEN_FIT_SLACK` are kept where they peak; the full-resolution centres around those
+  peaks pass the same screen one by one (from the same correlation) and are evaluated exactly,
+  every template of their tile at once (gathered windows times the templates, one matrix
+  product per tile, the rest for the whole band).
   Unlike the thesis statistic's screen (`atr_ros.core.search`), this is not a bound: no bound
   on a normalised correlation over unknown azimuths survives sensor noise (the positive part of
   the noise over the union of azimuths outweighs any contrast). The screen's slack is measured
@@ -47,11 +51,13 @@ SCREEN_SIGNIFICANCE = 2.0
 #: ... and whose proxy correlation reaches t1 less this (the proxy, smaller than a box's or a
 #: truck's silhouette, fits a little worse than the best template does).
 SCREEN_FIT_SLACK = 0.25
-#: Local maxima of the proxy's correlation over (2 r + 1)^2 neighbourhoods of the half-resolution
-#: screen seed the exact evaluation, with the cells within PEAK_REACH of them (each cell its 2 x 2
-#: pixels and the pixel around them).
+#: Local maxima of the proxy's screened correlation over (2 r + 1)^2 neighbourhoods of the
+#: every-other-centre grid seed the exact evaluation, with the grid points within PEAK_REACH of
+#: them.
 PEAK_RADIUS = 2
 PEAK_REACH = 1
+#: Full-resolution centres within this many pixels of a kept grid point are screened one by one.
+GRID_REACH = 1
 #: A class with at most this many templates evaluates all of them at every seed; one with more,
 #: each azimuth run's templates at that run's seeds.
 ALL_TEMPLATES_UP_TO = 12
@@ -106,18 +112,7 @@ class FrameImage:
         self.pad = int(pad)
         self.padded = np.pad(X, self.pad)
         self._padded_integrals = None
-        self._coarse = None
         self._spectra: dict = {}
-
-    def coarse(self) -> "FrameImage":
-        """The frame at half resolution (2 x 2 block means; an odd last row or column alone),
-        for the fast screen (made once)."""
-        if self._coarse is None:
-            M, N = self.shape
-            X = np.pad(self.X, ((0, M % 2), (0, N % 2)), mode="edge")
-            half = X.reshape(X.shape[0] // 2, 2, X.shape[1] // 2, 2).mean(axis=(1, 3)).astype(np.float32)
-            self._coarse = FrameImage(half, self.pad // 2 + 2)
-        return self._coarse
 
     def crop(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
         M, N = self.shape
@@ -223,6 +218,63 @@ def _sub_layout(prep: PreparedClass, templates: tuple[int, ...]):
     return hit
 
 
+def _gathered_sums(img: FrameImage, layout, rows: np.ndarray, cols: np.ndarray, s_in, s_top, at):
+    """The sums of X inside each silhouette (and top region) of `layout` at window centres
+    (rows, cols), by gathered windows of the zero-padded frame (one matrix product per chunk),
+    written into s_in[at] (and s_top[at])."""
+    (ur, uc), (ju, ku) = layout.anchor, layout.canvas
+    view = sliding_window_view(img.padded, (ju, ku))
+    step = max(1, GATHER_BYTES // (4 * ju * ku))
+    has_top = s_top is not None
+    for s in range(0, len(rows), step):
+        rr, cc = rows[s:s + step], cols[s:s + step]
+        win = view[rr + (img.pad - ur), cc + (img.pad - uc)].reshape(len(rr), ju * ku)
+        s_in[at[s:s + step]] = win @ layout.matrix
+        if has_top:
+            s_top[at[s:s + step]] = win @ layout.top_matrix
+
+
+def _statistic_at(img: FrameImage, rows, cols, s_in, s_top, margins, shapes, centres, inside, top_inside, cut_counts):
+    """r (evidence-weighted) and Delta at window centres from the sums inside the silhouettes
+    and the templates' geometry per centre ((n, A) margins, inside and top counts, (n, A, 2)
+    shapes and centres); the window sums from the integral images. `cut_counts(clipped)`
+    gives the silhouettes' pixels inside the frame at the centres of index `clipped`, whose
+    windows reach past the frame."""
+    size = shapes + 2 * margins[..., None]
+    wanchor = centres + margins[..., None]
+    rr, cc = rows[:, None], cols[:, None]
+    M, N = img.shape
+    top, left = rr - wanchor[..., 0], cc - wanchor[..., 1]
+    a0, a1 = top + img.pad, top + size[..., 0] + img.pad         # in the padded integral images
+    b0, b1 = left + img.pad, left + size[..., 1] + img.pad
+    I1, I2 = img.padded_integrals()
+    s_w = I1[a1, b1] - I1[a0, b1] - I1[a1, b0] + I1[a0, b0]
+    q_w = I2[a1, b1] - I2[a0, b1] - I2[a1, b0] + I2[a0, b0]
+    n_w = (contrast.clamp(top + size[..., 0], 0, M) - contrast.clamp(top, 0, M)) * \
+          (contrast.clamp(left + size[..., 1], 0, N) - contrast.clamp(left, 0, N))
+    full = size.prod(axis=-1)
+    n_in = np.array(np.broadcast_to(inside, n_w.shape), np.float64)
+    clipped = np.flatnonzero((n_w < full).any(axis=1))
+    has_top = s_top is not None
+    n_top = np.array(np.broadcast_to(top_inside, n_w.shape), np.float64) if has_top else None
+    if len(clipped):        # windows that reach past the frame: count the silhouette's pixels inside it
+        n_in[clipped] = cut_counts(clipped)
+        if has_top:
+            n_top[n_in < inside] = 0     # a silhouette cut by the border: one region
+    return contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, np.broadcast_to(full, n_w.shape).astype(np.float64),
+                                        s_top, n_top)
+
+
+def _cut_counts(img: FrameImage, prep: PreparedClass, idx, rows, cols):
+    """The silhouettes' (templates idx) pixels inside the frame at window centres (rows, cols)."""
+    stack, sides, anchors = _mask_integrals(prep, tuple(int(a) for a in idx))
+    M, N = img.shape
+    r0, r1 = contrast.window_spans(M, sides[None, :, 0], anchors[None, :, 0], rows[:, None])
+    c0, c1 = contrast.window_spans(N, sides[None, :, 1], anchors[None, :, 1], cols[:, None])
+    k = np.arange(len(idx))[None, :]
+    return stack[k, r1, c1] - stack[k, r0, c1] - stack[k, r1, c0] + stack[k, r0, c0]
+
+
 def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np.ndarray,
                 templates: tuple[int, ...] | None = None):
     """r (evidence-weighted) and Delta of the class's templates (all, or those indexed by
@@ -231,45 +283,56 @@ def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np
     chunk), the window sums from the integral images."""
     idx = np.arange(prep.count) if templates is None else np.asarray(templates, np.int64)
     layout = prep.layout.full if templates is None else _sub_layout(prep, tuple(templates))
-    (ur, uc), (ju, ku) = layout.anchor, layout.canvas
     n, A = len(rows), len(idx)
-    s_in = np.zeros((n, A), np.float64)
-    view = sliding_window_view(img.padded, (ju, ku))
-    step = max(1, GATHER_BYTES // (4 * ju * ku))
-    s_top = np.zeros((n, A), np.float64)
     has_top = bool(layout.top_inside.any())
-    for s in range(0, n, step):
-        rr, cc = rows[s:s + step], cols[s:s + step]
-        win = view[rr + (img.pad - ur), cc + (img.pad - uc)].reshape(len(rr), ju * ku)
-        s_in[s:s + step] = win @ layout.matrix
-        if has_top:
-            s_top[s:s + step] = win @ layout.top_matrix
-    # every template's window at once: (n, A) corners into the integral images
-    m = prep.margins[idx]
-    size = prep.shapes[idx] + 2 * m[:, None]                  # (A, 2)
-    wanchor = prep.centres[idx] + m[:, None]
-    rr, cc = rows[:, None], cols[:, None]
-    M, N = img.shape
-    top, left = rr - wanchor[None, :, 0], cc - wanchor[None, :, 1]
-    a0, a1 = top + img.pad, top + size[None, :, 0] + img.pad         # in the padded integral images
-    b0, b1 = left + img.pad, left + size[None, :, 1] + img.pad
-    I1, I2 = img.padded_integrals()
-    s_w = I1[a1, b1] - I1[a0, b1] - I1[a1, b0] + I1[a0, b0]
-    q_w = I2[a1, b1] - I2[a0, b1] - I2[a1, b0] + I2[a0, b0]
-    n_w = (contrast.clamp(top + size[None, :, 0], 0, M) - contrast.clamp(top, 0, M)) * \
-          (contrast.clamp(left + size[None, :, 1], 0, N) - contrast.clamp(left, 0, N))
-    n_in = np.broadcast_to(prep.inside[idx][None, :], (n, A)).copy()
-    clipped = np.flatnonzero((n_w < size.prod(axis=1)[None, :]).any(axis=1))
-    n_top = np.broadcast_to(layout.top_inside[None, :], (n, A)).copy()
-    if len(clipped):        # windows that reach past the frame: count the silhouette's pixels inside it
-        stack, sides, anchors = _mask_integrals(prep, tuple(int(a) for a in idx))
-        r0, r1 = contrast.window_spans(M, sides[None, :, 0], anchors[None, :, 0], rows[clipped][:, None])
-        c0, c1 = contrast.window_spans(N, sides[None, :, 1], anchors[None, :, 1], cols[clipped][:, None])
-        k = np.arange(A)[None, :]
-        n_in[clipped] = stack[k, r1, c1] - stack[k, r0, c1] - stack[k, r1, c0] + stack[k, r0, c0]
-        n_top[n_in < prep.inside[idx][None, :]] = 0     # a silhouette cut by the border: one region
-    return contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, size.prod(axis=1)[None, :].astype(np.float64),
-                                        s_top if has_top else None, n_top if has_top else None)
+    s_in = np.zeros((n, A), np.float64)
+    s_top = np.zeros((n, A), np.float64) if has_top else None
+    _gathered_sums(img, layout, rows, cols, s_in, s_top, np.arange(n))
+    return _statistic_at(img, rows, cols, s_in, s_top, prep.margins[idx][None, :], prep.shapes[idx][None],
+                         prep.centres[idx][None], prep.inside[idx][None, :], layout.top_inside[None, :],
+                         lambda k: _cut_counts(img, prep, idx, rows[k], cols[k]))
+
+
+def evaluate_tiles(img: FrameImage, preps: list[PreparedClass], tile: np.ndarray, rows: np.ndarray,
+                   cols: np.ndarray):
+    """`evaluate_at` of every template of each centre's own tile (`tile`: index into `preps`,
+    the tiles' classes, all with the same number of templates), the tiles evaluated together:
+    the same values as one `evaluate_at` per tile."""
+    with_top = np.array([bool(p.layout.full.top_inside.any()) for p in preps])
+    if with_top.any() and not with_top.all():      # tiles with and without top regions: each its own fit
+        r, delta = np.zeros((len(rows), preps[0].count)), np.zeros((len(rows), preps[0].count))
+        for top in (False, True):
+            sel = np.flatnonzero(with_top[tile] == top)
+            if len(sel):
+                r[sel], delta[sel] = _evaluate_tiles(img, preps, tile[sel], rows[sel], cols[sel], top)
+        return r, delta
+    return _evaluate_tiles(img, preps, tile, rows, cols, bool(with_top.any()))
+
+
+def _evaluate_tiles(img, preps, tile, rows, cols, has_top: bool):
+    n, A = len(rows), preps[0].count
+    s_in = np.zeros((n, A), np.float64)
+    s_top = np.zeros((n, A), np.float64) if has_top else None
+    order = np.argsort(tile, kind="stable")
+    bounds = np.searchsorted(tile[order], np.arange(len(preps) + 1))
+    for t, prep in enumerate(preps):
+        at = order[bounds[t]:bounds[t + 1]]
+        if len(at):
+            _gathered_sums(img, prep.layout.full, rows[at], cols[at], s_in, s_top, at)
+
+    def stacked(get):
+        return np.stack([get(p) for p in preps])[tile]
+
+    def cut_counts(clipped):
+        out = np.zeros((len(clipped), A))
+        for t in np.unique(tile[clipped]):
+            k = clipped[tile[clipped] == t]
+            out[np.searchsorted(clipped, k)] = _cut_counts(img, preps[t], np.arange(A), rows[k], cols[k])
+        return out
+
+    return _statistic_at(img, rows, cols, s_in, s_top, stacked(lambda p: p.margins), stacked(lambda p: p.shapes),
+                         stacked(lambda p: p.centres), stacked(lambda p: p.inside),
+                         stacked(lambda p: p.layout.full.top_inside), cut_counts)
 
 
 def dense_tile(img: FrameImage, prep: PreparedClass, rect):
@@ -338,6 +401,18 @@ class Proxy:
     margin: int
     spectra: dict = field(default_factory=dict, repr=False)
 
+    @property
+    def inside(self) -> float:
+        return float(self.mask.sum())
+
+    @property
+    def integral(self) -> np.ndarray:
+        """The mask's integral image (kept)."""
+        hit = self.spectra.get("integral")
+        if hit is None:
+            hit = self.spectra["integral"] = contrast.integral(self.mask)
+        return hit
+
     def spectrum(self, shape: tuple[int, int]) -> np.ndarray:
         """The mask's anchored spectrum at an FFT size (kept: few sizes recur)."""
         hit = self.spectra.get(shape)
@@ -400,27 +475,60 @@ def run_templates(prep: PreparedClass, run_azimuths: np.ndarray, period: float, 
     return tuple(int(a) for a in np.flatnonzero((diff <= tolerance).any(axis=1)))
 
 
-def proxy_statistic(img: FrameImage, proxy: Proxy, rect, correlation: bool = True, step: int = 1):
-    """r (evidence-weighted) and Delta of the proxy at every `step`-th window centre of rect
-    (frame pixels, each direction), by FFT of rect's crop; with `correlation` False, (None,
-    Delta) at less cost."""
+def proxy_correlation(img: FrameImage, proxy: Proxy, rect) -> np.ndarray:
+    """The sum of X inside the proxy at every window centre of rect (frame pixels, full
+    resolution), by FFT of rect's crop widened by the frame's pad: every class and run of a band
+    correlates the same crop at the same size, so they share its spectrum."""
     r0, r1, c0, c1 = rect
-    J, K = proxy.mask.shape
-    reach = max(J, K) + proxy.margin + 1
-    cr0, cc0 = max(r0 - reach, 0), max(c0 - reach, 0)
-    crop = np.ascontiguousarray(img.crop(r0 - reach, r1 + reach, c0 - reach, c1 + reach))
-    shape = contrast.template_fft_shape(crop.shape, proxy.mask.shape, proxy.anchor)
+    P = img.pad
+    cr0, cc0 = max(r0 - P, 0), max(c0 - P, 0)
+    crop = np.ascontiguousarray(img.crop(r0 - P, r1 + P, c0 - P, c1 + P))
+    shape = (sfft.next_fast_len(crop.shape[0] + P, real=True), sfft.next_fast_len(crop.shape[1] + P, real=True))
     spec = img.spectrum(crop, (cr0, cc0), shape) * proxy.spectrum(shape)
-    s_in = sfft.irfft2(spec, s=shape)[r0 - cr0:r1 - cr0:step, c0 - cc0:c1 - cc0:step]
+    return sfft.irfft2(spec, s=shape)[r0 - cr0:r1 - cr0, c0 - cc0:c1 - cc0]
+
+
+def proxy_statistic(img: FrameImage, proxy: Proxy, rect, correlation: bool = True, step: int = 1,
+                    s_in: np.ndarray | None = None):
+    """r (evidence-weighted) and Delta of the proxy at every `step`-th window centre of rect
+    (frame pixels, each direction), from `s_in` (`proxy_correlation` of rect; computed when not
+    given); with `correlation` False, (None, Delta) at less cost."""
+    if s_in is None:
+        s_in = proxy_correlation(img, proxy, rect)
+    s_in = s_in[::step, ::step]
+    J, K = proxy.mask.shape
     m = proxy.margin
     size = (J + 2 * m, K + 2 * m)
     s_w, q_w, n_w = img.window_sums(size, (proxy.anchor[0] + m, proxy.anchor[1] + m), rect, squares=correlation,
                                     step=step)
-    n_in = inside_counts(img, float(proxy.mask.sum()), contrast.integral(proxy.mask), proxy.mask.shape,
-                         proxy.anchor, rect, step)
+    n_in = inside_counts(img, proxy.inside, proxy.integral, proxy.mask.shape, proxy.anchor, rect, step)
     if not correlation:
         return None, contrast.contrast_from_sums(s_in, n_in, s_w, n_w)
     return contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, float(size[0] * size[1]))
+
+
+def proxy_at(img: FrameImage, proxy: Proxy, s_in: np.ndarray, rect, rows: np.ndarray, cols: np.ndarray):
+    """r (evidence-weighted) and Delta of the proxy at window centres (rows, cols) of rect
+    (rect-relative), from its `proxy_correlation` of rect and the frame's integral images."""
+    J, K = proxy.mask.shape
+    m = proxy.margin
+    h, w = J + 2 * m, K + 2 * m
+    fr, fc = rows + rect[0], cols + rect[2]
+    top, left = fr - (proxy.anchor[0] + m), fc - (proxy.anchor[1] + m)
+    P = img.pad
+    a0, b0 = top + P, left + P
+    I1, I2 = img.padded_integrals()
+    s_w = I1[a0 + h, b0 + w] - I1[a0, b0 + w] - I1[a0 + h, b0] + I1[a0, b0]
+    q_w = I2[a0 + h, b0 + w] - I2[a0, b0 + w] - I2[a0 + h, b0] + I2[a0, b0]
+    M, N = img.shape
+    n_w = ((contrast.clamp(top + h, 0, M) - contrast.clamp(top, 0, M)) *
+           (contrast.clamp(left + w, 0, N) - contrast.clamp(left, 0, N))).astype(np.float64)
+    n_in = np.full(len(rows), proxy.inside)
+    cut = (fr - proxy.anchor[0] < 0) | (fr - proxy.anchor[0] + J > M) | \
+          (fc - proxy.anchor[1] < 0) | (fc - proxy.anchor[1] + K > N)
+    if cut.any():
+        n_in[cut] = contrast.valid_counts(img.shape, proxy.integral, proxy.anchor, fr[cut], fc[cut])
+    return contrast.statistic_from_sums(s_in[rows, cols], n_in, s_w, q_w, n_w, float(h * w))
 
 
 # --- one class over one band -----------------------------------------------------------------
@@ -453,57 +561,80 @@ SPREAD_QUANTILE = 0.25
 SPREAD_NORMAL = 0.31864
 
 
-def class_proxy(prep: PreparedClass, run, margin: int, coarse: bool = False) -> Proxy:
-    """The proxy of an azimuth run (`_proxy`, or its half-resolution `_coarse_proxy`), kept on the
-    class's layout with its spectra: the same view's templates serve frame after frame."""
-    key = ("proxy", tuple(run), margin, coarse)
+def class_proxy(prep: PreparedClass, run, margin: int) -> Proxy:
+    """The proxy of an azimuth run (`_proxy`), kept on the class's layout with its spectra: the
+    same view's templates serve frame after frame."""
+    key = ("proxy", tuple(run), margin)
     cache = prep.layout.sub_layouts
     hit = cache.get(key)
     if hit is None:
-        hit = _proxy(prep.layout.full, run, margin)
-        if coarse:
-            hit = _coarse_proxy(hit)
-        cache[key] = hit
+        hit = cache[key] = _proxy(prep.layout.full, run, margin)
     return hit
 
 
-def _coarse_rect(rect):
-    r0, r1, c0, c1 = rect
-    return r0 // 2, -(-r1 // 2), c0 // 2, -(-c1 // 2)
+def _grid_sub(tile_rect, rect):
+    """A tile's part of rect's every-other-centre grid (grid point (i, j) is centre (2 i, 2 j)
+    of rect)."""
+    r0, r1, c0, c1 = (v - o for v, o in zip(tile_rect, (rect[0], rect[0], rect[2], rect[2])))
+    return np.s_[-(-r0 // 2):-(-r1 // 2), -(-c0 // 2):-(-c1 // 2)]
 
 
-def _coarse_sub(rect, crect):
-    r0, r1, c0, c1 = _coarse_rect(rect)
-    return np.s_[r0 - crect[0]:r1 - crect[0], c0 - crect[2]:c1 - crect[2]]
+def _grid_seeds(keep: np.ndarray, shape) -> tuple[np.ndarray, np.ndarray]:
+    """Centres of rect (rect-relative rows, cols, each once) within GRID_REACH pixels of the kept
+    points of its every-other-centre grid."""
+    gi, gj = np.nonzero(keep)
+    if not len(gi):
+        z = np.zeros(0, np.int64)
+        return z, z
+    out = np.zeros(shape, bool)
+    for dr in range(-GRID_REACH, GRID_REACH + 1):
+        rr = contrast.clamp(2 * gi + dr, 0, shape[0] - 1)
+        for dc in range(-GRID_REACH, GRID_REACH + 1):
+            out[rr, contrast.clamp(2 * gj + dc, 0, shape[1] - 1)] = True
+    return np.nonzero(out)
 
 
-def _coarse_proxy(proxy: Proxy) -> Proxy:
-    """The proxy on the half-resolution grid: 2 x 2 block means of its mask (the window centre
-    in the block that holds it), half its surround ring."""
-    m = proxy.mask
-    ar, ac = proxy.anchor
-    top, left = ar % 2, ac % 2                      # put the anchor on an even element
-    J, K = m.shape[0] + top, m.shape[1] + left
-    padded = np.zeros((J + J % 2, K + K % 2), np.float32)
-    padded[top:top + m.shape[0], left:left + m.shape[1]] = m
-    coarse = padded.reshape(padded.shape[0] // 2, 2, padded.shape[1] // 2, 2).mean(axis=(1, 3))
-    return Proxy(coarse.astype(np.float32), ((ar + top) // 2, (ac + left) // 2), -(-proxy.margin // 2))
+class _ScreenMap:
+    """Which tile (and so which Background) each window centre of rect belongs to, for screening
+    single centres against their own tile's background."""
 
+    def __init__(self, tiles: list[TileClass], backgrounds, rect):
+        self.index = np.zeros((rect[1] - rect[0], rect[3] - rect[2]), np.int64)
+        for ti, t in enumerate(tiles):
+            self.index[t.rect[0] - rect[0]:t.rect[1] - rect[0], t.rect[2] - rect[2]:t.rect[3] - rect[2]] = ti
+        self.centre = np.array([bg.centre if bg is not None else 0.0 for bg in backgrounds])
+        self.scale = np.array([bg.scale if bg is not None else np.inf for bg in backgrounds])
+        self.judged = np.array([bg is not None for bg in backgrounds])
 
-def _full_seeds(keep: np.ndarray, crect, rect) -> np.ndarray:
-    """Full-resolution seeds of rect from half-resolution ones of crect: each coarse seed's 2 x 2
-    block and the pixel around it."""
-    r0, r1, c0, c1 = rect
-    out = np.zeros((r1 - r0, c1 - c0), bool)
-    ci, cj = np.nonzero(keep)
-    if not len(ci):
+    def passes(self, r, delta, rows, cols, fit: float, polarities) -> np.ndarray:
+        """Centres whose proxy fit reaches `fit` and whose proxy contrast reaches
+        SCREEN_SIGNIFICANCE spreads of their tile's background, for one of the polarities: at
+        (rows, cols), or with rows None at every point of rect's every-other-centre grid."""
+        t = self.index[::2, ::2] if rows is None else self.index[rows, cols]
+        k = (delta - self.centre[t]) / self.scale[t]
+        out = np.zeros(r.shape, bool)
+        for p in polarities:
+            sign = 1.0 if p == 0 else -1.0
+            out |= (sign * r >= fit) & (~self.judged[t] | (sign * k >= SCREEN_SIGNIFICANCE))
         return out
-    base_r, base_c = 2 * (ci + crect[0]) - r0, 2 * (cj + crect[2]) - c0
-    for dr in range(-1, 3):
-        rr = contrast.clamp(base_r + dr, 0, r1 - r0 - 1)
-        for dc in range(-1, 3):
-            out[rr, contrast.clamp(base_c + dc, 0, c1 - c0 - 1)] = True
-    return out
+
+
+def _median_and_spread(x: np.ndarray) -> tuple[float, float]:
+    """np.median(x) and np.quantile(|x - median|, SPREAD_QUANTILE) / SPREAD_NORMAL, the same
+    values (numpy's linear interpolation) from two partitions instead of two sorts' worth of
+    work and numpy's per-call checks (every tile of every class pays them)."""
+    n = x.size
+    mid = ((n - 1) // 2, n // 2)
+    part = np.partition(x, mid)
+    centre = float(part[mid[0]]) if mid[0] == mid[1] else (float(part[mid[0]]) + float(part[mid[1]])) / 2
+    dev = np.abs(x - centre)
+    h = SPREAD_QUANTILE * (n - 1)
+    lo = int(h)
+    hi = min(lo + 1, n - 1)
+    part = np.partition(dev, (lo, hi))
+    a, b, t = float(part[lo]), float(part[hi]), h - lo
+    q = a + (b - a) * t if t < 0.5 else b - (b - a) * (1 - t)
+    return centre, q / SPREAD_NORMAL
 
 
 def tile_backgrounds(deltas: list[np.ndarray], rect, tiles: list[TileClass], trials: float
@@ -518,9 +649,7 @@ def tile_backgrounds(deltas: list[np.ndarray], rect, tiles: list[TileClass], tri
         if sub.size < 64:
             out.append(None)
             continue
-        centre = float(np.median(sub))
-        scale = float(np.quantile(np.abs(sub - centre), SPREAD_QUANTILE)) / SPREAD_NORMAL
-
+        centre, scale = _median_and_spread(sub)
         out.append(contrast.Background(centre, max(scale, 1e-4), trials))
     return out
 
@@ -539,43 +668,44 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
     runs = azimuth_runs(cprep)
     margin = int(cprep.margins.max())
     proxies = [class_proxy(cprep, run, margin) for run in runs]
-    # the background: the first run's proxy at full resolution, in both modes
-    backgrounds = tile_backgrounds([proxy_statistic(img, proxies[0], rect, correlation=False, step=2)[1]], rect,
-                                   tiles, trials)
+    # the background: the first run's proxy at every other centre, in both modes
+    first = proxy_correlation(img, proxies[0], rect)
+    first_stat = proxy_statistic(img, proxies[0], rect, True, 2, first)
+    backgrounds = tile_backgrounds([first_stat[1]], rect, tiles, trials)
     subs = [np.s_[t.rect[0] - rect[0]:t.rect[1] - rect[0], t.rect[2] - rect[2]:t.rect[3] - rect[2]] for t in tiles]
     seeds = []
     if mode == "fast":          # per run, the centres near the peaks of its proxy's screened fit
-        coarse, crect = img.coarse(), _coarse_rect(rect)
-        for run in runs:
-            pr, pd = proxy_statistic(coarse, class_proxy(cprep, run, margin, coarse=True), crect)
+        screen = _ScreenMap(tiles, backgrounds, rect)
+        for ri, run in enumerate(runs):
+            s_in = first if ri == 0 else proxy_correlation(img, proxies[ri], rect)
+            pr, pd = first_stat if ri == 0 else proxy_statistic(img, proxies[ri], rect, True, 2, s_in)
             keep = np.zeros(pr.shape, bool)
             for p in polarities:
                 sign = 1.0 if p == 0 else -1.0
-                score = np.full(pr.shape, -np.inf)
-                for tile, bg in zip(tiles, backgrounds):
-                    sub = _coarse_sub(tile.rect, crect)
-                    passed = sign * pr[sub] >= t1 - SCREEN_FIT_SLACK
-                    if bg is not None:
-                        passed &= bg.significance(pd[sub], p) >= SCREEN_SIGNIFICANCE
-                    score[sub] = np.where(passed, sign * pr[sub], -np.inf)
-                keep |= near_peaks(score)
-            seeds.append(_full_seeds(keep, crect, rect))
+                passed = screen.passes(pr, pd, None, None, t1 - SCREEN_FIT_SLACK, (p,))
+                keep |= near_peaks(np.where(passed, sign * pr, -np.inf))
+            rr, cc = _grid_seeds(keep, (rect[1] - rect[0], rect[3] - rect[2]))
+            if len(rr):
+                r, d = proxy_at(img, proxies[ri], s_in, rect, rr, cc)
+                passed = screen.passes(r, d, rr, cc, t1 - SCREEN_FIT_SLACK, polarities)
+                rr, cc = rr[passed], cc[passed]
+            cand = np.zeros((rect[1] - rect[0], rect[3] - rect[2]), bool)
+            cand[rr, cc] = True
+            seeds.append(cand)
+        counts = {t.prep.count for t in tiles}
+        if len(counts) == 1 and counts.pop() <= ALL_TEMPLATES_UP_TO:
+            # a class of few azimuths: every template of each tile at the union of the runs' seeds
+            found = _evaluate_union(img, tiles, screen, np.logical_or.reduce(seeds), rect, t1, polarities)
+            return found, backgrounds
     for ti, tile in enumerate(tiles):
         r0, r1, c0, c1 = tile.rect
         bg = backgrounds[ti]
         if mode == "fast":
             shape = (r1 - r0, c1 - c0)
             best = {p: (np.full(shape, -np.inf), np.zeros(shape, np.int64), np.zeros(shape)) for p in polarities}
-            few = tile.prep.count <= ALL_TEMPLATES_UP_TO
-            if few:     # a class of few azimuths: every template at the union of the runs' seeds
-                union = np.zeros(shape, bool)
-                for keep in seeds:
-                    union |= keep[subs[ti]]
-                work = [(union, tuple(range(tile.prep.count)))]
-            else:
-                work = [(keep[subs[ti]],
-                         run_templates(tile.prep, cprep.azimuths[run], period, tolerance) if ti != central
-                         else tuple(run)) for run, keep in zip(runs, seeds)]
+            work = [(keep[subs[ti]],
+                     run_templates(tile.prep, cprep.azimuths[run], period, tolerance) if ti != central
+                     else tuple(run)) for run, keep in zip(runs, seeds)]
             for keep, own in work:
                 rr, cc = np.nonzero(keep)
                 if not len(rr) or not own:
@@ -610,6 +740,25 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
             parts[p].append(S1(rr[idx] + r0, cc[idx] + c0, np.full(len(idx), ti), a[idx], z1[idx].astype(np.float32),
                                d[idx]))
     return {p: S1.concat(v) for p, v in parts.items()}, backgrounds
+
+
+def _evaluate_union(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap, union: np.ndarray, rect, t1: float,
+                    polarities) -> dict[int, S1]:
+    """S1 per polarity from every template of each tile at the seeds `union` (a mask of rect):
+    z1 >= t1 and a contrast of SIGNIFICANCE_FLOOR spreads of the tile's background (none
+    judged without one). Centres in tile order, raster order within a tile."""
+    rr, cc = np.nonzero(union)
+    t = screen.index[rr, cc]
+    order = np.lexsort((cc, rr, t))
+    rr, cc, t = rr[order] + rect[0], cc[order] + rect[2], t[order]
+    r, delta = evaluate_tiles(img, [tc.prep for tc in tiles], t, rr, cc)
+    out = {}
+    for p in polarities:
+        a, z, d = _best(r, delta, p)
+        k = (np.asarray(d, np.float64) - screen.centre[t]) / screen.scale[t]
+        ok = (z >= t1) & (~screen.judged[t] | ((k if p == 0 else -k) >= SIGNIFICANCE_FLOOR))
+        out[p] = S1(rr[ok], cc[ok], t[ok], a[ok], z[ok].astype(np.float32), d[ok])
+    return out
 
 
 def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, class_id: int, t2: float,

@@ -286,8 +286,6 @@ class DetectorPipeline:
         if self._pool is not None and n_classes > 1:
             # the frame's shared arrays made once, before the workers read them
             img.padded_integrals()
-            if config.mode == "fast":
-                img.coarse().padded_integrals()
             run = self._pool.map
         results = list(run(search_one_class, range(n_classes)))
         clock.lap_shared({"first_stage": sum(r[2] for r in results),
