@@ -294,45 +294,51 @@ def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np
 
 
 def evaluate_tiles(img: FrameImage, preps: list[PreparedClass], tile: np.ndarray, rows: np.ndarray,
-                   cols: np.ndarray):
-    """`evaluate_at` of every template of each centre's own tile (`tile`: index into `preps`,
-    the tiles' classes, all with the same number of templates), the tiles evaluated together:
-    the same values as one `evaluate_at` per tile."""
-    with_top = np.array([bool(p.layout.full.top_inside.any()) for p in preps])
+                   cols: np.ndarray, templates: list[tuple[int, ...]] | None = None):
+    """`evaluate_at` at each centre with its own tile's templates (`tile`: index into `preps`,
+    the tiles' classes; `templates`: each tile's template indices, all of one length, or every
+    template of tiles with as many), the tiles evaluated together: the same values as one
+    `evaluate_at` per tile."""
+    layouts = [p.layout.full if templates is None else _sub_layout(p, tuple(templates[t]))
+               for t, p in enumerate(preps)]
+    with_top = np.array([bool(lay.top_inside.any()) for lay in layouts])
     if with_top.any() and not with_top.all():      # tiles with and without top regions: each its own fit
-        r, delta = np.zeros((len(rows), preps[0].count)), np.zeros((len(rows), preps[0].count))
+        A = len(layouts[0].masks)
+        r, delta = np.zeros((len(rows), A)), np.zeros((len(rows), A))
         for top in (False, True):
             sel = np.flatnonzero(with_top[tile] == top)
             if len(sel):
-                r[sel], delta[sel] = _evaluate_tiles(img, preps, tile[sel], rows[sel], cols[sel], top)
+                r[sel], delta[sel] = _evaluate_tiles(img, preps, layouts, templates, tile[sel], rows[sel], cols[sel],
+                                                     top)
         return r, delta
-    return _evaluate_tiles(img, preps, tile, rows, cols, bool(with_top.any()))
+    return _evaluate_tiles(img, preps, layouts, templates, tile, rows, cols, bool(with_top.any()))
 
 
-def _evaluate_tiles(img, preps, tile, rows, cols, has_top: bool):
-    n, A = len(rows), preps[0].count
+def _evaluate_tiles(img, preps, layouts, templates, tile, rows, cols, has_top: bool):
+    n, A = len(rows), len(layouts[0].masks)
+    idx = [np.arange(A) if templates is None else np.asarray(templates[t], np.int64) for t in range(len(preps))]
     s_in = np.zeros((n, A), np.float64)
     s_top = np.zeros((n, A), np.float64) if has_top else None
     order = np.argsort(tile, kind="stable")
     bounds = np.searchsorted(tile[order], np.arange(len(preps) + 1))
-    for t, prep in enumerate(preps):
+    for t, layout in enumerate(layouts):
         at = order[bounds[t]:bounds[t + 1]]
         if len(at):
-            _gathered_sums(img, prep.layout.full, rows[at], cols[at], s_in, s_top, at)
+            _gathered_sums(img, layout, rows[at], cols[at], s_in, s_top, at)
 
     def stacked(get):
-        return np.stack([get(p) for p in preps])[tile]
+        return np.stack([get(p)[i] for p, i in zip(preps, idx)])[tile]
 
     def cut_counts(clipped):
         out = np.zeros((len(clipped), A))
         for t in np.unique(tile[clipped]):
             k = clipped[tile[clipped] == t]
-            out[np.searchsorted(clipped, k)] = _cut_counts(img, preps[t], np.arange(A), rows[k], cols[k])
+            out[np.searchsorted(clipped, k)] = _cut_counts(img, preps[t], idx[t], rows[k], cols[k])
         return out
 
     return _statistic_at(img, rows, cols, s_in, s_top, stacked(lambda p: p.margins), stacked(lambda p: p.shapes),
                          stacked(lambda p: p.centres), stacked(lambda p: p.inside),
-                         stacked(lambda p: p.layout.full.top_inside), cut_counts)
+                         np.stack([lay.top_inside for lay in layouts])[tile], cut_counts)
 
 
 def dense_tile(img: FrameImage, prep: PreparedClass, rect):
@@ -672,7 +678,6 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
     first = proxy_correlation(img, proxies[0], rect)
     first_stat = proxy_statistic(img, proxies[0], rect, True, 2, first)
     backgrounds = tile_backgrounds([first_stat[1]], rect, tiles, trials)
-    subs = [np.s_[t.rect[0] - rect[0]:t.rect[1] - rect[0], t.rect[2] - rect[2]:t.rect[3] - rect[2]] for t in tiles]
     seeds = []
     if mode == "fast":          # per run, the centres near the peaks of its proxy's screened fit
         screen = _ScreenMap(tiles, backgrounds, rect)
@@ -696,37 +701,14 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
         if len(counts) == 1 and counts.pop() <= ALL_TEMPLATES_UP_TO:
             # a class of few azimuths: every template of each tile at the union of the runs' seeds
             found = _evaluate_union(img, tiles, screen, np.logical_or.reduce(seeds), rect, t1, polarities)
-            return found, backgrounds
+        else:       # each run's templates (in each tile, those of its azimuths) at that run's seeds
+            own = [[tuple(run) if ti == central else run_templates(tc.prep, cprep.azimuths[run], period, tolerance)
+                    for ti, tc in enumerate(tiles)] for run in runs]
+            found = _evaluate_runs(img, tiles, screen, seeds, own, rect, t1, polarities)
+        return found, backgrounds
     for ti, tile in enumerate(tiles):
         r0, r1, c0, c1 = tile.rect
         bg = backgrounds[ti]
-        if mode == "fast":
-            shape = (r1 - r0, c1 - c0)
-            best = {p: (np.full(shape, -np.inf), np.zeros(shape, np.int64), np.zeros(shape)) for p in polarities}
-            work = [(keep[subs[ti]],
-                     run_templates(tile.prep, cprep.azimuths[run], period, tolerance) if ti != central
-                     else tuple(run)) for run, keep in zip(runs, seeds)]
-            for keep, own in work:
-                rr, cc = np.nonzero(keep)
-                if not len(rr) or not own:
-                    continue
-                r, delta = evaluate_at(img, tile.prep, rr + r0, cc + c0, own)
-                for p in polarities:
-                    a, z, d = _best(r, delta, p)
-                    val, arg, dd = best[p]
-                    better = z > val[rr, cc]
-                    val[rr[better], cc[better]] = z[better]
-                    arg[rr[better], cc[better]] = np.asarray(own)[a[better]]
-                    dd[rr[better], cc[better]] = d[better]
-            for p in polarities:
-                val, arg, dd = best[p]
-                ok = val >= t1
-                if bg is not None:
-                    ok &= bg.significance(dd, p) >= SIGNIFICANCE_FLOOR
-                rr, cc = np.nonzero(ok)
-                parts[p].append(S1(rr + r0, cc + c0, np.full(len(rr), ti), arg[rr, cc], val[rr, cc].astype(np.float32),
-                                   dd[rr, cc]))
-            continue
         r, delta = dense_tile(img, tile.prep, tile.rect)
         A = tile.prep.count
         r, delta = np.moveaxis(r, 0, -1).reshape(-1, A), np.moveaxis(delta, 0, -1).reshape(-1, A)
@@ -758,6 +740,48 @@ def _evaluate_union(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap,
         k = (np.asarray(d, np.float64) - screen.centre[t]) / screen.scale[t]
         ok = (z >= t1) & (~screen.judged[t] | ((k if p == 0 else -k) >= SIGNIFICANCE_FLOOR))
         out[p] = S1(rr[ok], cc[ok], t[ok], a[ok], z[ok].astype(np.float32), d[ok])
+    return out
+
+
+def _evaluate_runs(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap, seeds: list[np.ndarray],
+                   own: list[list[tuple]], rect, t1: float, polarities) -> dict[int, S1]:
+    """S1 per polarity from each azimuth run's templates (`own[run][tile]`: template indices)
+    at that run's seeds (masks of rect), a centre seeded by several runs keeping its best (the
+    first run on ties). Centres in tile order, raster order within a tile."""
+    preps = [tc.prep for tc in tiles]
+    W = rect[3] - rect[2]
+    found: dict[int, list] = {p: [] for p in polarities}
+    for run_no, (keep, subsets) in enumerate(zip(seeds, own)):
+        rr, cc = np.nonzero(keep)
+        A = max(len(s) for s in subsets)
+        t = screen.index[rr, cc]
+        usable = np.array([len(s) > 0 for s in subsets])
+        rr, cc, t = rr[usable[t]], cc[usable[t]], t[usable[t]]
+        if not len(rr) or A == 0:
+            continue
+        # every tile evaluates A templates: a shorter subset repeats its last (argmax keeps the first)
+        padded = [tuple(s) + (s[-1],) * (A - len(s)) if s else (0,) * A for s in subsets]
+        r, delta = evaluate_tiles(img, preps, t, rr + rect[0], cc + rect[2], padded)
+        names = np.array(padded, np.int64)[t]
+        for p in polarities:
+            a, z, d = _best(r, delta, p)
+            found[p].append((rr, cc, t, names[np.arange(len(a)), a], z, d, np.full(len(rr), run_no)))
+    out = {}
+    for p in polarities:
+        if not found[p]:
+            out[p] = S1.empty()
+            continue
+        rr, cc, t, a, z, d, run_no = (np.concatenate(x) for x in zip(*found[p]))
+        pixel = rr * W + cc
+        order = np.lexsort((run_no, -z, pixel))
+        first = np.ones(len(order), bool)
+        first[1:] = pixel[order][1:] != pixel[order][:-1]
+        best = order[first]
+        k = (np.asarray(d[best], np.float64) - screen.centre[t[best]]) / screen.scale[t[best]]
+        ok = (z[best] >= t1) & (~screen.judged[t[best]] | ((k if p == 0 else -k) >= SIGNIFICANCE_FLOOR))
+        best = best[ok]
+        best = best[np.lexsort((cc[best], rr[best], t[best]))]
+        out[p] = S1(rr[best] + rect[0], cc[best] + rect[2], t[best], a[best], z[best].astype(np.float32), d[best])
     return out
 
 

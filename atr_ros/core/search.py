@@ -251,9 +251,11 @@ class LayoutCache:
     serves every frame that view recurs (the ClassTemplates around it are fresh each lookup,
     with that frame's azimuth labels and thresholds). ClassTemplates without a key (made by
     hand) get a layout made from their masks anew on each call. Bounded: least recently used
-    out."""
+    out; the capacity holds every layout of three UAVs' views (five classes, ~25 tiles each) in
+    one process (`atr detect`, `atr bench --bag` on a swarm bag), which with fewer would render
+    layouts anew every frame."""
 
-    def __init__(self, capacity: int = 128):
+    def __init__(self, capacity: int = 384):
         self.capacity = capacity
         self._items: OrderedDict = OrderedDict()
 
