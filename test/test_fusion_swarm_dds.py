@@ -32,7 +32,7 @@ WARMUP_S = 1.0
 MIN_FRAMES_AFTER = 1
 STALE, OK = 3, 0
 #: the final fused picture: at least this fraction of the targets present in the surviving UAVs'
-#: frames (the detector alone finds 0.6-0.9 per frame, never the tank), at most this many false alarms
+#: frames (the detector alone finds 0.6-0.9 per frame, the tank in a few), at most this many false alarms
 MIN_RECALL, MAX_FALSE_ALARMS = 0.5, 1
 CONFIRMED_FRAMES = 3
 KILLED = "/uav2"
@@ -129,10 +129,13 @@ def test_swarm_over_dds_survives_a_killed_detector(swarm_bag, tmp_path):
     # which of them the fusion lost (printed: a sphere that buildings come to hide from /uav3's
     # orbit, at 13 px across, well resolved, collects misses the fusion cannot tell from a false
     # alarm's, as it knows no occluders: docs/fusion.md "Range, resolution and occlusion")
-    declared_on = {}
+    declared_on, seen_on = {}, {}
     for key, recs in received.items():
         if key[0] == KILLED or key not in truth:
             continue
+        for t in truth[key][truth[key]["visible"] >= 0.5]:
+            k = (int(t["class_id"]), round(float(t["x"]), 1), round(float(t["y"]), 1))
+            seen_on[k] = seen_on.get(k, 0) + 1
         for r in recs[recs["declared"] == 1]:
             for t in truth[key][truth[key]["visible"] >= 0.5]:
                 c = int(t["class_id"])
@@ -140,7 +143,10 @@ def test_swarm_over_dds_survives_a_killed_detector(swarm_bag, tmp_path):
                         <= 0.5 * models[c].longer_side + 1.0:
                     k = (c, round(float(t["x"]), 1), round(float(t["y"]), 1))
                     declared_on[k] = declared_on.get(k, 0) + 1
-    confirmed = [k for k, n in declared_on.items() if n >= CONFIRMED_FRAMES]
+    # confirmed: declared in CONFIRMED_FRAMES frames and in at least half of the frames that showed
+    # it (a target declared in a minority of its views is, to the evidence fusion, a coin toss;
+    # under load fewer frames are processed and such a target can reach CONFIRMED_FRAMES alone)
+    confirmed = [k for k, n in declared_on.items() if n >= CONFIRMED_FRAMES and n >= 0.5 * seen_on.get(k, 0)]
     lost = [k for k in confirmed if k not in present or f"{models[k[0]].name} ({k[1]}, {k[2]})" in missed]
     false_alarms = sum(1 for r in dec if not any(
         c == int(r["class_id"]) and np.hypot(float(r["x"]) - x, float(r["y"]) - y) <= 0.5 * models[c].longer_side + 1.0
@@ -148,7 +154,7 @@ def test_swarm_over_dds_survives_a_killed_detector(swarm_bag, tmp_path):
     frames = {ns: sum(1 for n, _ in received if n == ns) for ns in ("/uav1", "/uav2", "/uav3")}
     print(f"\ndetection frames published {frames}; final fused: {len(dec)} declared, {hits}/{len(present)} "
           f"present targets found, {false_alarms} false alarms; missed: {', '.join(missed) or 'none'}")
-    print(f"frames in which the surviving detectors declared each target: {declared_on}; "
+    print(f"frames in which the surviving detectors declared each target: {declared_on} (frames showing it: {seen_on}); "
           f"declared in >= {CONFIRMED_FRAMES}: {len(confirmed)}, lost by the fusion: {lost}")
     assert false_alarms <= MAX_FALSE_ALARMS
     assert hits >= MIN_RECALL * len(present) and len(lost) <= 1
