@@ -115,8 +115,9 @@ def statistic_from_sums(s_in, n_in, s_w, q_w, n_w, full, s_top=None, n_top=None)
         r[~ok] = 0.0
         delta[~ok] = 0.0
     np.clip(r, -1.0, 1.0, out=r)
-    if np.any(n_w < full):
-        r *= evidence_weight(n_w / full)
+    cut = n_w < full
+    if np.any(cut):     # the weight is exactly 1 elsewhere
+        r[cut] *= evidence_weight(n_w[cut] / np.broadcast_to(full, n_w.shape)[cut])
     return r, delta
 
 

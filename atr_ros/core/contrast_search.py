@@ -152,8 +152,8 @@ class FrameImage:
         M, N = self.shape
         top = np.arange(r0, r1, step) - anchor[0]
         left = np.arange(c0, c1, step) - anchor[1]
-        rows_in = contrast.clamp(top + h, 0, M) - contrast.clamp(top, 0, M)
-        cols_in = contrast.clamp(left + w, 0, N) - contrast.clamp(left, 0, N)
+        rows_in = (contrast.clamp(top + h, 0, M) - contrast.clamp(top, 0, M)).astype(np.float64)
+        cols_in = (contrast.clamp(left + w, 0, N) - contrast.clamp(left, 0, N)).astype(np.float64)
         return box(I1), box(I2) if squares else None, rows_in[:, None] * cols_in[None, :]
 
 
