@@ -233,6 +233,12 @@ def main(argv: list[str]) -> int:
                     help="with --bag: first frames of each namespace timed apart (default 1)")
     ap.add_argument("--threads", type=int, default=1,
                     help="with --bag: CPUs, BLAS and FFT threads (default 1: one core)")
+    ap.add_argument("--live", action="store_true",
+                    help="with --bag: time a real detector process over DDS instead, image stamp to detections "
+                         "received, one namespace's frames looped at --rate (atr_ros.tools.bench_live)")
+    ap.add_argument("--rate", type=float, default=10.0, help="with --live: images per second (default 10)")
+    ap.add_argument("--seconds", type=float, default=20.0,
+                    help="with --live: seconds measured after the first detections (default 20)")
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     ap.add_argument("--quiet", action="store_true", help="with --bag: no progress line")
     args = ap.parse_args(argv)
@@ -246,6 +252,12 @@ def main(argv: list[str]) -> int:
     if args.bag is None and bag_only:
         print(f"atr bench: {', '.join(bag_only)} need --bag", file=sys.stderr)
         return 2
+    if args.live:
+        if args.bag is None:
+            print("atr bench: --live needs --bag", file=sys.stderr)
+            return 2
+        from atr_ros.tools.bench_live import main_live
+        return main_live(args)
     if args.bag is not None:
         from atr_ros.bag import BagError
         from atr_ros.tools import bench_bag

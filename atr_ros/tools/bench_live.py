@@ -1,0 +1,196 @@
+"""`atr bench --live --bag BAG [--rate HZ] [--seconds S] [--ns NS] [--params FILE] [--targets FILE]`
+
+The detector as users run it, timed from outside: a real `detector` process and this process
+(one rclpy node on its own thread) talk over DDS. This process publishes one namespace's frames
+of the bag (camera_info, pose and image, restamped with the wall clock, looped) at RATE Hz and
+subscribes to the detector's detections; each detections message carries its image's stamp,
+so its latency is the wall clock at arrival minus that stamp (one machine, one clock).
+
+The frames are sent at the rate until the first detections come back (the first frame of a
+view renders its templates), then for SECONDS. Reported: images sent and answered in that
+window, the share processed (the detector keeps only the newest image, so the others are dropped
+by design), and the latency of the answered ones (median, p95, p99, max).
+"""
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+import threading
+import time
+
+#: Seconds to wait for the detector to start, subscribe and answer its first frame.
+START_S, FIRST_ANSWER_S = 60.0, 120.0
+#: Seconds for the last frames' answers after the window.
+TAIL_S = 2.0
+
+
+def bag_frames(path: str, ns: str | None) -> tuple[str, list[tuple]]:
+    """The namespace (the bag's first with images when None) and its (camera_info, pose, image)
+    messages frame by frame, in stamp order. Raises BagError or ValueError."""
+    from atr_ros.bag.reader import BagReader
+    from atr_ros.interfaces.convert import stamp_to_ns
+    with BagReader(path) as r:
+        spaces = sorted(t[:-len("/camera/image_raw")] for t in r.topics if t.endswith("/camera/image_raw"))
+        if not spaces:
+            raise ValueError(f"{path}: no */camera/image_raw topic")
+        ns = ns or spaces[0]
+        if ns not in spaces:
+            raise ValueError(f"{path}: no namespace {ns} (namespaces with images: {', '.join(spaces)})")
+        topics = [f"{ns}/camera/camera_info", f"{ns}/pose", f"{ns}/camera/image_raw"]
+        by_stamp: dict[int, dict] = {}
+        for topic, msg, _ in r.decoded(topics=topics):
+            by_stamp.setdefault(stamp_to_ns(msg.header.stamp), {})[topic] = msg
+    frames = [tuple(f[t] for t in topics) for _, f in sorted(by_stamp.items()) if len(f) == 3]
+    if not frames:
+        raise ValueError(f"{path}: {ns} has no frame with its camera_info, pose and image at one stamp")
+    return ns, frames
+
+
+class LiveDriver:
+    """Publishes the frames and keeps the arrival time of each detections message by stamp."""
+
+    def __init__(self, ns: str, frames):
+        from geometry_msgs.msg import PoseStamped
+        from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+
+        from atr_ros.interfaces.qos import reliable_qos, sensor_data_qos
+        from atr_ros.tools.demo import GraphWatch
+        self.frames = frames
+        self.watch = GraphWatch()
+        n = self.watch.node
+        self.pubs = {"info": n.create_publisher(CameraInfo, f"{ns}/camera/camera_info", reliable_qos(10)),
+                     "pose": n.create_publisher(PoseStamped, f"{ns}/pose", reliable_qos(10)),
+                     "image": n.create_publisher(Image, f"{ns}/camera/image_raw", sensor_data_qos(1))}
+        self.lock = threading.Lock()
+        self.answers: dict[int, int] = {}          # image stamp -> wall clock ns at arrival
+        n.create_subscription(PointCloud2, f"{ns}/atr/detections", self._on_detections, reliable_qos(50))
+
+    def _on_detections(self, msg) -> None:
+        from atr_ros.interfaces.convert import stamp_to_ns
+        now = time.time_ns()
+        with self.lock:
+            self.answers.setdefault(stamp_to_ns(msg.header.stamp), now)
+
+    def matched(self) -> bool:
+        return all(p.get_subscription_count() > 0 for p in self.pubs.values())
+
+    def send(self, k: int) -> int:
+        """Frame k (looped), stamped now; the stamp."""
+        from atr_ros.interfaces.convert import ns_to_stamp
+        info, pose, image = self.frames[k % len(self.frames)]
+        stamp_ns = time.time_ns()
+        stamp = ns_to_stamp(stamp_ns)
+        for msg in (info, pose, image):
+            msg.header.stamp = stamp
+        self.pubs["info"].publish(info)
+        self.pubs["pose"].publish(pose)
+        self.pubs["image"].publish(image)
+        return stamp_ns
+
+    def answered(self, stamps) -> dict[int, int]:
+        with self.lock:
+            return {s: self.answers[s] for s in stamps if s in self.answers}
+
+    def close(self) -> None:
+        self.watch.close()
+
+
+def run_live_benchmark(bag: str, rate: float = 10.0, seconds: float = 20.0, ns: str | None = None,
+                       params: str | None = None, targets: str | None = None, progress=None) -> dict:
+    """The numbers of `atr bench --live` (module docstring). Raises BagError, ValueError (a bag
+    without usable frames) or RuntimeError (the detector did not start or answer)."""
+    import numpy as np
+
+    from atr_ros.tools.procs import ProcessGroup, venv_bin
+    ns, frames = bag_frames(bag, ns)
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["PYTHONUNBUFFERED"] = "1"
+    cmd = [venv_bin("detector"), "--ros-args", "-r", f"__ns:={ns}"]
+    if params:
+        cmd += ["--params-file", params]
+    if targets:
+        cmd += ["-p", f"targets_file:={os.path.abspath(targets)}"]
+    say = progress or (lambda text: None)
+    with tempfile.TemporaryDirectory(prefix="atr-bench-live-") as work:
+        env["ROS_LOG_DIR"] = os.path.join(work, "roslog")
+        with ProcessGroup(os.path.join(work, "logs"), env=env) as procs:
+            procs.start("detector", cmd)
+            if not procs.wait_for_log("detector", "detector ready", START_S):
+                raise RuntimeError(f"the detector did not start:\n{procs.procs['detector'].tail(20)}")
+            driver = LiveDriver(ns, frames)
+            try:
+                end = time.monotonic() + START_S
+                while not driver.matched():
+                    if time.monotonic() > end or not procs.procs["detector"].alive():
+                        raise RuntimeError("the detector did not subscribe to the frames")
+                    time.sleep(0.05)
+                period = 1.0 / rate
+                say(f"warming up: frames at {rate:g} Hz until the first detections come back")
+                k, warm_stamps = 0, []
+                t0 = time.monotonic()
+                while not driver.answered(warm_stamps):
+                    if time.monotonic() - t0 > FIRST_ANSWER_S or not procs.procs["detector"].alive():
+                        raise RuntimeError(f"no detections within {FIRST_ANSWER_S:g} s:\n"
+                                           f"{procs.procs['detector'].tail(20)}")
+                    warm_stamps.append(driver.send(k))
+                    k += 1
+                    time.sleep(period)
+                warmup_s = time.monotonic() - t0
+                say(f"measuring for {seconds:g} s")
+                stamps = []
+                start = time.monotonic()
+                n_total = int(round(seconds * rate))
+                for i in range(n_total):
+                    delay = start + i * period - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                    stamps.append(driver.send(k + i))
+                sent_s = time.monotonic() - start
+                time.sleep(TAIL_S)
+                answers = driver.answered(stamps)
+                alive = procs.procs["detector"].alive()
+            finally:
+                driver.close()
+    lat = np.array(sorted((answers[s] - s) / 1e6 for s in answers))
+
+    def pct(q):
+        return float(np.percentile(lat, q)) if len(lat) else float("nan")
+    return {"bag": str(bag), "namespace": ns, "frames_in_bag": len(frames), "params": params, "targets": targets,
+            "rate_hz": rate, "seconds": seconds, "sent_rate_hz": len(stamps) / sent_s if sent_s > 0 else float("nan"),
+            "warmup_s": warmup_s, "sent": len(stamps), "answered": len(answers),
+            "processed_share": len(answers) / len(stamps) if stamps else 0.0,
+            "latency_ms": {"median": pct(50), "p95": pct(95), "p99": pct(99),
+                           "max": float(lat.max()) if len(lat) else float("nan")},
+            "detector_alive": alive, "cpus": os.cpu_count(),
+            "load_average": [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None}
+
+
+def format_table(r: dict) -> str:
+    lat = r["latency_ms"]
+    return "\n".join([
+        f"atr bench --live {r['bag']}: {r['namespace']} ({r['frames_in_bag']} frames looped) to a detector process "
+        f"over DDS, params {r['params'] or '(defaults)'}",
+        f"sent {r['sent']} images at {r['sent_rate_hz']:.1f} Hz for {r['seconds']:g} s (after {r['warmup_s']:.1f} s "
+        f"of warm-up); answered {r['answered']} ({100 * r['processed_share']:.0f} % processed, the rest dropped "
+        f"as superseded)",
+        f"image stamp -> detections received: median {lat['median']:.1f} ms, p95 {lat['p95']:.1f}, "
+        f"p99 {lat['p99']:.1f}, max {lat['max']:.1f} ms; load average {r['load_average']}"])
+
+
+def main_live(args) -> int:
+    from atr_ros.bag import BagError
+    if args.rate <= 0 or args.seconds <= 0:
+        print("atr bench: --rate and --seconds must be positive", file=sys.stderr)
+        return 2
+    try:
+        result = run_live_benchmark(args.bag, args.rate, args.seconds, (args.ns or [None])[0], args.params,
+                                    args.targets, progress=None if args.quiet else
+                                    (lambda text: print(f"atr bench --live: {text}", file=sys.stderr)))
+    except (BagError, ValueError, OSError, RuntimeError) as e:
+        print(f"atr bench: {e}", file=sys.stderr)
+        return 1
+    import json
+    print(json.dumps(result, indent=2) if args.json else format_table(result))
+    return 0 if result["detector_alive"] else 1

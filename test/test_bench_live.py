@@ -1,0 +1,37 @@
+"""`atr bench --live`: a real detector process fed over DDS by the bench, which times each image
+from its stamp to the detections that carry it (atr_ros.tools.bench_live)."""
+from __future__ import annotations
+
+import json
+import subprocess
+
+from atr_ros.tools.procs import venv_bin
+from test_detector_support import REPO
+
+BAG = str(REPO / "bags" / "single_box.mcap")
+
+
+def atr(*args, timeout=240):
+    return subprocess.run([venv_bin("atr"), "bench", *args], cwd=REPO, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_the_live_bench_counts_what_a_detector_process_answered_and_how_late():
+    rate, seconds = 5.0, 3.0
+    out = atr("--live", "--bag", BAG, "--rate", str(rate), "--seconds", str(seconds), "--quiet", "--json")
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout)
+    assert r["namespace"] == "/uav1" and r["detector_alive"]
+    assert r["sent"] == int(rate * seconds)
+    assert 1 <= r["answered"] <= r["sent"]
+    assert r["processed_share"] == r["answered"] / r["sent"]
+    lat = r["latency_ms"]
+    # an answer cannot come before its image was sent, nor (on a frame this small) seconds later
+    assert 0.0 < lat["median"] <= lat["p95"] <= lat["p99"] <= lat["max"] < 5000.0
+
+
+def test_the_live_bench_refuses_a_namespace_the_bag_lacks_and_needs_a_bag():
+    out = atr("--live", "--bag", BAG, "--ns", "/nowhere", "--seconds", "1")
+    assert out.returncode == 1 and "no namespace /nowhere" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    out = atr("--live")
+    assert out.returncode == 2 and "--live needs --bag" in out.stderr
