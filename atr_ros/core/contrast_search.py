@@ -113,6 +113,7 @@ class FrameImage:
         self.padded = np.pad(X, self.pad)
         self._padded_integrals = None
         self._spectra: dict = {}
+        self.tile_index: dict = {}          # a band's tiles -> each centre's tile (_ScreenMap)
 
     def crop(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
         M, N = self.shape
@@ -604,10 +605,14 @@ class _ScreenMap:
     """Which tile (and so which Background) each window centre of rect belongs to, for screening
     single centres against their own tile's background."""
 
-    def __init__(self, tiles: list[TileClass], backgrounds, rect):
-        self.index = np.zeros((rect[1] - rect[0], rect[3] - rect[2]), np.int64)
-        for ti, t in enumerate(tiles):
-            self.index[t.rect[0] - rect[0]:t.rect[1] - rect[0], t.rect[2] - rect[2]:t.rect[3] - rect[2]] = ti
+    def __init__(self, img: FrameImage, tiles: list[TileClass], backgrounds, rect):
+        key = (tuple(rect), tuple(t.rect for t in tiles))
+        self.index = img.tile_index.get(key)
+        if self.index is None:      # the same for every class of the band
+            self.index = np.zeros((rect[1] - rect[0], rect[3] - rect[2]), np.int64)
+            for ti, t in enumerate(tiles):
+                self.index[t.rect[0] - rect[0]:t.rect[1] - rect[0], t.rect[2] - rect[2]:t.rect[3] - rect[2]] = ti
+            img.tile_index[key] = self.index
         self.centre = np.array([bg.centre if bg is not None else 0.0 for bg in backgrounds])
         self.scale = np.array([bg.scale if bg is not None else np.inf for bg in backgrounds])
         self.judged = np.array([bg is not None for bg in backgrounds])
@@ -680,7 +685,7 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
     backgrounds = tile_backgrounds([first_stat[1]], rect, tiles, trials)
     seeds = []
     if mode == "fast":          # per run, the centres near the peaks of its proxy's screened fit
-        screen = _ScreenMap(tiles, backgrounds, rect)
+        screen = _ScreenMap(img, tiles, backgrounds, rect)
         for ri, run in enumerate(runs):
             s_in = first if ri == 0 else proxy_correlation(img, proxies[ri], rect)
             pr, pd = first_stat if ri == 0 else proxy_statistic(img, proxies[ri], rect, True, 2, s_in)
@@ -694,13 +699,11 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
                 r, d = proxy_at(img, proxies[ri], s_in, rect, rr, cc)
                 passed = screen.passes(r, d, rr, cc, t1 - SCREEN_FIT_SLACK, polarities)
                 rr, cc = rr[passed], cc[passed]
-            cand = np.zeros((rect[1] - rect[0], rect[3] - rect[2]), bool)
-            cand[rr, cc] = True
-            seeds.append(cand)
+            seeds.append((rr, cc))
         counts = {t.prep.count for t in tiles}
         if len(counts) == 1 and counts.pop() <= ALL_TEMPLATES_UP_TO:
             # a class of few azimuths: every template of each tile at the union of the runs' seeds
-            found = _evaluate_union(img, tiles, screen, np.logical_or.reduce(seeds), rect, t1, polarities)
+            found = _evaluate_union(img, tiles, screen, seeds, rect, t1, polarities)
         else:       # each run's templates (in each tile, those of its azimuths) at that run's seeds
             own = [[tuple(run) if ti == central else run_templates(tc.prep, cprep.azimuths[run], period, tolerance)
                     for ti, tc in enumerate(tiles)] for run in runs]
@@ -724,12 +727,14 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
     return {p: S1.concat(v) for p, v in parts.items()}, backgrounds
 
 
-def _evaluate_union(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap, union: np.ndarray, rect, t1: float,
+def _evaluate_union(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap, seeds, rect, t1: float,
                     polarities) -> dict[int, S1]:
-    """S1 per polarity from every template of each tile at the seeds `union` (a mask of rect):
-    z1 >= t1 and a contrast of SIGNIFICANCE_FLOOR spreads of the tile's background (none
-    judged without one). Centres in tile order, raster order within a tile."""
-    rr, cc = np.nonzero(union)
+    """S1 per polarity from every template of each tile at the union of the runs' seeds (each
+    rect-relative (rows, cols)): z1 >= t1 and a contrast of SIGNIFICANCE_FLOOR spreads of the
+    tile's background (none judged without one). Centres in tile order, raster order within a
+    tile."""
+    W = rect[3] - rect[2]
+    rr, cc = np.divmod(np.unique(np.concatenate([r * W + c for r, c in seeds])), W)
     t = screen.index[rr, cc]
     order = np.lexsort((cc, rr, t))
     rr, cc, t = rr[order] + rect[0], cc[order] + rect[2], t[order]
@@ -746,13 +751,13 @@ def _evaluate_union(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap,
 def _evaluate_runs(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap, seeds: list[np.ndarray],
                    own: list[list[tuple]], rect, t1: float, polarities) -> dict[int, S1]:
     """S1 per polarity from each azimuth run's templates (`own[run][tile]`: template indices)
-    at that run's seeds (masks of rect), a centre seeded by several runs keeping its best (the
-    first run on ties). Centres in tile order, raster order within a tile."""
+    at that run's seeds (rect-relative (rows, cols), raster order), a centre seeded by several
+    runs keeping its best (the first run on ties). Centres in tile order, raster order within a
+    tile."""
     preps = [tc.prep for tc in tiles]
     W = rect[3] - rect[2]
     found: dict[int, list] = {p: [] for p in polarities}
-    for run_no, (keep, subsets) in enumerate(zip(seeds, own)):
-        rr, cc = np.nonzero(keep)
+    for run_no, ((rr, cc), subsets) in enumerate(zip(seeds, own)):
         A = max(len(s) for s in subsets)
         t = screen.index[rr, cc]
         usable = np.array([len(s) > 0 for s in subsets])
