@@ -37,7 +37,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.fft as sfft
-from scipy.ndimage import maximum_filter
 from numpy.lib.stride_tricks import sliding_window_view
 
 from atr_ros.core import contrast, search
@@ -548,16 +547,27 @@ def _best(r, delta, polarity: int):
     return a, np.take_along_axis(z, take, -1)[..., 0], np.take_along_axis(delta, take, -1)[..., 0]
 
 
-def near_peaks(score: np.ndarray) -> np.ndarray:
-    """Centres within PEAK_REACH pixels of a local maximum of `score` over its
-    (2 PEAK_RADIUS + 1)^2 neighbourhood (-inf: not screened in). A target's best template
-    peaks within a pixel or two of its proxy's peak; the rest of the proxy's blob around it
-    cannot hold the cluster maximum the thesis' clustering keeps."""
-    finite = np.isfinite(score)
-    if not finite.any():
-        return finite
-    peaks = finite & (score >= maximum_filter(score, size=2 * PEAK_RADIUS + 1, mode="constant", cval=-np.inf))
-    return maximum_filter(peaks, size=2 * PEAK_REACH + 1)     # screened in or not: the best may lie beside
+def near_peaks(rows: np.ndarray, cols: np.ndarray, score: np.ndarray, shape) -> tuple[np.ndarray, np.ndarray]:
+    """The points of a grid of `shape` within PEAK_REACH of a local maximum of `score` over its
+    (2 PEAK_RADIUS + 1)^2 neighbourhood, `score` given at the screened points (rows, cols) only
+    (every other point is out). A target's best template peaks within a pixel or two of its
+    proxy's peak; the rest of the proxy's blob around it cannot hold the cluster maximum the
+    thesis' clustering keeps. Sparse: about 1 % of a frame's grid passes the screen."""
+    if not len(rows):
+        return rows, cols
+    R, H, W = PEAK_RADIUS, shape[0], shape[1]
+    dense = np.full((H + 2 * R, W + 2 * R), -np.inf)
+    dense[rows + R, cols + R] = score
+    top = np.ones(len(rows), bool)
+    for dr in range(-R, R + 1):
+        for dc in range(-R, R + 1):
+            if dr or dc:
+                top &= score >= dense[rows + R + dr, cols + R + dc]
+    off = np.arange(-PEAK_REACH, PEAK_REACH + 1)
+    pr = np.broadcast_to(rows[top][:, None, None] + off[None, :, None], (int(top.sum()), len(off), len(off)))
+    pc = np.broadcast_to(cols[top][:, None, None] + off[None, None, :], pr.shape)
+    inside = (pr >= 0) & (pr < H) & (pc >= 0) & (pc < W)    # screened in or not: the best may lie beside
+    return pr[inside], pc[inside]
 
 
 #: The background's spread is measured on the quantile SPREAD_QUANTILE of |Delta - median|,
@@ -586,10 +596,9 @@ def _grid_sub(tile_rect, rect):
     return np.s_[-(-r0 // 2):-(-r1 // 2), -(-c0 // 2):-(-c1 // 2)]
 
 
-def _grid_seeds(keep: np.ndarray, shape) -> tuple[np.ndarray, np.ndarray]:
-    """Centres of rect (rect-relative rows, cols, each once) within GRID_REACH pixels of the kept
-    points of its every-other-centre grid."""
-    gi, gj = np.nonzero(keep)
+def _grid_seeds(gi: np.ndarray, gj: np.ndarray, shape) -> tuple[np.ndarray, np.ndarray]:
+    """Centres of rect (rect-relative rows, cols, each once, raster order) within GRID_REACH
+    pixels of the kept points (gi, gj) of its every-other-centre grid."""
     if not len(gi):
         z = np.zeros(0, np.int64)
         return z, z
@@ -619,9 +628,9 @@ class _ScreenMap:
 
     def passes(self, r, delta, rows, cols, fit: float, polarities) -> np.ndarray:
         """Centres whose proxy fit reaches `fit` and whose proxy contrast reaches
-        SCREEN_SIGNIFICANCE spreads of their tile's background, for one of the polarities: at
-        (rows, cols), or with rows None at every point of rect's every-other-centre grid."""
-        t = self.index[::2, ::2] if rows is None else self.index[rows, cols]
+        SCREEN_SIGNIFICANCE spreads of their tile's background, for one of the polarities, at
+        window centres (rows, cols) of rect."""
+        t = self.index[rows, cols]
         k = (delta - self.centre[t]) / self.scale[t]
         out = np.zeros(r.shape, bool)
         for p in polarities:
@@ -689,12 +698,16 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
         for ri, run in enumerate(runs):
             s_in = first if ri == 0 else proxy_correlation(img, proxies[ri], rect)
             pr, pd = first_stat if ri == 0 else proxy_statistic(img, proxies[ri], rect, True, 2, s_in)
-            keep = np.zeros(pr.shape, bool)
+            fit = t1 - SCREEN_FIT_SLACK
+            at = np.flatnonzero(np.abs(pr) >= fit)         # either polarity's fit (judged below)
+            gi, gj = np.divmod(at, pr.shape[1])
+            r_at, d_at = pr.ravel()[at], pd.ravel()[at]
+            kept = []
             for p in polarities:
-                sign = 1.0 if p == 0 else -1.0
-                passed = screen.passes(pr, pd, None, None, t1 - SCREEN_FIT_SLACK, (p,))
-                keep |= near_peaks(np.where(passed, sign * pr, -np.inf))
-            rr, cc = _grid_seeds(keep, (rect[1] - rect[0], rect[3] - rect[2]))
+                ok = screen.passes(r_at, d_at, 2 * gi, 2 * gj, fit, (p,))
+                kept.append(near_peaks(gi[ok], gj[ok], r_at[ok] if p == 0 else -r_at[ok], pr.shape))
+            rr, cc = _grid_seeds(np.concatenate([k[0] for k in kept]), np.concatenate([k[1] for k in kept]),
+                                 (rect[1] - rect[0], rect[3] - rect[2]))
             if len(rr):
                 r, d = proxy_at(img, proxies[ri], s_in, rect, rr, cc)
                 passed = screen.passes(r, d, rr, cc, t1 - SCREEN_FIT_SLACK, polarities)
