@@ -231,6 +231,7 @@ class DetectorPipeline:
         if not preps:
             return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0)
         img = cs.FrameImage(gray, contrast_pad(preps))
+        img.padded_integrals()          # the frame's window sums, shared by every class (and worker)
         clock.lap("image")
         bands: dict[int, list[int]] = {}
         for i, t in enumerate(tiles):
@@ -284,8 +285,6 @@ class DetectorPipeline:
 
         run = map
         if self._pool is not None and n_classes > 1:
-            # the frame's shared arrays made once, before the workers read them
-            img.padded_integrals()
             run = self._pool.map
         results = list(run(search_one_class, range(n_classes)))
         clock.lap_shared({"first_stage": sum(r[2] for r in results),
