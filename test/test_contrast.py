@@ -127,6 +127,18 @@ def test_the_proxy_at_single_centres_equals_the_proxy_over_the_rectangle():
     assert np.array_equal(grid_r, dense_r[::2, ::2])
 
 
+def test_the_frame_s_padded_integral_images_are_those_of_the_padded_frame():
+    """Bit for bit numpy's cumulative sums of the zero-padded frame (`contrast.integral` runs the
+    column sums row by row)."""
+    from atr_ros.core import contrast_search as cs
+    X = np.random.default_rng(6).random((61, 83)).astype(np.float32)
+    img = cs.FrameImage(X, 7)
+    for want, got in zip((img.padded, np.square(img.padded, dtype=np.float64)), img.padded_integrals()):
+        direct = np.zeros((want.shape[0] + 1, want.shape[1] + 1))
+        direct[1:, 1:] = np.cumsum(np.cumsum(want, axis=0, dtype=np.float64), axis=1)
+        assert np.array_equal(got, direct)
+
+
 def test_the_background_s_median_and_spread_are_numpy_s():
     from atr_ros.core import contrast_search as cs
     rng = np.random.default_rng(4)
