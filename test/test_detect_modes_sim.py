@@ -16,8 +16,7 @@ import numpy as np
 import pytest
 import yaml
 
-from atr_ros.bag.reader import BagReader
-from atr_ros.interfaces.convert import stamp_to_ns
+from atr_ros.tools import bench_live
 from atr_ros.nodes.detector_step import step_from_params_file_values
 from atr_ros.core.params import load_params_file
 from atr_ros.paths import config_path
@@ -38,13 +37,8 @@ PIXEL_TOLERANCE = 1.0
 
 
 def bag_frames(path, ns="/uav1"):
-    """(camera_info, pose, image) messages of each frame, in stamp order."""
-    topics = [f"{ns}/camera/camera_info", f"{ns}/pose", f"{ns}/camera/image_raw"]
-    by_stamp: dict[int, dict] = {}
-    with BagReader(path) as r:
-        for topic, msg, _ in r.decoded(topics=topics):
-            by_stamp.setdefault(stamp_to_ns(msg.header.stamp), {})[topic] = msg
-    return [tuple(by_stamp[s][t] for t in topics) for s in sorted(by_stamp)]
+    """(camera_info, pose, image) messages of each frame, in stamp order (the live bench's reader)."""
+    return bench_live.bag_frames(str(path), ns)[1]
 
 
 def scenario_targets(tmp_path, classes) -> str:
