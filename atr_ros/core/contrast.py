@@ -135,19 +135,6 @@ def statistic_from_sums(s_in, n_in, s_w, q_w, n_w, full, s_top=None, n_top=None)
     return r, delta
 
 
-def contrast_from_sums(s_in, n_in, s_w, n_w) -> np.ndarray:
-    """Delta = mu_in - mu_out alone from window sums (as `statistic_from_sums`), 0 where a part
-    is empty."""
-    n_w = np.asarray(n_w, np.float64)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        n_out = n_w - n_in
-        delta = s_in * n_w - n_in * s_w
-        inside_out = n_in * n_out
-        delta /= inside_out
-        delta[~(inside_out > 0)] = 0.0
-    return delta
-
-
 def template_fft_shape(shape: tuple[int, int], mask_shape: tuple[int, int],
                        anchor: tuple[int, int]) -> tuple[int, int]:
     """A real-FFT size at which correlating a zero-padded image with a mask anchored at

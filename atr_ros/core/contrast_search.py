@@ -34,6 +34,7 @@ Pure numpy / scipy: no ROS here.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import scipy.fft as sfft
@@ -134,11 +135,10 @@ class FrameImage:
             self._spectra[key] = hit
         return hit
 
-    def window_sums(self, size: tuple[int, int], anchor: tuple[int, int], rect, squares: bool = True,
-                    step: int = 1):
+    def window_sums(self, size: tuple[int, int], anchor: tuple[int, int], rect, step: int = 1):
         """(s_w, q_w, n_w) of a size[0] x size[1] window (centre element `anchor`) at every
         `step`-th window centre of rect in each direction, over the window's pixels inside the
-        frame (q_w None without `squares`)."""
+        frame."""
         r0, r1, c0, c1 = rect
         I1, I2 = self.padded_integrals()
         P = self.pad
@@ -154,7 +154,7 @@ class FrameImage:
         left = np.arange(c0, c1, step) - anchor[1]
         rows_in = (contrast.clamp(top + h, 0, M) - contrast.clamp(top, 0, M)).astype(np.float64)
         cols_in = (contrast.clamp(left + w, 0, N) - contrast.clamp(left, 0, N)).astype(np.float64)
-        return box(I1), box(I2) if squares else None, rows_in[:, None] * cols_in[None, :]
+        return box(I1), box(I2), rows_in[:, None] * cols_in[None, :]
 
 
 def inside_counts(img: FrameImage, prep_inside: float, mask_integral: np.ndarray, mask_shape, anchor, rect,
@@ -407,17 +407,14 @@ class Proxy:
     margin: int
     spectra: dict = field(default_factory=dict, repr=False)
 
-    @property
+    @cached_property
     def inside(self) -> float:
         return float(self.mask.sum())
 
-    @property
+    @cached_property
     def integral(self) -> np.ndarray:
-        """The mask's integral image (kept)."""
-        hit = self.spectra.get("integral")
-        if hit is None:
-            hit = self.spectra["integral"] = contrast.integral(self.mask)
-        return hit
+        """The mask's integral image."""
+        return contrast.integral(self.mask)
 
     def spectrum(self, shape: tuple[int, int]) -> np.ndarray:
         """The mask's anchored spectrum at an FFT size (kept: few sizes recur)."""
@@ -494,47 +491,30 @@ def proxy_correlation(img: FrameImage, proxy: Proxy, rect) -> np.ndarray:
     return sfft.irfft2(spec, s=shape)[r0 - cr0:r1 - cr0, c0 - cc0:c1 - cc0]
 
 
-def proxy_statistic(img: FrameImage, proxy: Proxy, rect, correlation: bool = True, step: int = 1,
-                    s_in: np.ndarray | None = None):
+def proxy_statistic(img: FrameImage, proxy: Proxy, rect, step: int = 1, s_in: np.ndarray | None = None):
     """r (evidence-weighted) and Delta of the proxy at every `step`-th window centre of rect
     (frame pixels, each direction), from `s_in` (`proxy_correlation` of rect; computed when not
-    given); with `correlation` False, (None, Delta) at less cost."""
+    given)."""
     if s_in is None:
         s_in = proxy_correlation(img, proxy, rect)
     s_in = s_in[::step, ::step]
     J, K = proxy.mask.shape
     m = proxy.margin
     size = (J + 2 * m, K + 2 * m)
-    s_w, q_w, n_w = img.window_sums(size, (proxy.anchor[0] + m, proxy.anchor[1] + m), rect, squares=correlation,
-                                    step=step)
+    s_w, q_w, n_w = img.window_sums(size, (proxy.anchor[0] + m, proxy.anchor[1] + m), rect, step=step)
     n_in = inside_counts(img, proxy.inside, proxy.integral, proxy.mask.shape, proxy.anchor, rect, step)
-    if not correlation:
-        return None, contrast.contrast_from_sums(s_in, n_in, s_w, n_w)
     return contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, float(size[0] * size[1]))
 
 
 def proxy_at(img: FrameImage, proxy: Proxy, s_in: np.ndarray, rect, rows: np.ndarray, cols: np.ndarray):
     """r (evidence-weighted) and Delta of the proxy at window centres (rows, cols) of rect
     (rect-relative), from its `proxy_correlation` of rect and the frame's integral images."""
-    J, K = proxy.mask.shape
-    m = proxy.margin
-    h, w = J + 2 * m, K + 2 * m
     fr, fc = rows + rect[0], cols + rect[2]
-    top, left = fr - (proxy.anchor[0] + m), fc - (proxy.anchor[1] + m)
-    P = img.pad
-    a0, b0 = top + P, left + P
-    I1, I2 = img.padded_integrals()
-    s_w = I1[a0 + h, b0 + w] - I1[a0, b0 + w] - I1[a0 + h, b0] + I1[a0, b0]
-    q_w = I2[a0 + h, b0 + w] - I2[a0, b0 + w] - I2[a0 + h, b0] + I2[a0, b0]
-    M, N = img.shape
-    n_w = ((contrast.clamp(top + h, 0, M) - contrast.clamp(top, 0, M)) *
-           (contrast.clamp(left + w, 0, N) - contrast.clamp(left, 0, N))).astype(np.float64)
-    n_in = np.full(len(rows), proxy.inside)
-    cut = (fr - proxy.anchor[0] < 0) | (fr - proxy.anchor[0] + J > M) | \
-          (fc - proxy.anchor[1] < 0) | (fc - proxy.anchor[1] + K > N)
-    if cut.any():
-        n_in[cut] = contrast.valid_counts(img.shape, proxy.integral, proxy.anchor, fr[cut], fc[cut])
-    return contrast.statistic_from_sums(s_in[rows, cols], n_in, s_w, q_w, n_w, float(h * w))
+    r, delta = _statistic_at(img, fr, fc, s_in[rows, cols][:, None], None, np.array([[proxy.margin]]),
+                             np.array([[proxy.mask.shape]]), np.array([[proxy.anchor]]), np.array([[proxy.inside]]),
+                             None, lambda k: contrast.valid_counts(img.shape, proxy.integral, proxy.anchor,
+                                                                   fr[k], fc[k])[:, None])
+    return r[:, 0], delta[:, 0]
 
 
 # --- one class over one band -----------------------------------------------------------------
@@ -626,16 +606,20 @@ class _ScreenMap:
         self.scale = np.array([bg.scale if bg is not None else np.inf for bg in backgrounds])
         self.judged = np.array([bg is not None for bg in backgrounds])
 
+    def significant(self, delta, tile, polarity: int, spreads: float) -> np.ndarray:
+        """Contrasts reaching `spreads` spreads of their tile's background for a polarity (every
+        one in a tile without a background)."""
+        k = (np.asarray(delta, np.float64) - self.centre[tile]) / self.scale[tile]
+        return ~self.judged[tile] | ((k if polarity == 0 else -k) >= spreads)
+
     def passes(self, r, delta, rows, cols, fit: float, polarities) -> np.ndarray:
         """Centres whose proxy fit reaches `fit` and whose proxy contrast reaches
         SCREEN_SIGNIFICANCE spreads of their tile's background, for one of the polarities, at
         window centres (rows, cols) of rect."""
         t = self.index[rows, cols]
-        k = (delta - self.centre[t]) / self.scale[t]
         out = np.zeros(r.shape, bool)
         for p in polarities:
-            sign = 1.0 if p == 0 else -1.0
-            out |= (sign * r >= fit) & (~self.judged[t] | (sign * k >= SCREEN_SIGNIFICANCE))
+            out |= ((r if p == 0 else -r) >= fit) & self.significant(delta, t, p, SCREEN_SIGNIFICANCE)
         return out
 
 
@@ -664,8 +648,8 @@ def tile_backgrounds(deltas: list[np.ndarray], rect, tiles: list[TileClass], tri
     column of rect), the proxies pooled. None for a tile with too few centres."""
     out = []
     for tile in tiles:
-        r0, r1, c0, c1 = (v - o for v, o in zip(tile.rect, (rect[0], rect[0], rect[2], rect[2])))
-        sub = np.concatenate([d[-(-r0 // 2):-(-r1 // 2), -(-c0 // 2):-(-c1 // 2)].ravel() for d in deltas])
+        grid = _grid_sub(tile.rect, rect)
+        sub = np.concatenate([d[grid].ravel() for d in deltas])
         if sub.size < 64:
             out.append(None)
             continue
@@ -690,15 +674,15 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
     proxies = [class_proxy(cprep, run, margin) for run in runs]
     # the background: the first run's proxy at every other centre, in both modes
     first = proxy_correlation(img, proxies[0], rect)
-    first_stat = proxy_statistic(img, proxies[0], rect, True, 2, first)
+    first_stat = proxy_statistic(img, proxies[0], rect, 2, first)
     backgrounds = tile_backgrounds([first_stat[1]], rect, tiles, trials)
     seeds = []
     if mode == "fast":          # per run, the centres near the peaks of its proxy's screened fit
         screen = _ScreenMap(img, tiles, backgrounds, rect)
+        fit = t1 - SCREEN_FIT_SLACK
         for ri, run in enumerate(runs):
             s_in = first if ri == 0 else proxy_correlation(img, proxies[ri], rect)
-            pr, pd = first_stat if ri == 0 else proxy_statistic(img, proxies[ri], rect, True, 2, s_in)
-            fit = t1 - SCREEN_FIT_SLACK
+            pr, pd = first_stat if ri == 0 else proxy_statistic(img, proxies[ri], rect, 2, s_in)
             at = np.flatnonzero(np.abs(pr) >= fit)         # either polarity's fit (judged below)
             gi, gj = np.divmod(at, pr.shape[1])
             r_at, d_at = pr.ravel()[at], pd.ravel()[at]
@@ -710,7 +694,7 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
                                  (rect[1] - rect[0], rect[3] - rect[2]))
             if len(rr):
                 r, d = proxy_at(img, proxies[ri], s_in, rect, rr, cc)
-                passed = screen.passes(r, d, rr, cc, t1 - SCREEN_FIT_SLACK, polarities)
+                passed = screen.passes(r, d, rr, cc, fit, polarities)
                 rr, cc = rr[passed], cc[passed]
             seeds.append((rr, cc))
         counts = {t.prep.count for t in tiles}
@@ -755,8 +739,7 @@ def _evaluate_union(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap,
     out = {}
     for p in polarities:
         a, z, d = _best(r, delta, p)
-        k = (np.asarray(d, np.float64) - screen.centre[t]) / screen.scale[t]
-        ok = (z >= t1) & (~screen.judged[t] | ((k if p == 0 else -k) >= SIGNIFICANCE_FLOOR))
+        ok = (z >= t1) & screen.significant(d, t, p, SIGNIFICANCE_FLOOR)
         out[p] = S1(rr[ok], cc[ok], t[ok], a[ok], z[ok].astype(np.float32), d[ok])
     return out
 
@@ -775,7 +758,7 @@ def _evaluate_runs(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap, 
         t = screen.index[rr, cc]
         usable = np.array([len(s) > 0 for s in subsets])
         rr, cc, t = rr[usable[t]], cc[usable[t]], t[usable[t]]
-        if not len(rr) or A == 0:
+        if not len(rr):
             continue
         # every tile evaluates A templates: a shorter subset repeats its last (argmax keeps the first)
         padded = [tuple(s) + (s[-1],) * (A - len(s)) if s else (0,) * A for s in subsets]
@@ -795,8 +778,7 @@ def _evaluate_runs(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap, 
         first = np.ones(len(order), bool)
         first[1:] = pixel[order][1:] != pixel[order][:-1]
         best = order[first]
-        k = (np.asarray(d[best], np.float64) - screen.centre[t[best]]) / screen.scale[t[best]]
-        ok = (z[best] >= t1) & (~screen.judged[t[best]] | ((k if p == 0 else -k) >= SIGNIFICANCE_FLOOR))
+        ok = (z[best] >= t1) & screen.significant(d[best], t[best], p, SIGNIFICANCE_FLOOR)
         best = best[ok]
         best = best[np.lexsort((cc[best], rr[best], t[best]))]
         out[p] = S1(rr[best] + rect[0], cc[best] + rect[2], t[best], a[best], z[best].astype(np.float32), d[best])
