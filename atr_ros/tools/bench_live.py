@@ -92,6 +92,10 @@ class LiveDriver:
         with self.lock:
             return {s: self.answers[s] for s in stamps if s in self.answers}
 
+    def any_answer(self) -> bool:
+        with self.lock:
+            return bool(self.answers)
+
     def close(self) -> None:
         self.watch.close()
 
@@ -106,7 +110,6 @@ def run_live_benchmark(bag: str, rate: float = 10.0, seconds: float = 20.0, ns: 
     ns, frames = bag_frames(bag, ns)
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    env["PYTHONUNBUFFERED"] = "1"
     cmd = [venv_bin("detector"), "--ros-args", "-r", f"__ns:={ns}"]
     if params:
         cmd += ["--params-file", params]
@@ -128,13 +131,13 @@ def run_live_benchmark(bag: str, rate: float = 10.0, seconds: float = 20.0, ns: 
                     time.sleep(0.05)
                 period = 1.0 / rate
                 say(f"warming up: frames at {rate:g} Hz until the first detections come back")
-                k, warm_stamps = 0, []
+                k = 0
                 t0 = time.monotonic()
-                while not driver.answered(warm_stamps):
+                while not driver.any_answer():          # every answer so far is to a warm-up frame
                     if time.monotonic() - t0 > FIRST_ANSWER_S or not procs.procs["detector"].alive():
                         raise RuntimeError(f"no detections within {FIRST_ANSWER_S:g} s:\n"
                                            f"{procs.procs['detector'].tail(20)}")
-                    warm_stamps.append(driver.send(k))
+                    driver.send(k)
                     k += 1
                     time.sleep(period)
                 warmup_s = time.monotonic() - t0
