@@ -255,6 +255,10 @@ STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGHUP", "SIGINT", "SIGQUIT",
                      if hasattr(signal, n))
 
 
+#: The signal that fired in the running `signals_raise` block (empty: none, or no block).
+_FIRED: list[int] = []
+
+
 @contextmanager
 def signals_raise() -> Iterator[None]:
     """While the block runs, each catchable signal that would end the process raises `Stopped`
@@ -262,21 +266,33 @@ def signals_raise() -> Iterator[None]:
     the first signal raises (a second one during the clean-up is ignored); the previous
     handlers come back afterwards. Outside the main thread this does nothing."""
     import threading
+    global _FIRED
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    fired = []
+    fired: list[int] = []
 
     def handler(signum, frame):
         if not fired:
             fired.append(signum)
             raise Stopped(signum)
 
-    old = {}
+    old, outer = {}, _FIRED
+    _FIRED = fired
     try:
         for sig in STOP_SIGNALS:
             old[sig] = signal.signal(sig, handler)
         yield
     finally:
+        _FIRED = outer
         for sig, h in old.items():
             signal.signal(sig, h)
+
+
+def raise_if_stopped() -> None:
+    """Raise `Stopped` again if a stop signal fired in the running `signals_raise` block. A
+    signal that lands while C code calls back into Python (rclpy's deserialize_message building
+    a message) raises there, and the extension reports it as an error of its own: code that
+    turns such errors into its own messages calls this first, so the stop is not lost."""
+    if _FIRED:
+        raise Stopped(_FIRED[0])

@@ -175,6 +175,31 @@ def _wait_for_temp(folder: Path, proc: subprocess.Popen, timeout: float = 60.0) 
     raise AssertionError(f"no temporary output appeared in {folder} (exit {proc.poll()})")
 
 
+def test_a_signal_inside_the_message_decoder_stops_the_read_and_is_no_decoding_error(monkeypatch):
+    """A stop signal that lands while rclpy's decoder builds a message raises in the decoder's
+    call back into Python, and the extension reports it as its own error ("Unable to convert
+    function return value ..."); the bag reader must stop with the signal, not call the message
+    undecodable (atr detect then exits 128 + the signal and removes its temporary output)."""
+    import atr_ros.bag.reader as reader
+    from atr_ros.outputs import Stopped, signals_raise
+    real = reader.deserialize_message
+
+    def decoder_hit_by_a_signal(data, cls):
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.01)        # the handler runs here, as it would inside the extension's callback
+        except Stopped:
+            raise RuntimeError("Unable to convert function return value to a Python type!") from None
+        return real(data, cls)
+
+    monkeypatch.setattr(reader, "deserialize_message", decoder_hit_by_a_signal)
+    with pytest.raises(Stopped) as stopped:
+        with signals_raise(), BagReader(SAMPLE) as r:
+            for _ in r.decoded():
+                pass
+    assert stopped.value.signum == signal.SIGTERM
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
 def test_a_signal_during_detect_removes_its_temporary_file(tmp_path, sig):
     out = tmp_path / "out.mcap"

@@ -27,6 +27,7 @@ from rclpy.serialization import deserialize_message
 from atr_ros.bag import BagError
 from atr_ros.bag.msgdefs import message_class, normalize_type_name
 from atr_ros.bag.qos import parse_qos_profiles
+from atr_ros.outputs import raise_if_stopped
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -370,6 +371,7 @@ class BagReader:
             try:
                 msg = deserialize_message(m.data, classes[m.topic])
             except Exception as e:
+                raise_if_stopped()      # a stop signal that landed inside the decoder
                 raise BagError(f"{self.path}: message on {m.topic} at log time {m.log_time_ns} "
                                f"cannot be decoded as {m.type_name}: {_describe(e)}") from None
             yield m.topic, msg, m.log_time_ns
