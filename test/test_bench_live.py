@@ -28,6 +28,11 @@ def test_the_live_bench_counts_what_a_detector_process_answered_and_how_late():
     lat = r["latency_ms"]
     # an answer cannot come before its image was sent, nor (on a frame this small) seconds later
     assert 0.0 < lat["median"] <= lat["p95"] <= lat["p99"] <= lat["max"] < 5000.0
+    # the detector's memory, sampled about once a second over the window and once at its end
+    m = r["detector_rss"]
+    assert m["samples"] >= seconds
+    assert 50 * 1024 < m["first_kib"] <= m["max_kib"] and m["last_kib"] <= m["max_kib"] < 4 * 1024 * 1024
+    assert m["change_percent"] == round(100.0 * (m["last_kib"] - m["first_kib"]) / m["first_kib"], 2)
 
 
 def test_the_live_bench_refuses_a_namespace_the_bag_lacks_and_needs_a_bag():

@@ -9,7 +9,9 @@ so its latency is the wall clock at arrival minus that stamp (one machine, one c
 The frames are sent at the rate until the first detections come back (the first frame of a
 view renders its templates), then for SECONDS. Reported: images sent and answered in that
 window, the share processed (the detector keeps only the newest image, so the others are dropped
-by design), and the latency of the answered ones (median, p95, p99, max).
+by design), the latency of the answered ones (median, p95, p99, max), and the detector's resident
+memory over the window (sampled every RSS_SAMPLE_S: first, last, largest), so a long run at
+camera rate shows whether it stays flat.
 """
 from __future__ import annotations
 
@@ -23,6 +25,8 @@ import time
 START_S, FIRST_ANSWER_S = 60.0, 120.0
 #: Seconds for the last frames' answers after the window.
 TAIL_S = 2.0
+#: Seconds between samples of the detector's resident memory.
+RSS_SAMPLE_S = 1.0
 
 
 def bag_frames(path: str, ns: str | None) -> tuple[str, list[tuple]]:
@@ -106,7 +110,7 @@ def run_live_benchmark(bag: str, rate: float = 10.0, seconds: float = 20.0, ns: 
     without usable frames) or RuntimeError (the detector did not start or answer)."""
     import numpy as np
 
-    from atr_ros.tools.procs import ProcessGroup, venv_bin
+    from atr_ros.tools.procs import ProcessGroup, rss_summary, venv_bin
     ns, frames = bag_frames(bag, ns)
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -142,15 +146,22 @@ def run_live_benchmark(bag: str, rate: float = 10.0, seconds: float = 20.0, ns: 
                     time.sleep(period)
                 warmup_s = time.monotonic() - t0
                 say(f"measuring for {seconds:g} s")
-                stamps = []
+                detector = procs.procs["detector"]
+                stamps, rss = [], []
                 start = time.monotonic()
+                next_sample = 0.0
                 n_total = int(round(seconds * rate))
                 for i in range(n_total):
                     delay = start + i * period - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)
                     stamps.append(driver.send(k + i))
+                    elapsed = time.monotonic() - start
+                    if elapsed >= next_sample:
+                        next_sample = elapsed + RSS_SAMPLE_S
+                        rss.append((round(elapsed, 1), detector.rss_kib()))
                 sent_s = time.monotonic() - start
+                rss.append((round(sent_s, 1), detector.rss_kib()))
                 time.sleep(TAIL_S)
                 answers = driver.answered(stamps)
                 alive = procs.procs["detector"].alive()
@@ -166,12 +177,16 @@ def run_live_benchmark(bag: str, rate: float = 10.0, seconds: float = 20.0, ns: 
             "processed_share": len(answers) / len(stamps) if stamps else 0.0,
             "latency_ms": {"median": pct(50), "p95": pct(95), "p99": pct(99),
                            "max": float(lat.max()) if len(lat) else float("nan")},
-            "detector_alive": alive, "cpus": os.cpu_count(),
+            "detector_alive": alive, "detector_rss": rss_summary(rss), "cpus": os.cpu_count(),
             "load_average": [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None}
 
 
 def format_table(r: dict) -> str:
     lat = r["latency_ms"]
+    m = r.get("detector_rss")
+    rss_lines = [f"detector RSS over the window: first {m['first_kib'] / 1024:.1f} MiB, last "
+                 f"{m['last_kib'] / 1024:.1f} MiB, largest {m['max_kib'] / 1024:.1f} MiB "
+                 f"({m['change_percent']:+.1f} %, {m['samples']} samples)"] if m else []
     return "\n".join([
         f"atr bench --live {r['bag']}: {r['namespace']} ({r['frames_in_bag']} frames looped) to a detector process "
         f"over DDS, params {r['params'] or '(defaults)'}",
@@ -179,7 +194,7 @@ def format_table(r: dict) -> str:
         f"of warm-up); answered {r['answered']} ({100 * r['processed_share']:.0f} % processed, the rest dropped "
         f"as superseded)",
         f"image stamp -> detections received: median {lat['median']:.1f} ms, p95 {lat['p95']:.1f}, "
-        f"p99 {lat['p99']:.1f}, max {lat['max']:.1f} ms; load average {r['load_average']}"])
+        f"p99 {lat['p99']:.1f}, max {lat['max']:.1f} ms; load average {r['load_average']}"] + rss_lines)
 
 
 def main_live(args) -> int:

@@ -46,6 +46,30 @@ class Proc:
         except OSError:
             return ""
 
+    def rss_kib(self) -> int | None:
+        """The process' resident memory (VmRSS, KiB); None once it is gone."""
+        try:
+            with open(f"/proc/{self.popen.pid}/status") as f:
+                for line in f:
+                    if line.startswith("VmRSS:"):
+                        return int(line.split()[1])
+        except OSError:
+            return None
+        return None
+
+
+def rss_summary(samples: list[tuple[float, int | None]], from_s: float = 0.0) -> dict | None:
+    """First, last and largest of (seconds, VmRSS KiB) samples taken from `from_s` on (all of them
+    when none is that late), the change from first to last in percent, and the count; None
+    without a sample."""
+    vals = [(t, v) for t, v in samples if v is not None and t >= from_s] or \
+        [(t, v) for t, v in samples if v is not None]
+    if not vals:
+        return None
+    first, last = vals[0][1], vals[-1][1]
+    return {"first_kib": first, "last_kib": last, "max_kib": max(v for _, v in vals),
+            "change_percent": round(100.0 * (last - first) / first, 2), "samples": len(vals)}
+
 
 class ProcessGroup:
     """Named child processes; a context manager that always stops what it started."""

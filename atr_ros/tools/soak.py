@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING
 
 from atr_ros.outputs import atomic_file
 from atr_ros.paths import config_path
+from atr_ros.tools.procs import ProcessGroup, rss_summary, venv_bin
 
 if TYPE_CHECKING:       # annotations only: the heavy modules load when a command runs
     import numpy as np
@@ -72,17 +73,6 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
         if not (math.isfinite(v) and lo <= v <= hi):
             p.error(f"--{name.replace('_', '-')} must be in [{lo:g}, {hi:g}], got {v}")
     return args
-
-
-def rss_kib(pid: int) -> int | None:
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1])
-    except OSError:
-        return None
-    return None
 
 
 @dataclass
@@ -261,9 +251,7 @@ def declared(fused) -> dict[int, tuple[float, float]]:
 
 
 def run(args) -> dict:
-    from atr_ros.tools.procs import ProcessGroup
     import numpy as np
-    from atr_ros.tools.procs import venv_bin
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env["PYTHONUNBUFFERED"] = "1"
@@ -294,8 +282,8 @@ def _feed(args, procs, driver: Driver, rng) -> dict:
     period_ns = int(1e9 / args.rate)
     total = int(args.minutes * 60 * args.rate)
     future_every = int(60 * args.rate / args.future_per_minute) if args.future_per_minute > 0 else 0
-    pids = {n: procs.procs[n].popen.pid for n in ("detector", "fusion")}
-    samples: dict[str, list] = {n: [] for n in pids}
+    watched = {n: procs.procs[n] for n in ("detector", "fusion")}
+    samples: dict[str, list] = {n: [] for n in watched}
     t0 = time.monotonic_ns()
     next_sample, reference, kind = 0.0, None, 0
     died = None
@@ -313,9 +301,9 @@ def _feed(args, procs, driver: Driver, rng) -> dict:
         elapsed = (time.monotonic_ns() - t0) / 1e9
         if elapsed >= next_sample:
             next_sample = elapsed + args.sample
-            for n, pid in pids.items():
-                samples[n].append((round(elapsed, 1), rss_kib(pid)))
-            dead = [n for n in pids if not procs.procs[n].alive()]
+            for n, proc in watched.items():
+                samples[n].append((round(elapsed, 1), proc.rss_kib()))
+            dead = [n for n in watched if not watched[n].alive()]
             if dead:
                 died = dead
                 break
@@ -327,13 +315,7 @@ def _feed(args, procs, driver: Driver, rng) -> dict:
     intact = bool(reference) and set(reference) <= set(final) and all(
         math.hypot(final[i][0] - reference[i][0], final[i][1] - reference[i][1]) < 0.5 for i in reference)
     fresh = fused is not None and abs(fused[0] - time.time_ns()) < 60 * 10**9
-    rss = {}
-    for n, s in samples.items():
-        vals = [(t, v) for t, v in s if v is not None and t >= WARMUP_S] or [(t, v) for t, v in s if v is not None]
-        if vals:
-            first, last = vals[0][1], vals[-1][1]
-            rss[n] = {"first_kib": first, "last_kib": last, "max_kib": max(v for _, v in vals),
-                      "change_percent": round(100.0 * (last - first) / first, 2), "samples": len(vals)}
+    rss = {n: r for n, r in ((n, rss_summary(s, WARMUP_S)) for n, s in samples.items()) if r is not None}
     fusion_uav2 = statuses.get("atr_ros fusion: /uav2", {})
     detector = next((v for k, v in statuses.items() if k.startswith("atr_ros detector")), {})
     return {"minutes": args.minutes, "rate_hz": args.rate, "frames": k + 1, "died": died,
