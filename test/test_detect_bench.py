@@ -75,6 +75,14 @@ def test_bench_bag_refuses_what_it_cannot_run(tmp_path):
     out = subprocess.run([ATR, "bench", "--params", "config/detector.yaml"], capture_output=True, text=True,
                          timeout=60)
     assert out.returncode == 2 and "need --bag" in out.stderr
+    # options the chosen way of running would ignore are refused, one line each
+    for args, line in ((["--rate", "5"], "--rate does not apply to the fixed benchmark"),
+                       (["--bag", BAG, "--seconds", "3", "--seed", "2"], "--seed, --seconds do not apply to --bag "
+                                                                         "without --live"),
+                       (["--live", "--bag", BAG, "--threads", "2"], "--threads does not apply to --live"),
+                       (["--live", "--bag", BAG, "--ns", "uav1", "uav2"], "--live times one namespace")):
+        out = subprocess.run([ATR, "bench", *args], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2 and line in out.stderr and len(out.stderr.strip().splitlines()) == 1, args
     missing = subprocess.run([ATR, "bench", "--bag", str(tmp_path / "none.mcap")], capture_output=True,
                              text=True, timeout=60)
     assert missing.returncode == 1 and len(missing.stderr.strip().splitlines()) == 1

@@ -86,7 +86,7 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
               "dual statistic of eq. 3.1, which favours the larger template)", choices=COMPETITION_RULES),
     ParamSpec("threads", 1, "worker threads for one frame (contrast statistic: its classes searched side "
               "by side; the results do not depend on it); 0: one per CPU this process may use. Much of a "
-              "frame holds the GIL: 2 threads on 2 cores gave 4-23 % lower latency",
+              "frame holds the GIL, so 2 threads gain far less than 2x (the README's speed table)",
               range=(0, 256), read_only=True),
     ParamSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages",
               range=(0.1, 60.0), read_only=True),

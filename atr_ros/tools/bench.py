@@ -217,40 +217,70 @@ def format_table(r: dict) -> str:
     return "\n".join(lines)
 
 
+#: The options each way of running the bench reads, and the defaults of those given none.
+MODE_OPTIONS = {"fixed": ("frames", "exhaustive_frames", "seed"),
+                "bag": ("frames", "params", "targets", "ns", "warmup", "threads", "quiet"),
+                "live": ("params", "targets", "ns", "rate", "seconds", "quiet")}
+MODE_DEFAULTS = {"exhaustive_frames": 3, "seed": 7, "warmup": 1, "threads": 1, "rate": 10.0, "seconds": 20.0}
+_MODE_NAMES = {"fixed": "the fixed benchmark (no --bag)", "bag": "--bag without --live", "live": "--live"}
+
+
+def _options_outside_mode(args) -> str | None:
+    """The line refusing options that the chosen way of running would silently ignore."""
+    mode = "live" if args.live and args.bag is not None else "bag" if args.bag is not None else "fixed"
+    if args.live and args.bag is None:
+        return None                                 # refused below with its own line
+    given = [o for os_ in MODE_OPTIONS.values() for o in os_ if getattr(args, o) not in (None, False)]
+    outside = sorted({o for o in given if o not in MODE_OPTIONS[mode]}, key=given.index)
+    if outside:
+        names = ", ".join("--" + o.replace("_", "-") for o in outside)
+        return f"{names} {'does' if len(outside) == 1 else 'do'} not apply to {_MODE_NAMES[mode]}"
+    if mode == "live" and args.ns and len(args.ns) > 1:
+        return "--live times one namespace: give one --ns"
+    return None
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="atr bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, help="timed frames (fixed benchmark: of the fast mode, default 20; "
                     "--bag: at most this many after the warm-up, default all)")
-    ap.add_argument("--exhaustive-frames", type=int, default=3,
+    ap.add_argument("--exhaustive-frames", type=int,
                     help="timed frames of the exhaustive mode (default 3; it is slow)")
-    ap.add_argument("--seed", type=int, default=7, help="scene and noise seed (default 7)")
+    ap.add_argument("--seed", type=int, help="scene and noise seed (default 7)")
     ap.add_argument("--bag", help="time the whole pipeline (atr detect's, the node's) on this bag's frames "
                     "instead, per stage (atr_ros.tools.bench_bag)")
     ap.add_argument("--params", help="with --bag: the detector's params file")
     ap.add_argument("--targets", help="with --bag: targets file (overrides the params file's)")
-    ap.add_argument("--ns", nargs="+", metavar="NS", help="with --bag: only these namespaces")
-    ap.add_argument("--warmup", type=int, default=1,
+    ap.add_argument("--ns", nargs="+", metavar="NS", help="with --bag: only these namespaces (--live: one)")
+    ap.add_argument("--warmup", type=int,
                     help="with --bag: first frames of each namespace timed apart (default 1)")
-    ap.add_argument("--threads", type=int, default=1,
+    ap.add_argument("--threads", type=int,
                     help="with --bag: CPUs, BLAS and FFT threads (default 1: one core)")
     ap.add_argument("--live", action="store_true",
                     help="with --bag: time a real detector process over DDS instead, image stamp to detections "
                          "received, one namespace's frames looped at --rate (atr_ros.tools.bench_live)")
-    ap.add_argument("--rate", type=float, default=10.0, help="with --live: images per second (default 10)")
-    ap.add_argument("--seconds", type=float, default=20.0,
+    ap.add_argument("--rate", type=float, help="with --live: images per second (default 10)")
+    ap.add_argument("--seconds", type=float,
                     help="with --live: seconds measured after the first detections (default 20)")
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     ap.add_argument("--quiet", action="store_true", help="with --bag: no progress line")
     args = ap.parse_args(argv)
-    if args.frames is not None and args.frames < 1 or args.exhaustive_frames < 1 or args.warmup < 0 \
-            or args.threads < 1:
-        print("atr bench: --frames, --exhaustive-frames and --threads must be at least 1, --warmup at least 0",
-              file=sys.stderr)
-        return 2
     bag_only = [o for o, v in (("--params", args.params), ("--targets", args.targets), ("--ns", args.ns))
                 if v is not None]
     if args.bag is None and bag_only:
         print(f"atr bench: {', '.join(bag_only)} need --bag", file=sys.stderr)
+        return 2
+    refused = _options_outside_mode(args)
+    if refused:
+        print(f"atr bench: {refused}", file=sys.stderr)
+        return 2
+    for name, default in MODE_DEFAULTS.items():
+        if getattr(args, name) is None:
+            setattr(args, name, default)
+    if args.frames is not None and args.frames < 1 or args.exhaustive_frames < 1 or args.warmup < 0 \
+            or args.threads < 1:
+        print("atr bench: --frames, --exhaustive-frames and --threads must be at least 1, --warmup at least 0",
+              file=sys.stderr)
         return 2
     if args.live:
         if args.bag is None:
