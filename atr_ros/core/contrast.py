@@ -208,6 +208,40 @@ def _split_quality(inside: np.ndarray, surround: np.ndarray, dark: bool) -> floa
     return float(min(clean, filled))
 
 
+def shaded_fit(X: np.ndarray, mask: np.ndarray, normals: np.ndarray, anchor: tuple[int, int], margin: int,
+               row: int, col: int) -> float:
+    """How much of a candidate's window the class's shaded surface explains: R^2 of the window's
+    pixels (those inside the image; the silhouette's box plus `margin`, the second metric's
+    window) fitted by a constant surround and, inside the silhouette, brightness linear in the
+    surface normal n (`Template.surface`): X = c + T (b + s . n). That is Lambertian shading
+    under one unknown light s, unclamped, with an unknown albedo b: a sphere's bright cap and dark
+    limb, a box's or cylinder's lit top and shaded sides, all fitted by one model per class. 0 for
+    a flat window."""
+    M, N = X.shape
+    J, K = mask.shape
+    r0, c0 = row - anchor[0] - margin, col - anchor[1] - margin
+    a0, b0 = max(r0, 0), max(c0, 0)
+    a1, b1 = min(r0 + J + 2 * margin, M), min(c0 + K + 2 * margin, N)
+    if a1 <= a0 or b1 <= b0:
+        return 0.0
+    x = X[a0:a1, b0:b1].astype(np.float64).ravel()
+    inside = np.zeros((J + 2 * margin, K + 2 * margin), np.float64)
+    inside[margin:margin + J, margin:margin + K] = mask
+    n = np.zeros((J + 2 * margin, K + 2 * margin, 3), np.float64)
+    n[margin:margin + J, margin:margin + K] = normals
+    sel = np.s_[a0 - r0:a1 - r0, b0 - c0:b1 - c0]
+    t = inside[sel].ravel()
+    A = np.column_stack([t, n[sel].reshape(-1, 3) * t[:, None]])
+    x = x - x.mean()
+    total = float(x @ x)
+    if total <= FLAT_VARIANCE * len(x) or not t.any():
+        return 0.0
+    A -= A.mean(axis=0)
+    coef = np.linalg.lstsq(A, x, rcond=1e-8)[0]
+    fit = A @ coef
+    return float(np.clip(fit @ fit / total, 0.0, 1.0))
+
+
 # --- the background's contrast distribution (false-alarm budget) ------------------------------
 
 #: The background's tail in significance units k (contrast minus the image's median contrast,

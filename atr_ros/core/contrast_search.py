@@ -785,6 +785,12 @@ def _evaluate_runs(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap, 
     return out
 
 
+def record_preps(tiles: list[TileClass], s1: S1, keep: np.ndarray) -> list:
+    """The PreparedClass each of `records`' candidates was found with, in its order."""
+    idx = np.flatnonzero(keep) if keep.dtype == bool else np.asarray(keep)
+    return [tiles[int(s1.tile[i])].prep for i in idx]
+
+
 def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, class_id: int, t2: float,
             polarity: int, config, expected: np.ndarray, share: float):
     """Candidate records (CANDIDATE_DTYPE) of the kept S1 centres and their J + K gates: z2 (S2),

@@ -37,7 +37,7 @@ from typing import Sequence
 
 import numpy as np
 
-from atr_ros.core import search
+from atr_ros.core import contrast, search
 from atr_ros.core.choices import COMPETITION_RULES, MODES, POLARITIES, STATISTICS
 from atr_ros.core.detector_params import SPECS
 from atr_ros.core.operators import as_image, check_weight
@@ -107,6 +107,7 @@ class DetectorConfig:
     min_surround_inside: float = SPECS["min_surround_inside"].default
     false_alarm_budget: float = SPECS["false_alarm_budget"].default
     class_temperature: float = SPECS["class_temperature"].default
+    shading_weight: float = SPECS["shading_weight"].default
 
     def __post_init__(self):
         check_weight(self.a)
@@ -130,6 +131,9 @@ class DetectorConfig:
         if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) or b < 0:
             raise ValueError(f"false_alarm_budget must be a number >= 0, got {b!r}")
         _unit("class_temperature", self.class_temperature)
+        w = self.shading_weight
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or not 0 <= w <= 10:
+            raise ValueError(f"shading_weight must be a number in [0, 10], got {w!r}")
         if self.competition not in COMPETITION_RULES:
             raise ValueError(f"competition must be one of {', '.join(COMPETITION_RULES)}, got {self.competition!r}")
         m = self.margin
@@ -256,40 +260,122 @@ def compete(cands: np.ndarray, gates: np.ndarray, overlap: float, rank: np.ndarr
     return keep
 
 
+def rivals(cands: np.ndarray, gates: np.ndarray, overlap: float, i: int) -> dict[int, int]:
+    """The classes competing for candidate i's place (candidates of another class and i's
+    polarity within the competition radius, `compete`'s): class id -> its best-fitting candidate
+    there (by z1)."""
+    cls = cands["class_id"].astype(np.int64)
+    near = within_reach(cands, gates, overlap, i, slice(None)) & (cls != cls[i]) & \
+        (cands["polarity"] == cands["polarity"][i])
+    out = {}
+    for j in np.flatnonzero(near):
+        c = int(cls[j])
+        if c not in out or cands["z1"][j] > cands["z1"][out[c]]:
+            out[c] = int(j)
+    return out
+
+
+def fit_evidence(cands: np.ndarray):
+    """The evidence for each class at a place (`class_posterior`, `settle_by_evidence`): its
+    silhouette's fit z1. Called as evidence(i, rivals) -> (candidate i's, {class: rival's})."""
+    z1 = cands["z1"].astype(np.float64)
+
+    def evidence(i: int, rv: dict) -> tuple[float, dict]:
+        return float(z1[i]), {c: float(z1[j]) for c, j in rv.items()}
+    return evidence
+
+
+def shaded_evidence(cands: np.ndarray, shaded, weight: float):
+    """The evidence z1 + weight x shaded fit (`contrast.shaded_fit`, `shaded(i)` candidate i's):
+    the silhouette's fit and how well the class's shaded surface explains the window. A sphere
+    seen from above fits a window a little worse than the smaller cylinder top inside its dark
+    limb (z1), but its shading explains the limb; the two err in opposite directions. Where a
+    template at the place has no surface (made by hand), the place is judged by z1 alone."""
+    z1 = cands["z1"].astype(np.float64)
+    plain = fit_evidence(cands)
+
+    def evidence(i: int, rv: dict) -> tuple[float, dict]:
+        fits = [shaded(i)] + [shaded(j) for j in rv.values()]
+        if not np.all(np.isfinite(fits)):
+            return plain(i, rv)
+        return float(z1[i] + weight * fits[0]), {c: float(z1[j] + weight * f)
+                                                   for (c, j), f in zip(rv.items(), fits[1:])}
+    return evidence
+
+
 def class_posterior(cands: np.ndarray, gates: np.ndarray, overlap: float, keep: np.ndarray,
-                    temperature: float) -> np.ndarray:
+                    temperature: float, evidence=None) -> np.ndarray:
     """Per kept candidate, the probability that its class is the one in view among the classes
-    that competed for the place: exp(z1 / tau) over the sum of it and each other class's
-    exp(best z1 there / tau) (candidates of its polarity within the competition radius,
-    `compete`'s), tau = `temperature`. 1 where no other class competed; all ones with
-    temperature 0. Of two classes whose silhouettes fit a place equally well (a sphere and an
-    upright cylinder of nearly one size, seen from above) the winner is a coin toss, and its
-    score should say so rather than rank with the sure ones."""
+    that competed for the place (`rivals`): exp(e / tau) over the sum of it and each rival
+    class's exp(e_c / tau), e the evidence (`fit_evidence`, z1, unless given), tau =
+    `temperature`. 1 where no other class competed; all ones with temperature 0. Of two classes
+    whose silhouettes fit a place equally well (a sphere and an upright cylinder of nearly one
+    size, seen from above) the winner is a coin toss, and its score should say so rather than
+    rank with the sure ones."""
     out = np.ones(len(cands))
     if temperature <= 0 or len(cands) < 2:
         return out[keep]
-    z1 = cands["z1"].astype(np.float64)
-    cls = cands["class_id"].astype(np.int64)
+    evidence = evidence or fit_evidence(cands)
     for i in np.flatnonzero(keep):
-        near = within_reach(cands, gates, overlap, i, slice(None)) & (cls != cls[i]) & \
-            (cands["polarity"] == cands["polarity"][i])
-        if not near.any():
+        rv = rivals(cands, gates, overlap, int(i))
+        if not rv:
             continue
-        best = [z1[near & (cls == c)].max() for c in np.unique(cls[near])]
-        out[i] = 1.0 / (1.0 + np.sum(np.exp((np.array(best) - z1[i]) / temperature)))
+        own, others = evidence(int(i), rv)
+        out[i] = 1.0 / (1.0 + np.sum(np.exp((np.array([others[c] for c in sorted(others)]) - own) / temperature)))
     return out[keep]
 
 
-def settle_classes(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig") -> np.ndarray:
+def settle_by_evidence(cands: np.ndarray, gates: np.ndarray, overlap: float, keep: np.ndarray,
+                       evidence) -> np.ndarray:
+    """The competition's places judged again by `evidence` (`shaded_evidence`): where a rival
+    class's evidence is the larger, its candidate is kept instead. Returns the new keep mask."""
+    keep = keep.copy()
+    for i in np.flatnonzero(keep):
+        rv = rivals(cands, gates, overlap, int(i))
+        if not rv:
+            continue
+        own, others = evidence(int(i), rv)
+        lead = max(others, key=others.get)
+        if others[lead] > own:
+            keep[i] = False
+            keep[rv[lead]] = True
+    return keep
+
+
+def settle_classes(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig", shaded=None) -> np.ndarray:
     """The candidates the class competition keeps (`compete`, ranked by `config.competition`),
     with the contrast statistic's scores times their class posterior (`class_posterior`); the
-    thesis statistic's scores stay its own."""
+    thesis statistic's scores stay its own. With `shaded` (candidate i's shaded fit) and
+    config.shading_weight > 0, the contrast statistic's places go to the class of the larger
+    evidence z1 + weight x shaded fit (`shaded_evidence`), which the posterior then weighs."""
     keep = compete(cands, gates, config.class_overlap, competition_rank(cands, config.a, config.competition),
                    declared_first=config.competition != "fit")
+    if config.statistic != "contrast":
+        return cands[keep]
+    evidence = None
+    if shaded is not None and config.shading_weight > 0:
+        evidence = shaded_evidence(cands, shaded, config.shading_weight)
+        keep = settle_by_evidence(cands, gates, config.class_overlap, keep, evidence)
     kept = cands[keep]
-    if config.statistic == "contrast":
-        kept["score"] *= class_posterior(cands, gates, config.class_overlap, keep, config.class_temperature)
+    kept["score"] *= class_posterior(cands, gates, config.class_overlap, keep, config.class_temperature, evidence)
     return kept
+
+
+def shaded_fits(X: np.ndarray, cands: np.ndarray, preps: list):
+    """`settle_classes`' `shaded`: candidate i's shaded fit (`contrast.shaded_fit`) in image X
+    with its template (`preps[i]`, the PreparedClass it was found with), computed once; NaN for
+    a template without a surface (made by hand)."""
+    memo: dict[int, float] = {}
+
+    def shaded(i: int) -> float:
+        if i not in memo:
+            prep, a = preps[i], int(cands["template"][i])
+            surface = prep.surfaces[a] if a < len(prep.surfaces) else None
+            memo[i] = float("nan") if surface is None else contrast.shaded_fit(
+                X, prep.masks[a], surface.normals, tuple(int(v) for v in prep.centres[a]), int(prep.margins[a]),
+                int(cands["wrow"][i]), int(cands["wcol"][i]))
+        return memo[i]
+    return shaded
 
 
 def _records(img, prep, ct, polarity, flat, a_idx, z1, config) -> tuple[np.ndarray, np.ndarray]:
@@ -340,7 +426,11 @@ def detect(image, classes: Sequence[ClassTemplates], config: DetectorConfig | No
         found, gates = _thesis_candidates(X, classes, preps, config)
     cands = np.concatenate(found)
     gate = np.concatenate(gates)
-    cands = settle_classes(cands, gate, config)
+    shaded = None
+    if config.statistic == "contrast":
+        by_class = {ct.class_id: prep for ct, prep in zip(classes, preps)}
+        shaded = shaded_fits(X, cands, [by_class[int(c)] for c in cands["class_id"]])
+    cands = settle_classes(cands, gate, config, shaded)
     order = np.lexsort((cands["col"], cands["row"], cands["class_id"], -cands["score"].astype(np.float64)))
     return cands[order]
 

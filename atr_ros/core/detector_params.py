@@ -33,10 +33,16 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("false_alarm_budget", 0.05, "contrast statistic: expected false alarms per frame the decision "
               "may make (shared by the classes and polarities), judged against each image's own background "
               "contrast; 0: declare by the thresholds alone", range=(0.0, 100.0)),
-    ParamSpec("class_temperature", 0.005, "contrast statistic: how close another class's fit (z1) at the same "
-              "place makes a candidate unsure of its class: its score is multiplied by its class posterior "
-              "exp(z1 / tau) over the sum of it and each competing class's exp(z1 / tau); 0: scores left "
-              "as they are (z1, z2 and the decision never change)", range=(0.0, 1.0)),
+    ParamSpec("class_temperature", 0.01, "contrast statistic: how close another class's evidence at the same "
+              "place (its fit z1, plus its shading: shading_weight) makes a candidate unsure of its class: "
+              "its score is multiplied by its class posterior exp(e / tau) over the sum of it and each "
+              "competing class's exp(e / tau); 0: scores left as they are (z1, z2 and the decision never "
+              "change)", range=(0.0, 1.0)),
+    ParamSpec("shading_weight", 0.2, "contrast statistic: where classes compete for a place, each class's "
+              "evidence is its fit z1 plus this weight times how much of the window its shaded surface "
+              "explains (brightness linear in the surface normals: one light, any albedo); the larger "
+              "evidence takes the place and the class posterior weighs it; 0: z1 alone",
+              range=(0.0, 10.0)),
     ParamSpec("a", 0.7, "weight a of the first metric in the dual statistic a*z1 + (1-a)*z2 (thesis eq. 2.4)",
               range=(0.0, 1.0)),
     ParamSpec("azimuth_step_deg", 10.0, "azimuth step of the template bank, degrees",
@@ -161,7 +167,7 @@ def _detector_config(p):
                           mode=p.search_mode, margin=p.template_margin, cluster_factor=p.cluster_factor,
                           competition=p.competition, statistic=p.statistic,
                           min_surround_inside=p.min_surround_inside, false_alarm_budget=p.false_alarm_budget,
-                          class_temperature=p.class_temperature)
+                          class_temperature=p.class_temperature, shading_weight=p.shading_weight)
 
 
 DetectorParams = params_class(

@@ -34,7 +34,7 @@ from atr_ros.core.bands import SearchTile, search_tiles, tiles_at
 from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
 from atr_ros.core import contrast_search as cs
 from atr_ros.core import search
-from atr_ros.core.detect import cluster_s1, contrast_pad, detect, settle_classes
+from atr_ros.core.detect import cluster_s1, contrast_pad, detect, settle_classes, shaded_fits
 from atr_ros.core.detector_params import BANK_FIELDS, SPECS, DetectorParams, class_thresholds
 from atr_ros.core.models import TargetModel
 from atr_ros.core.records import DETECTION_DTYPE, empty
@@ -184,8 +184,8 @@ class DetectorPipeline:
         clock.lap("planning")
         if config.statistic == "contrast":
             tile_classes = [self._tile_classes(camera, pose, tile, thresholds, params) for tile in tiles]
-            cands, gate = self._contrast_frame(gray, tiles, tile_classes, config, clock)
-            kept = settle_classes(cands, gate, config)
+            cands, gate, shaded = self._contrast_frame(gray, tiles, tile_classes, config, clock)
+            kept = settle_classes(cands, gate, config, shaded)
             clock.lap("competition")
             out = self.register(kept, camera, pose if geo else None, params.ground_height)
             clock.lap("registration")
@@ -229,7 +229,7 @@ class DetectorPipeline:
         preps = [p for row in prepared for p in row if p is not None]
         clock.lap("templates")
         if not preps:
-            return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0)
+            return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0), None
         img = cs.FrameImage(gray, contrast_pad(preps))
         img.padded_integrals()          # the frame's window sums, shared by every class (and worker)
         clock.lap("image")
@@ -268,7 +268,7 @@ class DetectorPipeline:
                     parts[p].append(s1)
                     expected[p].append(exp)
                 members.extend(tcs)
-            out_found, out_gates = [], []
+            out_found, out_gates, out_preps = [], [], []
             for p in pol:
                 s1 = cs.S1.concat(parts[p])
                 exp = np.concatenate(expected[p]) if expected[p] else np.zeros(0)
@@ -281,17 +281,20 @@ class DetectorPipeline:
                 t_second += t0 - t_mid
                 out_found.append(recs)
                 out_gates.append(gate)
-            return out_found, out_gates, t_first, t_second
+                out_preps.extend(cs.record_preps(members, s1, keep))
+            return out_found, out_gates, out_preps, t_first, t_second
 
         run = map
         if self._pool is not None and n_classes > 1:
             run = self._pool.map
         results = list(run(search_one_class, range(n_classes)))
-        clock.lap_shared({"first_stage": sum(r[2] for r in results),
-                          "second_metric": sum(r[3] for r in results)})
+        clock.lap_shared({"first_stage": sum(r[3] for r in results),
+                          "second_metric": sum(r[4] for r in results)})
         found = [recs for r in results for recs in r[0]]
         gates = [gate for r in results for gate in r[1]]
-        return np.concatenate(found), np.concatenate(gates)
+        preps = [prep for r in results for prep in r[2]]
+        cands = np.concatenate(found)
+        return cands, np.concatenate(gates), shaded_fits(img.X, cands, preps)
 
     @staticmethod
     def _check_image(gray: np.ndarray, camera: PinholeCamera) -> None:
@@ -343,8 +346,8 @@ class DetectorPipeline:
             classes = held.classes
             turn = geo.beta - held.geo.beta
             if turn:
-                classes = [replace(c, templates=[Template(mask=t.mask, offset=t.offset, top=t.top,
-                                                          azimuth=wrap_azimuth(t.azimuth + turn, self.models[c.class_id].symmetry))
+                classes = [replace(c, templates=[replace(t, azimuth=wrap_azimuth(t.azimuth + turn,
+                                                                                 self.models[c.class_id].symmetry))
                                                  for t in c.templates]) for c in classes]
             self.held_views += 1
         else:

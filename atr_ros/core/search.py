@@ -291,6 +291,8 @@ class PreparedClass:
     offsets: np.ndarray         # (A, 2) d_row, d_col: window centre to footprint centre
     azimuths: np.ndarray        # (A,)
     margins: np.ndarray         # (A,) int
+    #: (A,) each template's Template.surface (None for templates made by hand)
+    surfaces: tuple = ()
 
     @property
     def masks(self):
@@ -334,7 +336,7 @@ def prepare(ct: ClassTemplates, margin: float = 0.0) -> PreparedClass:
         layout=layout,
         offsets=np.array([t.offset for t in ct.templates], dtype=np.float64).reshape(-1, 2),
         azimuths=np.array([t.azimuth for t in ct.templates], dtype=np.float64),
-        margins=margins)
+        margins=margins, surfaces=tuple(t.surface for t in ct.templates))
 
 
 @dataclass

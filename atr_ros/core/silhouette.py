@@ -23,6 +23,7 @@ convention of `PinholeCamera` (principal point (W-1)/2 for a centred camera) and
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field
 
 import cv2
@@ -259,7 +260,93 @@ def render_silhouettes(model: RenderModel, camera: PinholeCamera, pose: CameraPo
         m.flags.writeable = False  # templates are shared between cache hits
         out[y] = Template(mask=m, azimuth=azimuths[y],
                           offset=(float(uv_g[1] - (row0 + wr)), float(uv_g[0] - (col0 + wc))),
-                          top=_top_region(cov, n + y, S, mask, row0, col0))
+                          top=_top_region(cov, n + y, S, mask, row0, col0),
+                          surface=Surface(model, camera, p_cam[y], m, (row0, col0)))
+    return out
+
+
+class Surface:
+    """Where one silhouette came from (the model's vertices in the camera's optical frame, the
+    mask and its top-left pixel), so its surface normals can be found when first asked: rendering
+    them for every template would cost more than the silhouettes, and only templates at competing
+    candidates need them (`atr_ros.core.contrast.shaded_fit`)."""
+
+    __slots__ = ("_model", "_camera", "_p_cam", "_mask", "_origin", "_normals", "_lock")
+
+    def __init__(self, model: RenderModel, camera: PinholeCamera, p_cam: np.ndarray, mask: np.ndarray,
+                 origin: tuple[int, int]):
+        self._model, self._camera, self._p_cam, self._mask, self._origin = model, camera, p_cam, mask, origin
+        self._normals = None
+        self._lock = threading.Lock()
+
+    @property
+    def normals(self) -> np.ndarray:
+        """(J, K, 3) float32, read-only: per silhouette pixel the unit outward normal (optical
+        frame) of the nearest face seen through the pixel centre; zero where no face covers the
+        centre (a pixel at least half covered whose centre is not) and outside the silhouette."""
+        with self._lock:
+            if self._normals is None:
+                self._normals = surface_normals(self._model, self._camera, self._p_cam, self._mask,
+                                                self._origin)
+            return self._normals
+
+
+def surface_normals(model: RenderModel, camera: PinholeCamera, p_cam: np.ndarray, mask: np.ndarray,
+                    origin: tuple[int, int]) -> np.ndarray:
+    """Per pixel of `mask` (whose element (0, 0) is image pixel `origin` = (row, col)) the unit
+    outward normal of the nearest face whose projection covers the pixel centre: every face that
+    faces the camera (all faces of an open part, turned towards it) is rasterised at the pixel
+    centres of its bounding box, depth-tested by 1/z interpolated across the face (exact under
+    perspective). `p_cam`: the model's vertices in the optical frame, where the normals are given
+    (one rotation from the world's for the whole template, which a fit with a free light direction
+    absorbs). Lens distortion moves the vertices, not the faces' straight edges (faces are small)."""
+    J, K = mask.shape
+    out = np.zeros((J, K, 3), np.float32)
+    faces = np.concatenate([p.faces for p in model.parts])
+    closed = np.concatenate([np.full(len(p.faces), p.closed) for p in model.parts])
+    tri = p_cam[faces]                                                   # (F, 3, 3)
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    facing = np.einsum("ij,ij->i", normal, -tri[:, 0])
+    keep = (facing > 0) | ~closed
+    tri, normal, facing = tri[keep], normal[keep], facing[keep]
+    normal = normal * np.where(facing < 0, -1.0, 1.0)[:, None]           # an open part's back side
+    length = np.linalg.norm(normal, axis=1)
+    good = length > 0
+    tri, normal, length = tri[good], normal[good], length[good]
+    if not len(tri):
+        out.flags.writeable = False
+        return out
+    uv = camera.project(tri.reshape(-1, 3))[0].reshape(-1, 3, 2) - np.array([origin[1], origin[0]], float)
+    lo = np.maximum(np.ceil(uv.min(axis=1) - 1e-9), 0).astype(np.int64)             # (F, 2) col, row
+    hi = np.minimum(np.floor(uv.max(axis=1) + 1e-9), [K - 1, J - 1]).astype(np.int64)
+    w = np.maximum(hi[:, 0] - lo[:, 0] + 1, 0)
+    h = np.maximum(hi[:, 1] - lo[:, 1] + 1, 0)
+    n_px = w * h
+    f = np.repeat(np.arange(len(tri)), n_px)
+    if not len(f):
+        out.flags.writeable = False
+        return out
+    k = np.arange(len(f)) - np.repeat(np.cumsum(n_px) - n_px, n_px)
+    col = lo[f, 0] + k % w[f]
+    row = lo[f, 1] + k // w[f]
+    a, b, c = uv[f, 0], uv[f, 1], uv[f, 2]
+    p = np.stack([col, row], axis=1).astype(np.float64)
+
+    def edge(p0, p1, q):
+        return (p1[:, 0] - p0[:, 0]) * (q[:, 1] - p0[:, 1]) - (p1[:, 1] - p0[:, 1]) * (q[:, 0] - p0[:, 0])
+    area = edge(a, b, c)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w0, w1, w2 = edge(b, c, p) / area, edge(c, a, p) / area, edge(a, b, p) / area
+        eps = -1e-9
+        inside = (w0 >= eps) & (w1 >= eps) & (w2 >= eps) & (area != 0) & (mask[row, col] > 0)
+        z = tri[f][:, :, 2]
+        inv_depth = w0 / z[:, 0] + w1 / z[:, 1] + w2 / z[:, 2]
+    f, row, col, inv_depth = f[inside], row[inside], col[inside], inv_depth[inside]
+    pix = row * K + col
+    order = np.lexsort((-inv_depth, pix))                                # nearest first per pixel
+    first = order[np.r_[True, pix[order][1:] != pix[order][:-1]]] if len(order) else order
+    out[row[first], col[first]] = (normal / length[:, None])[f[first]]
+    out.flags.writeable = False
     return out
 
 

@@ -326,7 +326,7 @@ class TemplateBank:
         for class_id, (model, canon) in enumerate(zip(self.models, entry)):
             period = model.symmetry if model.symmetry > 0 else 0.0
             templates = [Template(mask=t.mask, azimuth=wrap_azimuth(yaw + geo.beta, period), offset=t.offset,
-                                  top=t.top)
+                                  top=t.top, surface=t.surface)
                          for yaw, t in zip(canon.yaws, canon.templates)]
             result.append(ClassTemplates(
                 class_id=class_id, name=model.name, templates=templates,

@@ -25,6 +25,9 @@ class Template:
     #: the part of the silhouette where the target's upward-facing surfaces show (a box's or a
     #: cylinder's top, a sphere's cap), float32 0/1 like `mask`; None when none shows
     top: np.ndarray | None = None
+    #: where the silhouette was rendered from (atr_ros.core.silhouette.Surface): its surface
+    #: normals per pixel, computed when first asked; None for templates made by hand
+    surface: object | None = field(default=None, compare=False, repr=False)
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -177,7 +177,8 @@ def run_live_benchmark(bag: str, rate: float = 10.0, seconds: float = 20.0, ns: 
             "processed_share": len(answers) / len(stamps) if stamps else 0.0,
             "latency_ms": {"median": pct(50), "p95": pct(95), "p99": pct(99),
                            "max": float(lat.max()) if len(lat) else float("nan")},
-            "detector_alive": alive, "detector_rss": rss_summary(rss), "cpus": os.cpu_count(),
+            "detector_alive": alive, "detector_rss": rss_summary(rss), "detector_rss_samples": rss,
+            "cpus": os.cpu_count(),
             "load_average": [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None}
 
 

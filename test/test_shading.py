@@ -1,0 +1,156 @@
+"""Class decisions by shading (atr_ros.core.silhouette.Surface / surface_normals,
+atr_ros.core.contrast.shaded_fit, atr_ros.core.detect.settle_by_shading): a template's surface
+normals from the mesh, how much of a window a class's shaded surface explains, and the place
+going to the class whose shading explains it clearly better."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from atr_ros.core import contrast
+from atr_ros.core.camera import CameraPose, PinholeCamera
+from atr_ros.core.detect import DetectorConfig, class_posterior, compete, competition_rank, rivals, \
+    settle_by_evidence, settle_classes, shaded_evidence
+from atr_ros.core.models import build_model
+from atr_ros.core.silhouette import RenderModel, render_silhouettes, window_centre
+from atr_ros.core.types import CANDIDATE_DTYPE
+
+CAMERA = PinholeCamera.from_fov(320, 240, 60.0)
+
+
+def one_template(spec, depression=70.0, yaw=0.3, at=(1.0, -0.5, 0.0)):
+    model = build_model(spec)
+    pose = CameraPose.looking_down([0.0, -8.0, 30.0], depression)
+    t = render_silhouettes(RenderModel.from_model(model), CAMERA, pose, np.array(at), [yaw])[0]
+    return model, pose, t
+
+
+def pixel_rays(t, pose, at):
+    """World rays through the template's pixel centres, from the template's offset."""
+    uv_g = CAMERA.project(pose.world_to_camera(np.array([at]))[0])[0][0]
+    wr, wc = window_centre(t.mask.shape)
+    row0, col0 = round(uv_g[1] - t.offset[0]) - wr, round(uv_g[0] - t.offset[1]) - wc
+    rr, cc = np.nonzero(t.mask > 0)
+    d = CAMERA.rays(np.stack([col0 + cc, row0 + rr], 1).astype(float)) @ pose.R.T
+    return rr, cc, d
+
+
+def test_a_sphere_s_normals_point_from_its_centre_to_where_each_pixel_s_ray_meets_it():
+    at = (1.0, -0.5, 0.0)
+    r = 1.5
+    _, pose, t = one_template({"name": "ball", "shape": "sphere", "radius": r}, at=at)
+    assert not t.surface.normals.flags.writeable and t.surface.normals.shape == t.mask.shape + (3,)
+    n = t.surface.normals @ pose.R.T                     # optical frame -> world
+    rr, cc, d = pixel_rays(t, pose, at)
+    centre = np.array(at) + [0.0, 0.0, r]
+    # the ray's first meeting with the true sphere
+    oc = pose.t - centre
+    b = d @ oc
+    disc = b * b - (oc @ oc - r * r)
+    seen = disc > 0
+    hit = pose.t + d * (-b - np.sqrt(np.where(seen, disc, 0)))[:, None]
+    true = (hit - centre) / r
+    got = n[rr, cc]
+    found = np.linalg.norm(got, axis=1) > 0
+    assert found.mean() > 0.95                           # the rim's half-covered pixels may miss
+    cos = np.sum(got[found & seen] * true[found & seen], axis=1)
+    assert np.median(cos) > 0.998 and np.quantile(cos, 0.05) > 0.99  # flat facets of an icosphere
+    # outside the silhouette there is no surface
+    assert not np.any(n[t.mask == 0])
+
+
+def test_a_box_shows_its_top_and_two_sides_and_each_normal_is_a_face_s():
+    _, pose, t = one_template({"name": "crate", "shape": "box", "size": [3.0, 2.0, 1.5]}, depression=55.0,
+                              yaw=0.6)
+    n = (t.surface.normals @ pose.R.T)[t.mask > 0]
+    n = n[np.linalg.norm(n, axis=1) > 0]
+    faces = np.unique(np.round(n, 6), axis=0)
+    assert len(faces) == 3                              # the top and the two sides facing the camera
+    assert np.any(np.isclose(faces[:, 2], 1.0))         # the top faces up
+    c, s = math.cos(0.6), math.sin(0.6)
+    sides = faces[~np.isclose(faces[:, 2], 1.0)]
+    for f in sides:                                     # a side's normal: the box's axes turned by the yaw
+        assert f[2] == pytest.approx(0.0, abs=1e-6)
+        assert max(abs(f[0] * c + f[1] * s), abs(-f[0] * s + f[1] * c)) == pytest.approx(1.0, abs=1e-6)
+    # computed once, then the same array
+    assert t.surface.normals is t.surface.normals
+
+
+def shaded_image(t, light, albedo=0.5, ground=0.2, size=(60, 60), at=(30, 30), noise=0.0, seed=0):
+    """A window with the template's surface lit by `light` (optical frame, unclamped Lambertian)."""
+    X = np.full(size, ground)
+    J, K = t.mask.shape
+    wr, wc = window_centre((J, K))
+    r0, c0 = at[0] - wr, at[1] - wc
+    shade = albedo + t.surface.normals @ np.asarray(light)
+    X[r0:r0 + J, c0:c0 + K] = np.where(t.mask > 0, shade, X[r0:r0 + J, c0:c0 + K])
+    if noise:
+        X = X + np.random.default_rng(seed).normal(0, noise, X.shape)
+    return X
+
+
+def test_a_lit_sphere_is_explained_by_its_shading_and_not_by_its_silhouette_alone():
+    _, pose, t = one_template({"name": "ball", "shape": "sphere", "radius": 1.5}, depression=90.0)
+    J, K = t.mask.shape
+    anchor = window_centre((J, K))
+    light = np.array([0.25, -0.15, -0.2])                # from the upper left, towards the camera
+    X = shaded_image(t, light, noise=0.002)
+    lit = contrast.shaded_fit(X, t.mask, t.surface.normals, anchor, 3, 30, 30)
+    flat = contrast.shaded_fit(X, t.mask, np.zeros_like(t.surface.normals), anchor, 3, 30, 30)
+    assert lit > 0.99 and flat < 0.9                    # the silhouette alone misses the shading
+    # contrast-invariant, like z1: gain and offset change nothing
+    assert contrast.shaded_fit(0.3 * X + 0.4, t.mask, t.surface.normals, anchor, 3, 30, 30) == pytest.approx(lit)
+    # a window part outside the image is fitted on the pixels inside it
+    part = contrast.shaded_fit(X, t.mask, t.surface.normals, anchor, 3, 30, 30 + 30 - 4)
+    assert 0.0 <= part <= 1.0
+    # a flat window explains nothing
+    assert contrast.shaded_fit(np.full((60, 60), 0.5), t.mask, t.surface.normals, anchor, 3, 30, 30) == 0.0
+
+
+def candidates(rows):
+    """Candidate records from (row, col, class_id, z1) tuples (bright, declared), gates J + K = 20."""
+    c = np.zeros(len(rows), CANDIDATE_DTYPE)
+    for k, (r, q, cls, z1) in enumerate(rows):
+        c[k]["row"], c[k]["col"], c[k]["class_id"], c[k]["z1"], c[k]["score"] = r, q, cls, z1, z1
+        c[k]["declared"] = 1
+    return c, np.full(len(rows), 20.0)
+
+
+def test_the_class_of_the_larger_evidence_takes_the_place_and_the_posterior_weighs_it():
+    # a cylinder (z1 0.91) wins the fit over a sphere (0.90) at one place; a box far away
+    c, g = candidates([(50, 50, 2, 0.91), (51, 50, 1, 0.90), (120, 120, 0, 0.8)])
+    keep = compete(c, g, 0.5, competition_rank(c, 0.7, "fit"), declared_first=False)
+    assert keep.tolist() == [True, False, True]
+    assert rivals(c, g, 0.5, 0) == {1: 1} and rivals(c, g, 0.5, 2) == {}
+    # the sphere's shading explains the window 0.10 better: evidence 0.90 + 0.2 x 0.90 > 0.91 + 0.2 x 0.80
+    fits = {0: 0.80, 1: 0.90, 2: 0.5}.get
+    ev = shaded_evidence(c, fits, 0.2)
+    own, others = ev(0, {1: 1})
+    assert own == pytest.approx(0.91 + 0.16) and others == {1: pytest.approx(0.90 + 0.18)}
+    new = settle_by_evidence(c, g, 0.5, keep, ev)
+    assert new.tolist() == [False, True, True]
+    p = class_posterior(c, g, 0.5, new, 0.01, ev)
+    assert p[0] == pytest.approx(1.0 / (1.0 + math.exp(-0.01 / 0.01)), abs=1e-5)   # the lead of 0.01
+    assert class_posterior(c, g, 0.5, new, 0.01)[0] < 0.5                # by z1 alone the cylinder's
+    # a smaller lead in shading leaves the fit's decision
+    ev = shaded_evidence(c, {0: 0.80, 1: 0.84}.get, 0.2)
+    assert settle_by_evidence(c, g, 0.5, keep, ev).tolist() == keep.tolist()
+    # a template without a surface (NaN) leaves the place to z1 alone
+    ev = shaded_evidence(c, {0: 0.8, 1: float("nan")}.get, 0.2)
+    assert ev(0, {1: 1}) == (pytest.approx(0.91), {1: pytest.approx(0.90)})
+    assert settle_by_evidence(c, g, 0.5, keep, ev).tolist() == keep.tolist()
+
+
+def test_settle_classes_weighs_shading_only_for_the_contrast_statistic_and_a_weight_above_zero():
+    c, g = candidates([(50, 50, 2, 0.91), (51, 50, 1, 0.90)])
+    fits = {0: 0.80, 1: 0.95}.get
+    assert settle_classes(c, g, DetectorConfig(shading_weight=0.2), fits)["class_id"].tolist() == [1]
+    for config in (DetectorConfig(shading_weight=0.0), DetectorConfig(statistic="thesis", shading_weight=0.2)):
+        assert settle_classes(c, g, config, fits)["class_id"].tolist() == [2]
+    # without shaded fits (the thesis statistic's path, templates made by hand) z1 decides
+    assert settle_classes(c, g, DetectorConfig(), None)["class_id"].tolist() == [2]
+    for bad in (-0.1, 11.0, float("nan")):
+        with pytest.raises(ValueError, match="shading_weight"):
+            DetectorConfig(shading_weight=bad)
