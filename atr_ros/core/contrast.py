@@ -215,8 +215,10 @@ def shaded_fit(X: np.ndarray, mask: np.ndarray, normals: np.ndarray, anchor: tup
     window) fitted by a constant surround and, inside the silhouette, brightness linear in the
     surface normal n (`Template.surface`): X = c + T (b + s . n). That is Lambertian shading
     under one unknown light s, unclamped, with an unknown albedo b: a sphere's bright cap and dark
-    limb, a box's or cylinder's lit top and shaded sides, all fitted by one model per class. 0 for
-    a flat window."""
+    limb, a box's or cylinder's lit top and shaded sides, all fitted by one model per class. The
+    least-squares fit goes through the 4 x 4 normal equations of the centred regressors (T and T n),
+    solved by eigen-decomposition so that collinear ones (a flat top, where T n_z = T) drop out.
+    0 for a flat window."""
     M, N = X.shape
     J, K = mask.shape
     r0, c0 = row - anchor[0] - margin, col - anchor[1] - margin
@@ -224,22 +226,32 @@ def shaded_fit(X: np.ndarray, mask: np.ndarray, normals: np.ndarray, anchor: tup
     a1, b1 = min(r0 + J + 2 * margin, M), min(c0 + K + 2 * margin, N)
     if a1 <= a0 or b1 <= b0:
         return 0.0
-    x = X[a0:a1, b0:b1].astype(np.float64).ravel()
-    inside = np.zeros((J + 2 * margin, K + 2 * margin), np.float64)
-    inside[margin:margin + J, margin:margin + K] = mask
-    n = np.zeros((J + 2 * margin, K + 2 * margin, 3), np.float64)
-    n[margin:margin + J, margin:margin + K] = normals
-    sel = np.s_[a0 - r0:a1 - r0, b0 - c0:b1 - c0]
-    t = inside[sel].ravel()
-    A = np.column_stack([t, n[sel].reshape(-1, 3) * t[:, None]])
-    x = x - x.mean()
-    total = float(x @ x)
-    if total <= FLAT_VARIANCE * len(x) or not t.any():
+    x = X[a0:a1, b0:b1].astype(np.float64)
+    # the part of the mask inside this crop (crop rows a0..a1 are mask rows a0 - r0 - margin ..)
+    m0, n0 = a0 - r0 - margin, b0 - c0 - margin
+    i0, j0 = max(m0, 0), max(n0, 0)
+    i1, j1 = min(m0 + x.shape[0], J), min(n0 + x.shape[1], K)
+    if i1 <= i0 or j1 <= j0:
         return 0.0
-    A -= A.mean(axis=0)
-    coef = np.linalg.lstsq(A, x, rcond=1e-8)[0]
-    fit = A @ coef
-    return float(np.clip(fit @ fit / total, 0.0, 1.0))
+    t = mask[i0:i1, j0:j1] > 0
+    inside = x[i0 - m0:i1 - m0, j0 - n0:j1 - n0][t]
+    A = np.empty((inside.size, 4))
+    A[:, 0] = 1.0
+    A[:, 1:] = normals[i0:i1, j0:j1][t]
+    n = x.size
+    mean = x.mean()
+    total = float(np.square(x - mean).sum())
+    if inside.size == 0 or total <= FLAT_VARIANCE * n:
+        return 0.0
+    # centred regressors over the whole window: column means are A's sums / n (zero outside T)
+    col_mean = A.sum(axis=0) / n
+    G = A.T @ A - n * (col_mean[:, None] * col_mean)
+    b = A.T @ inside - n * col_mean * mean
+    w, V = np.linalg.eigh(G)
+    keep = w > 1e-10 * max(float(w[-1]), 1e-300)
+    proj = V[:, keep].T @ b
+    explained = float(np.sum(proj * proj / w[keep]))
+    return min(max(explained / total, 0.0), 1.0)
 
 
 # --- the background's contrast distribution (false-alarm budget) ------------------------------

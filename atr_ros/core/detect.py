@@ -275,6 +275,21 @@ def rivals(cands: np.ndarray, gates: np.ndarray, overlap: float, i: int) -> dict
     return out
 
 
+class Rivals:
+    """`rivals` of one set of candidates, each place looked up once (the evidence settling and
+    the posterior ask for the same ones)."""
+
+    def __init__(self, cands: np.ndarray, gates: np.ndarray, overlap: float):
+        self.cands, self.gates, self.overlap = cands, gates, overlap
+        self._of: dict[int, dict] = {}
+
+    def __call__(self, i: int) -> dict[int, int]:
+        i = int(i)
+        if i not in self._of:
+            self._of[i] = rivals(self.cands, self.gates, self.overlap, i)
+        return self._of[i]
+
+
 def fit_evidence(cands: np.ndarray):
     """The evidence for each class at a place (`class_posterior`, `settle_by_evidence`): its
     silhouette's fit z1. Called as evidence(i, rivals) -> (candidate i's, {class: rival's})."""
@@ -304,7 +319,7 @@ def shaded_evidence(cands: np.ndarray, shaded, weight: float):
 
 
 def class_posterior(cands: np.ndarray, gates: np.ndarray, overlap: float, keep: np.ndarray,
-                    temperature: float, evidence=None) -> np.ndarray:
+                    temperature: float, evidence=None, rivals_of: Rivals | None = None) -> np.ndarray:
     """Per kept candidate, the probability that its class is the one in view among the classes
     that competed for the place (`rivals`): exp(e / tau) over the sum of it and each rival
     class's exp(e_c / tau), e the evidence (`fit_evidence`, z1, unless given), tau =
@@ -316,8 +331,9 @@ def class_posterior(cands: np.ndarray, gates: np.ndarray, overlap: float, keep: 
     if temperature <= 0 or len(cands) < 2:
         return out[keep]
     evidence = evidence or fit_evidence(cands)
+    rivals_of = rivals_of or Rivals(cands, gates, overlap)
     for i in np.flatnonzero(keep):
-        rv = rivals(cands, gates, overlap, int(i))
+        rv = rivals_of(i)
         if not rv:
             continue
         own, others = evidence(int(i), rv)
@@ -326,12 +342,13 @@ def class_posterior(cands: np.ndarray, gates: np.ndarray, overlap: float, keep: 
 
 
 def settle_by_evidence(cands: np.ndarray, gates: np.ndarray, overlap: float, keep: np.ndarray,
-                       evidence) -> np.ndarray:
+                       evidence, rivals_of: Rivals | None = None) -> np.ndarray:
     """The competition's places judged again by `evidence` (`shaded_evidence`): where a rival
     class's evidence is the larger, its candidate is kept instead. Returns the new keep mask."""
     keep = keep.copy()
+    rivals_of = rivals_of or Rivals(cands, gates, overlap)
     for i in np.flatnonzero(keep):
-        rv = rivals(cands, gates, overlap, int(i))
+        rv = rivals_of(i)
         if not rv:
             continue
         own, others = evidence(int(i), rv)
@@ -353,11 +370,13 @@ def settle_classes(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig
     if config.statistic != "contrast":
         return cands[keep]
     evidence = None
+    rivals_of = Rivals(cands, gates, config.class_overlap)
     if shaded is not None and config.shading_weight > 0:
         evidence = shaded_evidence(cands, shaded, config.shading_weight)
-        keep = settle_by_evidence(cands, gates, config.class_overlap, keep, evidence)
+        keep = settle_by_evidence(cands, gates, config.class_overlap, keep, evidence, rivals_of)
     kept = cands[keep]
-    kept["score"] *= class_posterior(cands, gates, config.class_overlap, keep, config.class_temperature, evidence)
+    kept["score"] *= class_posterior(cands, gates, config.class_overlap, keep, config.class_temperature, evidence,
+                                     rivals_of)
     return kept
 
 
