@@ -318,6 +318,19 @@ def shaded_evidence(cands: np.ndarray, shaded, weight: float):
     return evidence
 
 
+def contested(cands: np.ndarray, gates: np.ndarray, overlap: float, keep: np.ndarray, evidence=None,
+              rivals_of: Rivals | None = None):
+    """Each kept candidate whose place other classes compete for: (i, its rivals, its evidence,
+    the rivals' evidence by class), `evidence` being `fit_evidence` (z1) unless given."""
+    evidence = evidence or fit_evidence(cands)
+    rivals_of = rivals_of or Rivals(cands, gates, overlap)
+    for i in np.flatnonzero(keep):
+        rv = rivals_of(i)
+        if rv:
+            own, others = evidence(int(i), rv)
+            yield int(i), rv, own, others
+
+
 def class_posterior(cands: np.ndarray, gates: np.ndarray, overlap: float, keep: np.ndarray,
                     temperature: float, evidence=None, rivals_of: Rivals | None = None) -> np.ndarray:
     """Per kept candidate, the probability that its class is the one in view among the classes
@@ -330,13 +343,7 @@ def class_posterior(cands: np.ndarray, gates: np.ndarray, overlap: float, keep: 
     out = np.ones(len(cands))
     if temperature <= 0 or len(cands) < 2:
         return out[keep]
-    evidence = evidence or fit_evidence(cands)
-    rivals_of = rivals_of or Rivals(cands, gates, overlap)
-    for i in np.flatnonzero(keep):
-        rv = rivals_of(i)
-        if not rv:
-            continue
-        own, others = evidence(int(i), rv)
+    for i, rv, own, others in contested(cands, gates, overlap, keep, evidence, rivals_of):
         out[i] = 1.0 / (1.0 + np.sum(np.exp((np.array([others[c] for c in sorted(others)]) - own) / temperature)))
     return out[keep]
 
@@ -346,12 +353,7 @@ def settle_by_evidence(cands: np.ndarray, gates: np.ndarray, overlap: float, kee
     """The competition's places judged again by `evidence` (`shaded_evidence`): where a rival
     class's evidence is the larger, its candidate is kept instead. Returns the new keep mask."""
     keep = keep.copy()
-    rivals_of = rivals_of or Rivals(cands, gates, overlap)
-    for i in np.flatnonzero(keep):
-        rv = rivals_of(i)
-        if not rv:
-            continue
-        own, others = evidence(int(i), rv)
+    for i, rv, own, others in contested(cands, gates, overlap, keep.copy(), evidence, rivals_of):
         lead = max(others, key=others.get)
         if others[lead] > own:
             keep[i] = False
