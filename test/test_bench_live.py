@@ -32,7 +32,7 @@ def test_the_live_bench_counts_what_a_detector_process_answered_and_how_late():
     m = r["detector_rss"]
     assert m["samples"] >= seconds
     assert 50 * 1024 < m["first_kib"] <= m["max_kib"] and m["last_kib"] <= m["max_kib"] < 4 * 1024 * 1024
-    assert len(r["detector_rss_samples"]) == m["samples"]
+    assert len(r["detector_rss_samples"]) == m["samples"]     # a window this short: every sample
     assert m["change_percent"] == round(100.0 * (m["last_kib"] - m["first_kib"]) / m["first_kib"], 2)
 
 

@@ -10,8 +10,8 @@ The frames are sent at the rate until the first detections come back (the first 
 view renders its templates), then for SECONDS. Reported: images sent and answered in that
 window, the share processed (the detector keeps only the newest image, so the others are dropped
 by design), the latency of the answered ones (median, p95, p99, max), and the detector's resident
-memory over the window (sampled every RSS_SAMPLE_S: first, last, largest), so a long run at
-camera rate shows whether it stays flat.
+memory over the window (sampled every RSS_SAMPLE_S: first, last and largest after the first
+RSS_SETTLE_S, and every sample), so a long run at camera rate shows whether it stays flat.
 """
 from __future__ import annotations
 
@@ -25,8 +25,10 @@ import time
 START_S, FIRST_ANSWER_S = 60.0, 120.0
 #: Seconds for the last frames' answers after the window.
 TAIL_S = 2.0
-#: Seconds between samples of the detector's resident memory.
-RSS_SAMPLE_S = 1.0
+#: Seconds between samples of the detector's resident memory, and the first seconds of the window
+#: its summary leaves out (the caches fill while the looped frames' views are first rendered; all
+#: samples count in a shorter window).
+RSS_SAMPLE_S, RSS_SETTLE_S = 1.0, 30.0
 
 
 def bag_frames(path: str, ns: str | None) -> tuple[str, list[tuple]]:
@@ -177,7 +179,7 @@ def run_live_benchmark(bag: str, rate: float = 10.0, seconds: float = 20.0, ns: 
             "processed_share": len(answers) / len(stamps) if stamps else 0.0,
             "latency_ms": {"median": pct(50), "p95": pct(95), "p99": pct(99),
                            "max": float(lat.max()) if len(lat) else float("nan")},
-            "detector_alive": alive, "detector_rss": rss_summary(rss), "detector_rss_samples": rss,
+            "detector_alive": alive, "detector_rss": rss_summary(rss, RSS_SETTLE_S), "detector_rss_samples": rss,
             "cpus": os.cpu_count(),
             "load_average": [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None}
 
@@ -185,8 +187,8 @@ def run_live_benchmark(bag: str, rate: float = 10.0, seconds: float = 20.0, ns: 
 def format_table(r: dict) -> str:
     lat = r["latency_ms"]
     m = r.get("detector_rss")
-    rss_lines = [f"detector RSS over the window: first {m['first_kib'] / 1024:.1f} MiB, last "
-                 f"{m['last_kib'] / 1024:.1f} MiB, largest {m['max_kib'] / 1024:.1f} MiB "
+    rss_lines = [f"detector RSS over the window (from {RSS_SETTLE_S:g} s): first {m['first_kib'] / 1024:.1f} MiB, "
+                 f"last {m['last_kib'] / 1024:.1f} MiB, largest {m['max_kib'] / 1024:.1f} MiB "
                  f"({m['change_percent']:+.1f} %, {m['samples']} samples)"] if m else []
     return "\n".join([
         f"atr bench --live {r['bag']}: {r['namespace']} ({r['frames_in_bag']} frames looped) to a detector process "
