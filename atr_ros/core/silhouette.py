@@ -261,21 +261,23 @@ def render_silhouettes(model: RenderModel, camera: PinholeCamera, pose: CameraPo
         out[y] = Template(mask=m, azimuth=azimuths[y],
                           offset=(float(uv_g[1] - (row0 + wr)), float(uv_g[0] - (col0 + wc))),
                           top=_top_region(cov, n + y, S, mask, row0, col0),
-                          surface=Surface(model, camera, p_cam[y], m, (row0, col0)))
+                          surface=Surface(model, camera, pose, g, yaws[y], m, (row0, col0)))
     return out
 
 
 class Surface:
-    """Where one silhouette came from (the model's vertices in the camera's optical frame, the
-    mask and its top-left pixel), so its surface normals can be found when first asked: rendering
-    them for every template would cost more than the silhouettes, and only templates at competing
-    candidates need them (`atr_ros.core.contrast.shaded_fit`)."""
+    """Where one silhouette came from (the model, the camera and its pose, the ground point and
+    yaw it was placed at, the mask and its top-left pixel), so its surface normals can be found
+    when first asked: rendering them for every template would cost more than the silhouettes,
+    and only templates at competing candidates need them (`atr_ros.core.contrast.shaded_fit`).
+    It keeps the view, not the projected vertices, so a cached bank holds little per template."""
 
-    __slots__ = ("_model", "_camera", "_p_cam", "_mask", "_origin", "_normals", "_lock")
+    __slots__ = ("_model", "_camera", "_pose", "_ground_point", "_yaw", "_mask", "_origin", "_normals", "_lock")
 
-    def __init__(self, model: RenderModel, camera: PinholeCamera, p_cam: np.ndarray, mask: np.ndarray,
-                 origin: tuple[int, int]):
-        self._model, self._camera, self._p_cam, self._mask, self._origin = model, camera, p_cam, mask, origin
+    def __init__(self, model: RenderModel, camera: PinholeCamera, pose: CameraPose, ground_point: np.ndarray,
+                 yaw: float, mask: np.ndarray, origin: tuple[int, int]):
+        self._model, self._camera, self._pose = model, camera, pose
+        self._ground_point, self._yaw, self._mask, self._origin = ground_point, float(yaw), mask, origin
         self._normals = None
         self._lock = threading.Lock()
 
@@ -286,8 +288,10 @@ class Surface:
         centre (a pixel at least half covered whose centre is not) and outside the silhouette."""
         with self._lock:
             if self._normals is None:
-                self._normals = surface_normals(self._model, self._camera, self._p_cam, self._mask,
-                                                self._origin)
+                # the vertices exactly as render_silhouettes placed them
+                world = np.einsum("ij,nj->ni", yaw_matrix(self._yaw), self._model.vertices) + self._ground_point
+                p_cam = (world - self._pose.t) @ self._pose.R
+                self._normals = surface_normals(self._model, self._camera, p_cam, self._mask, self._origin)
             return self._normals
 
 
