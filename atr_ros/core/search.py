@@ -92,7 +92,8 @@ class Layout:
     union: np.ndarray           # Ju x Ku float32 0/1
     matrix: np.ndarray          # (Ju*Ku, A) float32
     #: (Ju*Ku, A) float32: each template's top region (Template.top) embedded like its mask;
-    #: zero columns for templates without one (or whose top is the whole silhouette)
+    #: zero columns for templates without one (or whose top is the whole silhouette); None when
+    #: no template has one
     top_matrix: np.ndarray | None = None
     top_inside: np.ndarray | None = None    # (A,) pixels of each top region (0: none)
 
@@ -202,12 +203,14 @@ def layout_of(masks, tops=None) -> Layout:
         t = tops[a]
         if t is not None and t.sum() < m.sum():
             top_matrix[a, r0:r0 + m.shape[0], c0:c0 + m.shape[1]] = t
+    top_inside = top_matrix.reshape(len(masks), -1).sum(axis=1, dtype=np.float64)
     return Layout(masks=masks, shapes=shapes, centres=centres,
                   inside=np.array([m.sum(dtype=np.float64) for m in masks]),
                   anchor=(int(up), int(left)), canvas=(ju, ku), union=matrix.max(axis=0),
                   matrix=np.ascontiguousarray(matrix.reshape(len(masks), -1).T),
-                  top_matrix=np.ascontiguousarray(top_matrix.reshape(len(masks), -1).T),
-                  top_inside=top_matrix.reshape(len(masks), -1).sum(axis=1, dtype=np.float64))
+                  # no top region at all (an azimuth group's layout): no matrix of zeros to keep
+                  top_matrix=np.ascontiguousarray(top_matrix.reshape(len(masks), -1).T) if top_inside.any() else None,
+                  top_inside=top_inside)
 
 
 def azimuth_groups(layout: Layout, ratio: float = GROUP_RATIO) -> list[list[int]]:
