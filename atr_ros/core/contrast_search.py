@@ -197,7 +197,7 @@ def _mask_integrals(prep: PreparedClass, templates: tuple[int, ...]):
     if hit is None:
         ints = [_mask_integral(prep, a) for a in templates]
         shape = np.max([i.shape for i in ints], axis=0)
-        stack = np.zeros((len(ints), shape[0], shape[1]), np.float64)
+        stack = np.zeros((len(ints), shape[0], shape[1]), np.int32)     # pixel counts: exact, half of float64
         for k, i in enumerate(ints):
             stack[k, :i.shape[0], :i.shape[1]] = i
         sides = np.array([(i.shape[0] - 1, i.shape[1] - 1) for i in ints], np.int64)
