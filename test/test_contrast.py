@@ -127,6 +127,39 @@ def test_the_proxy_at_single_centres_equals_the_proxy_over_the_rectangle():
     assert np.array_equal(grid_r, dense_r[::2, ::2])
 
 
+def test_the_grid_first_evaluation_keeps_the_grid_and_the_neighbours_of_good_fits_only():
+    """`_grid_first`: every seed on the every-other-centre grid is evaluated; an off-grid seed only
+    when a grid seed within a pixel fits within GRID_FIT_SLACK of t1 (either polarity asked);
+    the values are those of evaluating the kept seeds directly, in seed order."""
+    from atr_ros.core import contrast_search as cs
+    rows, cols = np.divmod(np.arange(12 * 14), 14)
+    z = np.full(len(rows), 0.1)
+    good = (rows == 4) & (cols == 6)                    # a grid seed fitting just within the slack
+    z[good] = 0.7 - cs.GRID_FIT_SLACK + 0.01
+    z[(rows == 4) & (cols == 7)] = 0.95                 # an off-grid seed next to it
+    z[(rows == 9) & (cols == 9)] = 0.95                 # an off-grid seed with no good grid neighbour
+    z[(rows == 10) & (cols == 2)] = -0.9                # a grid seed fitting a dark target
+    asked = []
+
+    def evaluate(k):
+        asked.append(k)
+        r = np.stack([z[k], z[k] - 0.05], axis=1)
+        return r, 2 * r
+
+    for polarities, dark_kept in (((0,), False), ((0, 1), True)):
+        asked.clear()
+        at, r, delta = cs._grid_first(evaluate, rows, cols, 0.7, polarities)
+        on_grid = (rows % 2 == 0) & (cols % 2 == 0)
+        near = lambda r0, c0: (np.abs(rows - r0) <= 1) & (np.abs(cols - c0) <= 1) & ~on_grid
+        want = on_grid | near(4, 6) | (near(10, 2) if dark_kept else False)
+        assert np.array_equal(at, np.flatnonzero(want))
+        assert np.array_equal(r[:, 0], z[at]) and np.array_equal(delta, 2 * r)
+        assert len(asked) == 2 and np.all(on_grid[asked[0]]) and not np.any(on_grid[asked[1]])
+        assert not want[(rows == 9) & (cols == 9)].any()
+    at, r, _ = cs._grid_first(evaluate, rows[:0], cols[:0], 0.7, (0,))      # no seeds
+    assert len(at) == 0 and r.shape == (0, 2)
+
+
 def test_the_frame_s_padded_integral_images_are_those_of_the_padded_frame():
     """Bit for bit numpy's cumulative sums of the zero-padded frame (`contrast.integral` runs the
     column sums row by row)."""

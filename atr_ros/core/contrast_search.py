@@ -19,7 +19,9 @@ band share one background and, in the fast mode, one screen.
   t1 - `SCREEN_FIT_SLACK` are kept where they peak; the full-resolution centres around those
   peaks pass the same screen one by one (from the same correlation) and are evaluated exactly,
   every template of their tile at once (gathered windows times the templates, one matrix
-  product per tile, the rest for the whole band).
+  product per tile, the rest for the whole band). A class of many azimuths evaluates each run's
+  seeds on the every-other-centre grid first and the others only next to a grid seed that
+  nearly fits (`GRID_FIT_SLACK`).
   Unlike the thesis statistic's screen (`atr_ros.core.search`), this is not a bound: no bound
   on a normalised correlation over unknown azimuths survives sensor noise (the positive part of
   the noise over the union of azimuths outweighs any contrast). The screen's slack is measured
@@ -58,6 +60,14 @@ PEAK_RADIUS = 2
 PEAK_REACH = 1
 #: Full-resolution centres within this many pixels of a kept grid point are screened one by one.
 GRID_REACH = 1
+#: A class of many azimuths evaluates each run's seeds on the every-other-centre grid first, then
+#: the others next to (within a pixel of) a grid seed whose best z1 reaches t1 less this: z1
+#: moves little over a pixel (the suite's nadir and oblique tuning frames and swarm3's: of the
+#: off-grid centres with z1 >= t1, 99.99 % lie within 0.1 of their best grid neighbour, 99 %
+#: within 0.03).
+#: It evaluates about two fifths of the seeds; a class of few azimuths evaluates all of its seeds
+#: at once, where the second pass would cost more than it saves.
+GRID_FIT_SLACK = 0.1
 #: A class with at most this many templates evaluates all of them at every seed; one with more,
 #: each azimuth run's templates at that run's seeds.
 ALL_TEMPLATES_UP_TO = 12
@@ -724,6 +734,37 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
     return {p: S1.concat(v) for p, v in parts.items()}, backgrounds
 
 
+def _grid_first(evaluate, rows: np.ndarray, cols: np.ndarray, t1: float, polarities):
+    """The seeds (rect-relative rows, cols) worth evaluating exactly, and their values: those on
+    the every-other-centre grid, then those within a pixel of a grid seed whose best z1 (over the
+    templates and polarities) reaches t1 - GRID_FIT_SLACK. `evaluate(k)` gives (r, delta) at the
+    seeds of index k; returns the indices evaluated (increasing) with their (r, delta)."""
+    on_grid = (rows % 2 == 0) & (cols % 2 == 0)
+    first, rest = np.flatnonzero(on_grid), np.flatnonzero(~on_grid)
+    r, delta = evaluate(first)
+    if not len(rest) or not len(first):
+        return first, r, delta
+    best = np.max([(r if p == 0 else -r).max(axis=1) for p in polarities], axis=0)
+    hot = first[best >= t1 - GRID_FIT_SLACK]
+    if not len(hot):
+        return first, r, delta
+    H, W = int(rows.max()) + 2, int(cols.max()) + 2
+    hot_map = np.zeros((H, W), bool)
+    hot_map[rows[hot], cols[hot]] = True
+    near = np.zeros(len(rest), bool)
+    for dr in (-1, 0, 1):
+        rr = contrast.clamp(rows[rest] + dr, 0, H - 1)
+        for dc in (-1, 0, 1):
+            near |= hot_map[rr, contrast.clamp(cols[rest] + dc, 0, W - 1)]
+    second = rest[near]
+    if not len(second):
+        return first, r, delta
+    r2, delta2 = evaluate(second)
+    at = np.concatenate([first, second])
+    order = np.argsort(at, kind="stable")
+    return at[order], np.concatenate([r, r2])[order], np.concatenate([delta, delta2])[order]
+
+
 def _evaluate_union(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap, seeds, rect, t1: float,
                     polarities) -> dict[int, S1]:
     """S1 per polarity from every template of each tile at the union of the runs' seeds (each
@@ -762,7 +803,9 @@ def _evaluate_runs(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap, 
             continue
         # every tile evaluates A templates: a shorter subset repeats its last (argmax keeps the first)
         padded = [tuple(s) + (s[-1],) * (A - len(s)) if s else (0,) * A for s in subsets]
-        r, delta = evaluate_tiles(img, preps, t, rr + rect[0], cc + rect[2], padded)
+        at, r, delta = _grid_first(lambda k: evaluate_tiles(img, preps, t[k], rr[k] + rect[0], cc[k] + rect[2],
+                                                            padded), rr, cc, t1, polarities)
+        rr, cc, t = rr[at], cc[at], t[at]
         names = np.array(padded, np.int64)[t]
         for p in polarities:
             a, z, d = _best(r, delta, p)
