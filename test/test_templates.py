@@ -409,6 +409,18 @@ def test_bank_arguments(models):
 
 
 # -- the rasteriser --------------------------------------------------------------------------
+def test_pooling_the_samples_counts_each_pixel_s_samples():
+    """`pool_half_covered`: a pixel is in when at least half of its S x S samples are."""
+    from atr_ros.core.raster import pool_half_covered
+    rng = np.random.default_rng(3)
+    for S, (R, C) in [(1, (5, 7)), (2, (8, 6)), (3, (9, 12)), (4, (40, 28)), (5, (15, 10))]:
+        fine = rng.random((R, C)) < rng.random()
+        counts = np.array([[fine[i * S:(i + 1) * S, j * S:(j + 1) * S].sum() for j in range(C // S)]
+                           for i in range(R // S)])
+        got = pool_half_covered(fine, S)
+        assert got.dtype == bool and np.array_equal(got, counts * 2 >= S * S)
+
+
 def test_rasteriser_samples_pixel_centres_with_the_top_left_rule():
     sq = np.array([[-0.4, -0.4], [2.4, -0.4], [2.4, 1.4], [-0.4, 1.4]])   # centres (0..2, 0..1)
     exact = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]])    # edges through centres

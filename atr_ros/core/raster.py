@@ -202,5 +202,14 @@ def pool_half_covered(fine: np.ndarray, S: int) -> np.ndarray:
     if S == 1:
         return fine
     R, C = fine.shape
-    counts = fine.reshape(R // S, S, C // S, S).sum(axis=(1, 3), dtype=np.int32)
+    # sample rows, then sample columns, added slice by slice: numpy's sum over the two strided
+    # axes of a boolean array costs several times as much (the same integer counts)
+    samples = fine.view(np.uint8).reshape(R // S, S, C // S, S)
+    dtype = np.uint16 if 2 * S * S < 1 << 16 else np.int64
+    by_row = samples[:, 0].astype(dtype)
+    for j in range(1, S):
+        by_row += samples[:, j]
+    counts = by_row[..., 0].copy()
+    for j in range(1, S):
+        counts += by_row[..., j]
     return counts * 2 >= S * S

@@ -219,9 +219,10 @@ def azimuth_groups(layout: Layout, ratio: float = GROUP_RATIO) -> list[list[int]
     unions = (layout.matrix.T > 0).astype(np.float32)          # (G, Ju*Ku)
     mins = layout.inside.astype(np.float64).copy()
     groups = [[a] for a in range(len(mins))]
+    counts = unions.sum(axis=1, dtype=np.float64)
+    common = unions @ unions.T          # pixels two groups' unions share (exact integers in float32)
     while len(groups) > 1:
-        counts = unions.sum(axis=1, dtype=np.float64)
-        size = counts[:, None] + counts[None, :] - (unions @ unions.T)
+        size = counts[:, None] + counts[None, :] - common
         merged = size / np.minimum(mins[:, None], mins[None, :])
         np.fill_diagonal(merged, np.inf)
         i, j = np.unravel_index(int(np.argmin(merged)), merged.shape)
@@ -234,6 +235,11 @@ def azimuth_groups(layout: Layout, ratio: float = GROUP_RATIO) -> list[list[int]
         del groups[j]
         unions = np.delete(unions, j, axis=0)
         mins = np.delete(mins, j)
+        # only the merged group's counts change
+        counts = np.delete(counts, j)
+        counts[i] = unions[i].sum(dtype=np.float64)
+        common = np.delete(np.delete(common, j, axis=0), j, axis=1)
+        common[i, :] = common[:, i] = unions @ unions[i]
     return sorted(groups)
 
 
