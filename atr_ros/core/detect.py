@@ -519,7 +519,7 @@ def _contrast_candidates(X, classes, preps, config, frame_pixels):
     M, N = X.shape
     for ct, prep in zip(classes, preps):
         tiles = [cs.TileClass((0, M, 0, N), prep)]
-        trials = len(prep.layout.groups) * frame_pixels / float(prep.shapes[0].prod())
+        trials = len(prep.layout.group_indices) * frame_pixels / float(prep.shapes[0].prod())
         s1, (background,) = cs.search_class(img, tiles, 0, ct.t1, config.polarity_codes, config.mode, trials)
         for polarity, s in s1.items():
             keep = cluster_s1(s, tiles, config.cluster_factor)

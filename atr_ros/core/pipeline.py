@@ -255,7 +255,7 @@ class DetectorPipeline:
                 central = int(np.argmin([abs((t.rect[0] + t.rect[1]) / 2 - gray.shape[0] / 2) +
                                          abs((t.rect[2] + t.rect[3]) / 2 - gray.shape[1] / 2) for t in tcs]))
                 prep0 = tcs[central].prep
-                trials = len(prep0.layout.groups) * gray.size / float(prep0.shapes[0].prod())
+                trials = len(prep0.layout.group_indices) * gray.size / float(prep0.shapes[0].prod())
                 found_band, backgrounds = cs.search_class(img, tcs, central, t1, pol, config.mode, trials,
                                                           self.models[cid].symmetry, self.bank.azimuth_step)
                 for p, s1 in found_band.items():

@@ -51,6 +51,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import scipy.fft as sfft
@@ -163,12 +164,22 @@ class Group:
 
 @dataclass
 class ClassLayout:
-    """All of a class's templates (`full`), their azimuth groups, and layouts of subsets of them
-    (by template indices: the contrast search's azimuth runs), made on first use."""
+    """All of a class's templates (`full`), their azimuth groups (`group_indices`; each group's
+    own Layout in `groups`, laid out on first use: only the thesis statistic's screen searches
+    by group), and layouts of subsets of them (by template indices: the contrast search's
+    azimuth runs), made on first use."""
 
     full: Layout
-    groups: list
+    group_indices: list
     sub_layouts: dict = field(default_factory=dict)
+
+    @cached_property
+    def groups(self) -> list:
+        out = []
+        for idx in self.group_indices:
+            sub = layout_of([self.full.masks[a] for a in idx])
+            out.append(Group(indices=np.array(idx, np.int64), layout=sub, min_inside=float(sub.inside.min())))
+        return out
 
 
 def anchored_spectrum(mask: np.ndarray, anchor: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:
@@ -246,11 +257,7 @@ def azimuth_groups(layout: Layout, ratio: float = GROUP_RATIO) -> list[list[int]
 def class_layout(masks, tops=None) -> ClassLayout:
     """The ClassLayout of these template masks (and top regions): all of them and their azimuth groups."""
     full = layout_of(masks, tops)
-    groups = []
-    for idx in azimuth_groups(full, GROUP_RATIO):
-        sub = layout_of([full.masks[a] for a in idx])
-        groups.append(Group(indices=np.array(idx, np.int64), layout=sub, min_inside=float(sub.inside.min())))
-    return ClassLayout(full=full, groups=groups)
+    return ClassLayout(full=full, group_indices=azimuth_groups(full, GROUP_RATIO))
 
 
 class LayoutCache:
