@@ -7,6 +7,7 @@
   ros__parameters:
     targets_file: ""            # empty: the installed config/targets.yaml (list order = class_id)
     statistic: contrast         # contrast (contrast-invariant, default) or thesis (eqs. 3.2-3.3 exactly)
+    dark_t2_allowance: 0.25     # run time; dark-polarity candidates are declared with T2 lowered by this (their cast shadow is in their surround)
     false_alarm_budget: 0.05    # run time; expected false alarms per frame the decision may make (0: thresholds alone)
     min_surround_inside: 0.5    # run time; a candidate cut by the image border is declared with this much of its surround seen
     class_temperature: 0.01     # run time; a candidate another class fits about as well is unsure of its class: score x posterior (0: off)
@@ -31,7 +32,7 @@
     cluster_factor: 0.5         # run time; one target per cluster_factor * (J + K) pixels (thesis: 1.0)
     default_t1: 0.7             # T1 on z1 for classes the targets file gives no thresholds (with the
                                 # contrast statistic: how well the silhouette fits, a correlation)
-    default_t2: 0.6             # T2 on z2 for those classes
+    default_t2: 0.85            # T2 on z2 for those classes (clutter at T1 mostly has z2 below it: docs/suite.md)
     nominal_altitude: 0.0       # run time; without a pose, search as from nadir at this height (0: skip such frames)
     competition: fit            # run time; how overlapping classes are ranked: fit (z1), score or raw (eq. 3.1)
     threads: 1                  # worker threads for a frame (the classes side by side); 0: one per CPU

@@ -217,6 +217,29 @@ def test_a_dark_target_is_found_by_the_default_polarity_and_has_the_same_scores_
     assert not detect(X, cls, DetectorConfig(polarity="bright"))["declared"].any()
 
 
+def test_a_dark_target_s_shadow_in_its_surround_is_allowed_for_by_dark_t2_allowance():
+    """A dark disk with its cast shadow (as dark) beside it: z2 sees the shadow as target-like
+    surround. Between T2 - dark_t2_allowance and T2 it is declared with the allowance, not
+    without; the same scene inverted (a bright target, its bright 'shadow') is not: the
+    allowance is the dark polarity's only."""
+    rng = np.random.default_rng(7)
+    X = (0.7 + 0.02 * rng.standard_normal((80, 80))).clip(0, 1).astype(np.float32)
+    paste(X, disk_mask(7), 40, 40, 0.2)
+    X[36:45, 48:54] = 0.2                                 # the shadow, joined to the disk's right
+    cls = [ClassTemplates(0, "disk", [Template(disk_mask(7), 0.0, (0.0, 0.0))], t1=0.5, t2=0.3)]
+    z2 = float(detect(X, cls, DetectorConfig(false_alarm_budget=0.0))[0]["z2"])
+    assert 0.5 < z2 < 0.95
+    cls[0] = ClassTemplates(0, "disk", cls[0].templates, t1=0.5, t2=z2 + 0.04)
+    for allowance, want in ((0.0, 0), (0.05, 1)):
+        cfg = DetectorConfig(false_alarm_budget=0.0, dark_t2_allowance=allowance)
+        dark = detect(X, cls, cfg)
+        assert dark[0]["polarity"] == 1 and dark[0]["declared"] == want
+        bright = detect(np.float32(1) - X, cls, cfg)
+        assert bright[0]["polarity"] == 0 and bright[0]["declared"] == 0
+    with pytest.raises(ValueError, match="dark_t2_allowance"):
+        DetectorConfig(dark_t2_allowance=1.5)
+
+
 def test_second_metric_sees_a_stripe_through_the_surround_and_a_half_filled_disk():
     inside_full = np.full(100, 0.9)
     clean = np.full(140, 0.2)

@@ -135,9 +135,11 @@ def test_swarm_fused_beats_every_single_uav(swarm):
     print("\n" + "\n".join(lines))
     for ns, r in res.items():
         (pd_s, fa_s), (pd_f, fa_f) = pd_fa(r["single"]), pd_fa(r["fused"])
-        # never worse on either, better on one: higher Pd at equal or fewer false alarms, or the
-        # same Pd with fewer false alarms (the pooled Pd below must rise too)
-        assert fa_f <= fa_s and pd_f >= pd_s and (pd_f > pd_s or fa_f < fa_s), lines
+        # never worse on either, better on one where the UAV alone is not already perfect: higher
+        # Pd at equal or fewer false alarms, or the same Pd with fewer false alarms (the pooled Pd
+        # below must rise too)
+        perfect = pd_s == 1.0 and fa_s == 0.0
+        assert fa_f <= fa_s and pd_f >= pd_s and (pd_f > pd_s or fa_f < fa_s or perfect), lines
     total = [sum(r[k][i] for r in res.values()) for k in ("single", "fused") for i in range(4)]
     assert np.isfinite(total).all()
     assert total[4] / total[5] > total[0] / total[1]

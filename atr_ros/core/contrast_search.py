@@ -838,7 +838,7 @@ def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, c
             polarity: int, config, expected: np.ndarray, share: float):
     """Candidate records (CANDIDATE_DTYPE) of the kept S1 centres and their J + K gates: z2 (S2),
     score = significance x (a z1 + (1 - a) z2), declared = z1 >= t1 (S1 holds only those),
-    z2 >= t2, enough of the surround inside the frame and, with a false-alarm budget, no more
+    z2 >= t2 (less config.dark_t2_allowance for the dark polarity), enough of the surround inside the frame and, with a false-alarm budget, no more
     expected background candidates this strong than the class's and polarity's share.
     `expected` is `Background.expected_false_alarms` of every kept centre, `share` the class's and
     polarity's share of the budget."""
@@ -863,7 +863,8 @@ def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, c
         rec["score"] = float(contrast.weight_of_evidence(e)) * (config.a * z1 + (1 - config.a) * z2)
         rec["Z1"], rec["Z2"] = z1, z2
         rec["polarity"] = polarity
-        declared = z2 >= t2 and frac >= config.min_surround_inside
+        gate_t2 = t2 - config.dark_t2_allowance if polarity == 1 else t2
+        declared = z2 >= gate_t2 and frac >= config.min_surround_inside
         if config.false_alarm_budget > 0:
             declared = declared and e <= share
         rec["declared"] = declared

@@ -105,6 +105,7 @@ class DetectorConfig:
     competition: str = SPECS["competition"].default
     statistic: str = SPECS["statistic"].default
     min_surround_inside: float = SPECS["min_surround_inside"].default
+    dark_t2_allowance: float = SPECS["dark_t2_allowance"].default
     false_alarm_budget: float = SPECS["false_alarm_budget"].default
     class_temperature: float = SPECS["class_temperature"].default
     shading_weight: float = SPECS["shading_weight"].default
@@ -127,6 +128,7 @@ class DetectorConfig:
         if self.statistic not in STATISTICS:
             raise ValueError(f"statistic must be one of {', '.join(STATISTICS)}, got {self.statistic!r}")
         _unit("min_surround_inside", self.min_surround_inside)
+        _unit("dark_t2_allowance", self.dark_t2_allowance)
         b = self.false_alarm_budget
         if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) or b < 0:
             raise ValueError(f"false_alarm_budget must be a number >= 0, got {b!r}")

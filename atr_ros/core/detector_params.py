@@ -30,6 +30,10 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("min_surround_inside", 0.5, "a candidate whose window reaches past the image border is "
               "declared only when at least this fraction of its surround lies inside the image (the "
               "rest is unknown, not clean)", range=(0.0, 1.0)),
+    ParamSpec("dark_t2_allowance", 0.25, "contrast statistic: a dark-polarity candidate is declared with T2 "
+              "lowered by this much (a dark target's own cast shadow is dark too and lies in its surround, "
+              "where z2 counts it as target-like; a bright target's shadow is on the background's side); "
+              "0: one T2 for both polarities", range=(0.0, 1.0)),
     ParamSpec("false_alarm_budget", 0.05, "contrast statistic: expected false alarms per frame the decision "
               "may make (shared by the classes and polarities), judged against each image's own background "
               "contrast; 0: declare by the thresholds alone", range=(0.0, 100.0)),
@@ -76,7 +80,7 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
               range=(4, 100000)),
     ParamSpec("default_t1", 0.7, "threshold T1 on z1 for classes the targets file gives none",
               range=(0.0, 1.0), read_only=True),
-    ParamSpec("default_t2", 0.6, "threshold T2 on z2 for classes the targets file gives none",
+    ParamSpec("default_t2", 0.85, "threshold T2 on z2 for classes the targets file gives none",
               range=(0.0, 1.0), read_only=True),
     ParamSpec("nominal_altitude", 0.0, "without a pose, search as if seen from nadir at this "
               "height (detections then have no world position); 0: skip frames without a pose",
@@ -166,7 +170,8 @@ def _detector_config(p):
     return DetectorConfig(a=p.a, binarize_threshold=p.binarize_threshold, polarity=p.polarity,
                           mode=p.search_mode, margin=p.template_margin, cluster_factor=p.cluster_factor,
                           competition=p.competition, statistic=p.statistic,
-                          min_surround_inside=p.min_surround_inside, false_alarm_budget=p.false_alarm_budget,
+                          min_surround_inside=p.min_surround_inside, dark_t2_allowance=p.dark_t2_allowance,
+                          false_alarm_budget=p.false_alarm_budget,
                           class_temperature=p.class_temperature, shading_weight=p.shading_weight)
 
 
