@@ -61,7 +61,7 @@ PEAK_REACH = 1
 #: Full-resolution centres within this many pixels of a kept grid point are screened one by one.
 GRID_REACH = 1
 #: A class of many azimuths evaluates each run's seeds on the every-other-centre grid first, then
-#: the others next to (within a pixel of) a grid seed whose best z1 reaches t1 less this: z1
+#: the others next to (within GRID_REACH of) a grid seed whose best z1 reaches t1 less this: z1
 #: moves little over a pixel (the suite's nadir and oblique tuning frames and swarm3's: of the
 #: off-grid centres with z1 >= t1, 99.99 % lie within 0.1 of their best grid neighbour, 99 %
 #: within 0.03).
@@ -592,12 +592,18 @@ def _grid_seeds(gi: np.ndarray, gj: np.ndarray, shape) -> tuple[np.ndarray, np.n
     if not len(gi):
         z = np.zeros(0, np.int64)
         return z, z
+    return np.nonzero(_near_grid(gi, gj, shape))
+
+
+def _near_grid(gi: np.ndarray, gj: np.ndarray, shape) -> np.ndarray:
+    """A boolean map of rect (`shape`) marking the centres within GRID_REACH pixels of the
+    points (gi, gj) of its every-other-centre grid."""
     out = np.zeros(shape, bool)
     for dr in range(-GRID_REACH, GRID_REACH + 1):
         rr = contrast.clamp(2 * gi + dr, 0, shape[0] - 1)
         for dc in range(-GRID_REACH, GRID_REACH + 1):
             out[rr, contrast.clamp(2 * gj + dc, 0, shape[1] - 1)] = True
-    return np.nonzero(out)
+    return out
 
 
 class _ScreenMap:
@@ -736,8 +742,8 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
 
 def _grid_first(evaluate, rows: np.ndarray, cols: np.ndarray, t1: float, polarities):
     """The seeds (rect-relative rows, cols) worth evaluating exactly, and their values: those on
-    the every-other-centre grid, then those within a pixel of a grid seed whose best z1 (over the
-    templates and polarities) reaches t1 - GRID_FIT_SLACK. `evaluate(k)` gives (r, delta) at the
+    the every-other-centre grid, then those within GRID_REACH of a grid seed whose best z1 (over
+    the templates and polarities) reaches t1 - GRID_FIT_SLACK. `evaluate(k)` gives (r, delta) at the
     seeds of index k; returns the indices evaluated (increasing) with their (r, delta)."""
     on_grid = (rows % 2 == 0) & (cols % 2 == 0)
     first, rest = np.flatnonzero(on_grid), np.flatnonzero(~on_grid)
@@ -748,15 +754,8 @@ def _grid_first(evaluate, rows: np.ndarray, cols: np.ndarray, t1: float, polarit
     hot = first[best >= t1 - GRID_FIT_SLACK]
     if not len(hot):
         return first, r, delta
-    H, W = int(rows.max()) + 2, int(cols.max()) + 2
-    hot_map = np.zeros((H, W), bool)
-    hot_map[rows[hot], cols[hot]] = True
-    near = np.zeros(len(rest), bool)
-    for dr in (-1, 0, 1):
-        rr = contrast.clamp(rows[rest] + dr, 0, H - 1)
-        for dc in (-1, 0, 1):
-            near |= hot_map[rr, contrast.clamp(cols[rest] + dc, 0, W - 1)]
-    second = rest[near]
+    near = _near_grid(rows[hot] // 2, cols[hot] // 2, (int(rows.max()) + 2, int(cols.max()) + 2))
+    second = rest[near[rows[rest], cols[rest]]]
     if not len(second):
         return first, r, delta
     r2, delta2 = evaluate(second)
@@ -838,13 +837,15 @@ def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, c
             polarity: int, config, expected: np.ndarray, share: float):
     """Candidate records (CANDIDATE_DTYPE) of the kept S1 centres and their J + K gates: z2 (S2),
     score = significance x (a z1 + (1 - a) z2), declared = z1 >= t1 (S1 holds only those),
-    z2 >= t2 (less config.dark_t2_allowance for the dark polarity), enough of the surround inside the frame and, with a false-alarm budget, no more
-    expected background candidates this strong than the class's and polarity's share.
+    z2 >= t2 (less config.dark_t2_allowance for the dark polarity), enough of the surround inside
+    the frame and, with a false-alarm budget, no more expected background candidates this strong
+    than the class's and polarity's share.
     `expected` is `Background.expected_false_alarms` of every kept centre, `share` the class's and
     polarity's share of the budget."""
     idx = np.flatnonzero(keep) if keep.dtype == bool else np.asarray(keep)
     out = np.zeros(len(idx), CANDIDATE_DTYPE)
     gate = np.zeros(len(idx))
+    gate_t2 = t2 - config.dark_t2_allowance if polarity == 1 else t2
     for j, i in enumerate(idx):
         prep = tiles[int(s1.tile[i])].prep
         a = int(s1.template[i])
@@ -863,7 +864,6 @@ def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, c
         rec["score"] = float(contrast.weight_of_evidence(e)) * (config.a * z1 + (1 - config.a) * z2)
         rec["Z1"], rec["Z2"] = z1, z2
         rec["polarity"] = polarity
-        gate_t2 = t2 - config.dark_t2_allowance if polarity == 1 else t2
         declared = z2 >= gate_t2 and frac >= config.min_surround_inside
         if config.false_alarm_budget > 0:
             declared = declared and e <= share
