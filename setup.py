@@ -35,7 +35,7 @@ setup(
     # rclpy and the message packages come from the ROS distribution in a workspace, and from
     # the ros-jazzy-* wheels in the venv (requirements.txt pins every version).
     # (OpenCV is left out: ROS's python3-opencv installs no distribution metadata of that name)
-    install_requires=["setuptools", "numpy", "scipy", "trimesh", "mcap", "PyYAML", "matplotlib",
+    install_requires=["setuptools", "numpy", "numba", "scipy", "trimesh", "mcap", "PyYAML", "matplotlib",
                       "scikit-image", "threadpoolctl"],
     zip_safe=False,
     maintainer="atr_ros maintainers",

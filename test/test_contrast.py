@@ -55,6 +55,42 @@ def test_both_evaluations_give_pearsons_r_over_the_pixels_inside_the_image(row, 
     assert at_d[0, 0] == pytest.approx(dense_d[0, row, col], abs=1e-4)
 
 
+@pytest.mark.parametrize("row,col", [(30, 40), (12, 25)])
+def test_the_two_region_fit_is_the_share_of_the_window_s_variance_its_three_regions_explain(row, col):
+    """With a top region, z = sign(mu_top - mu_out) sqrt(SS_between / SS_total) over the three
+    regions (top, rest of the silhouette, surround), computed here from the window's pixels;
+    the FFT path and the gathered path give it, and the broadcasting front door to the same
+    compiled fit gives it from the sums."""
+    from atr_ros.core import contrast_search as cs
+    from atr_ros.core.search import prepare
+    rng = np.random.default_rng(5)
+    X = rng.random((60, 80)).astype(np.float32)
+    mask = disk_mask(6)
+    top = np.zeros_like(mask)
+    top[:mask.shape[0] // 2] = mask[:mask.shape[0] // 2]
+    prep = prepare(ClassTemplates(0, "t", [Template(mask, 0.0, (0.0, 0.0), top=top)]), 0.0)
+    prep.margins[:] = 3
+    img = cs.FrameImage(X, 20)
+    dense_r, _ = cs.dense_tile(img, prep, (0, 60, 0, 80))
+    at_r, at_d = cs.evaluate_at(img, prep, np.array([row]), np.array([col]))
+    J, K = mask.shape
+    ar, ac = int(prep.centres[0, 0]), int(prep.centres[0, 1])
+    win = X[row - ar - 3:row - ar + J + 3, col - ac - 3:col - ac + K + 3].astype(np.float64)
+    regions = np.zeros(win.shape, int)
+    regions[3:3 + J, 3:3 + K] = np.where(top > 0, 1, np.where(mask > 0, 2, 0))
+    mu = win.mean()
+    between = sum((regions == k).sum() * (win[regions == k].mean() - mu) ** 2 for k in (0, 1, 2))
+    want = np.sign(win[regions == 1].mean() - win[regions == 0].mean()) * np.sqrt(between / ((win - mu) ** 2).sum())
+    assert at_r[0, 0] == pytest.approx(want, abs=1e-5)
+    assert dense_r[0, row, col] == pytest.approx(want, abs=1e-5)
+    inside, n_top, n_w = float(mask.sum()), float(top.sum()), float(win.size)
+    sums = [win[regions > 0].sum(), inside, win.sum(), (win ** 2).sum(), n_w, n_w, win[regions == 1].sum(), n_top]
+    r, d = contrast.statistic_from_sums(*[np.full((2, 3), v) for v in sums[:6]], *sums[6:])
+    assert r.shape == (2, 3) and np.all(r == r[0, 0]) and r[0, 0] == pytest.approx(want, abs=1e-9)
+    assert d[0, 0] == pytest.approx(win[regions > 0].mean() - win[regions == 0].mean(), abs=1e-9)
+    assert at_d[0, 0] == pytest.approx(d[0, 0], abs=1e-5)
+
+
 def test_gathered_windows_of_templates_of_several_sizes_count_the_pixels_inside_the_frame():
     """At centres whose windows reach past the frame, the gathered path (all templates of a class
     at once) gives what the FFT path gives, for silhouettes of different sizes and centres."""

@@ -23,7 +23,7 @@ DATA = yaml.safe_load((REPO / "test" / "data" / "rosdep" / "rosdistro_keys.yaml"
 
 #: import name -> the rosdep key that installs it; ROS packages are their own keys
 IMPORT_KEYS = {
-    "numpy": "python3-numpy", "scipy": "python3-scipy", "cv2": "python3-opencv", "yaml": "python3-yaml",
+    "numpy": "python3-numpy", "numba": "python3-numba", "scipy": "python3-scipy", "cv2": "python3-opencv", "yaml": "python3-yaml",
     "matplotlib": "python3-matplotlib", "trimesh": "python3-trimesh-pip", "skimage": "python3-skimage",
     # no key of its own in rosdistro: scikit-learn requires it (Debian/Ubuntu and pip alike)
     "threadpoolctl": "python3-sklearn",
@@ -38,6 +38,7 @@ ROS_IMPORTS = {"rclpy", "rcl_interfaces", "ament_index_python", "rosidl_parser",
 LAUNCH_KEYS = {"ros2launch", "launch_xml", "launch_ros"}
 #: pinned in requirements.txt for another package's sake, not imported by us
 PINNED_FOR = {"zstandard": "mcap writes zstd-compressed chunks with it",
+              "llvmlite": "numba compiles with it",
               "pytest-xdist": "scripts/test runs two test processes with it (a pytest plugin)",
               "execnet": "pytest-xdist talks to its worker processes with it"}
 

@@ -29,12 +29,14 @@ window's pixels inside the image, with the counts they have there (`valid_counts
 fraction of the surround inside the image is returned so a caller can refuse to declare a
 candidate whose surround is mostly unknown.
 
-Pure numpy / scipy: no ROS here.
+numpy / scipy, and numba for the loops over windows (one compiled loop where numpy would
+make a temporary array per operation): no ROS here.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import scipy.fft as sfft
 
@@ -90,6 +92,10 @@ def valid_counts(shape: tuple[int, int], mask_integral: np.ndarray, anchor: tupl
     return I[r1, c1] - I[r0, c1] - I[r1, c0] + I[r0, c0]
 
 
+#: A window with at least this fraction of its pixels inside the image keeps its correlation.
+FULL_EVIDENCE = 0.7
+
+
 def statistic_from_sums(s_in, n_in, s_w, q_w, n_w, full, s_top=None, n_top=None):
     """(z weighted by the evidence seen, Delta) from window sums (module docstring): s_in, n_in
     the sum and count inside the silhouette, s_w, q_w, n_w the window's sums of X, X^2 and its
@@ -102,37 +108,72 @@ def statistic_from_sums(s_in, n_in, s_w, q_w, n_w, full, s_top=None, n_top=None)
     a sphere's cap within its limb): z = sign sqrt(SS_between / SS_total), SS_between gaining
     n_top n_rest / n_in (mu_top - mu_rest)^2 over the one-region fit, the sign that of the top's
     contrast with the surround. Where n_top is 0 (none, or a window cut by the image border) the
-    one-region fit stands. z = Delta = 0 where the window is flat or a part is empty."""
-    n_w = np.asarray(n_w, np.float64)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = s_w / n_w
-        var = q_w / n_w
-        var -= mean * mean                      # the window's variance (float64: a difference)
-        n_out = n_w - n_in
-        d = s_in - n_in * mean
-        inside_out = n_in * n_out
-        ok = (inside_out > 0) & (var > FLAT_VARIANCE)
+    one-region fit stands. z = Delta = 0 where the window is flat or a part is empty.
+
+    The arguments broadcast together; the arithmetic is `window_fit`'s, one compiled loop."""
+    two = s_top is not None
+    args = [s_in, n_in, s_w, q_w, n_w, full] + ([s_top, n_top] if two else [])
+    arrays = [np.asarray(a, np.float64) for a in args]
+    shape = np.broadcast_shapes(*[a.shape for a in arrays])
+    arrays = [np.broadcast_to(a, shape) for a in arrays]        # read-only views
+    flat = [a.reshape(-1, shape[-1]) if a.ndim >= 2 else a.reshape(1, -1) for a in arrays]
+    if not two:
+        flat += flat[:2]        # unread: one-region fits
+    r = np.empty(flat[0].shape)
+    delta = np.empty(flat[0].shape)
+    _window_fits(*flat, two, r, delta)
+    return r.reshape(shape), delta.reshape(shape)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def window_fit(s_in, n_in, s_w, q_w, n_w, full, s_top, n_top, two_region):
+    """`statistic_from_sums` at one window, scalars in float64: (r, Delta). Every compiled
+    search loop calls this one; the operations and their order are numpy's of the formulas."""
+    mean = s_w / n_w
+    var = q_w / n_w
+    var -= mean * mean                  # the window's variance (float64: a difference)
+    n_out = n_w - n_in
+    d = s_in - n_in * mean
+    inside_out = n_in * n_out
+    r = 0.0
+    delta = 0.0
+    if inside_out > 0 and var > FLAT_VARIANCE:
         delta = d * n_w
         delta /= inside_out
-        if s_top is None:
-            r = d / np.sqrt(inside_out * var)
-        else:
-            between = d * delta
-            n_rest = n_in - n_top
-            split = (n_top > 0) & (n_rest > 0)
+        n_rest = n_in - n_top
+        if two_region and n_top > 0 and n_rest > 0:
             mu_top = s_top / n_top
             mu_rest = (s_in - s_top) / n_rest
             mu_out = (s_w - s_in) / n_out
-            between = np.where(split, between + n_top * n_rest / n_in * (mu_top - mu_rest) ** 2, between)
-            sign = np.where(split, np.sign(mu_top - mu_out), np.sign(d))
-            r = sign * np.sqrt(np.clip(between / (n_w * var), 0.0, 1.0))
-        r[~ok] = 0.0
-        delta[~ok] = 0.0
-    np.clip(r, -1.0, 1.0, out=r)
-    cut = n_w < full
-    if np.any(cut):     # the weight is exactly 1 elsewhere
-        r[cut] *= evidence_weight(n_w[cut] / np.broadcast_to(full, n_w.shape)[cut])
+            step = mu_top - mu_rest
+            between = d * delta + n_top * n_rest / n_in * (step * step)
+            r = _sign(mu_top - mu_out) * np.sqrt(min(max(between / (n_w * var), 0.0), 1.0))
+        elif two_region:
+            r = _sign(d) * np.sqrt(min(max(d * delta / (n_w * var), 0.0), 1.0))
+        else:
+            r = d / np.sqrt(inside_out * var)
+        r = min(max(r, -1.0), 1.0)
+    if n_w < full:      # the weight is exactly 1 elsewhere
+        r *= np.sqrt(min(max(n_w / full / FULL_EVIDENCE, 0.0), 1.0))
     return r, delta
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _sign(x):
+    return 1.0 if x > 0 else (-1.0 if x < 0 else x)     # np.sign: 0 and NaN kept
+
+
+#: 2-D float64 arrays of any strides (broadcast views included): one compiled loop for all
+_GRID = numba.types.Array(numba.float64, 2, "A")
+_GRID_IN = numba.types.Array(numba.float64, 2, "A", readonly=True)
+
+
+@numba.njit(numba.void(*[_GRID_IN] * 8, numba.boolean, _GRID, _GRID), cache=True, nogil=True, error_model="numpy")
+def _window_fits(s_in, n_in, s_w, q_w, n_w, full, s_top, n_top, two_region, r, delta):
+    for i in range(r.shape[0]):
+        for j in range(r.shape[1]):
+            r[i, j], delta[i, j] = window_fit(s_in[i, j], n_in[i, j], s_w[i, j], q_w[i, j], n_w[i, j], full[i, j],
+                                              s_top[i, j], n_top[i, j], two_region)
 
 
 def template_fft_shape(shape: tuple[int, int], mask_shape: tuple[int, int],
@@ -142,10 +183,6 @@ def template_fft_shape(shape: tuple[int, int], mask_shape: tuple[int, int],
     (M, N), (J, K) = shape, mask_shape
     return (sfft.next_fast_len(M + max(anchor[0], J - 1 - anchor[0]), real=True),
             sfft.next_fast_len(N + max(anchor[1], K - 1 - anchor[1]), real=True))
-
-
-#: A window with at least this fraction of its pixels inside the image keeps its correlation.
-FULL_EVIDENCE = 0.7
 
 
 def evidence_weight(seen: np.ndarray) -> np.ndarray:

@@ -31,13 +31,14 @@ band share one background and, in the fast mode, one screen.
 Both modes evaluate z1 and the contrast from the same window sums (integral images of the whole
 frame), so a centre both evaluate has the same values to float rounding.
 
-Pure numpy / scipy: no ROS here.
+numpy / scipy, numba for the loops over window centres: no ROS here.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
 
+import numba
 import numpy as np
 import scipy.fft as sfft
 from numpy.lib.stride_tricks import sliding_window_view
@@ -145,45 +146,66 @@ class FrameImage:
             self._spectra[key] = hit
         return hit
 
-    def window_sums(self, size: tuple[int, int], anchor: tuple[int, int], rect, step: int = 1):
-        """(s_w, q_w, n_w) of a size[0] x size[1] window (centre element `anchor`) at every
-        `step`-th window centre of rect in each direction, over the window's pixels inside the
-        frame."""
-        r0, r1, c0, c1 = rect
-        I1, I2 = self.padded_integrals()
-        P = self.pad
-        h, w = size
-        a0, b0 = r0 - anchor[0] + P, c0 - anchor[1] + P      # top-left of the first window, padded
-        nr, nc = r1 - r0, c1 - c0
 
-        def box(I):
-            return (I[a0 + h:a0 + h + nr:step, b0 + w:b0 + w + nc:step] - I[a0:a0 + nr:step, b0 + w:b0 + w + nc:step]
-                    - I[a0 + h:a0 + h + nr:step, b0:b0 + nc:step] + I[a0:a0 + nr:step, b0:b0 + nc:step])
-        M, N = self.shape
-        top = np.arange(r0, r1, step) - anchor[0]
-        left = np.arange(c0, c1, step) - anchor[1]
-        rows_in = (contrast.clamp(top + h, 0, M) - contrast.clamp(top, 0, M)).astype(np.float64)
-        cols_in = (contrast.clamp(left + w, 0, N) - contrast.clamp(left, 0, N)).astype(np.float64)
-        return box(I1), box(I2), rows_in[:, None] * cols_in[None, :]
-
-
-def inside_counts(img: FrameImage, prep_inside: float, mask_integral: np.ndarray, mask_shape, anchor, rect,
-                  step: int = 1):
-    """The silhouette's pixels inside the frame at every `step`-th window centre of rect: its
-    own count where the silhouette's box lies inside the frame, else from its integral image."""
+def grid_fits(img: FrameImage, mask_shape, anchor, margin: int, inside: float, mask_integral: np.ndarray, rect,
+              step: int, s_in: np.ndarray, s_top: np.ndarray | None = None, top_inside: float = 0.0):
+    """r (evidence-weighted) and Delta of one silhouette (its box `mask_shape`, centre element
+    `anchor`, surround ring `margin`, `inside` pixels, its integral image) at every `step`-th
+    window centre of rect, from the sums inside it (`s_in`, and `s_top` of its top region of
+    `top_inside` pixels: rect's full-resolution grids) and the frame's integral images. Windows
+    past the frame's border count their pixels inside it; a silhouette cut by the border is one
+    region."""
     r0, r1, c0, c1 = rect
-    M, N = img.shape
-    J, K = mask_shape
-    rows = np.arange(r0, r1, step)
-    cols = np.arange(c0, c1, step)
-    out = np.full((len(rows), len(cols)), float(prep_inside))
-    rb = (rows - anchor[0] < 0) | (rows - anchor[0] + J > M)
-    cb = (cols - anchor[1] < 0) | (cols - anchor[1] + K > N)
-    if rb.any():
-        out[rb, :] = contrast.valid_counts(img.shape, mask_integral, anchor, rows[rb][:, None], cols[None, :])
-    if cb.any():
-        out[:, cb] = contrast.valid_counts(img.shape, mask_integral, anchor, rows[:, None], cols[cb][None, :])
-    return out
+    nr, nc = -(-(r1 - r0) // step), -(-(c1 - c0) // step)
+    I1, I2 = img.padded_integrals()
+    two = s_top is not None
+    r, delta = np.empty((nr, nc)), np.empty((nr, nc))
+    _grid_fits(I1, I2, img.pad, img.shape[0], img.shape[1], r0, c0, step, int(mask_shape[0]), int(mask_shape[1]),
+               int(anchor[0]), int(anchor[1]), int(margin), float(inside), mask_integral, s_in,
+               s_top if two else s_in, float(top_inside), two, r, delta)
+    return r, delta
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _box(I, a0, a1, b0, b1):
+    return I[a1, b1] - I[a0, b1] - I[a1, b0] + I[a0, b0]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _span(n, lo, size):
+    """Elements of [lo, lo + size) inside [0, n)."""
+    return min(max(lo + size, 0), n) - min(max(lo, 0), n)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _mask_inside(Im, M, N, J, K, ar, ac, row, col):
+    """`contrast.valid_counts` at one window centre."""
+    lo_r, hi_r = min(max(ar - row, 0), J), min(max(M + ar - row, 0), J)
+    lo_c, hi_c = min(max(ac - col, 0), K), min(max(N + ac - col, 0), K)
+    return _box(Im, lo_r, max(hi_r, lo_r), lo_c, max(hi_c, lo_c))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _grid_fits(I1, I2, pad, M, N, r0, c0, step, J, K, ar, ac, m, inside, Im, s_in, s_top, top_inside, two, r, delta):
+    h, w = J + 2 * m, K + 2 * m
+    full = float(h * w)
+    for i in range(r.shape[0]):
+        row = r0 + i * step
+        top = row - (ar + m)
+        rows_in = float(_span(M, top, h))
+        row_cut = row - ar < 0 or row - ar + J > M
+        for j in range(r.shape[1]):
+            col = c0 + j * step
+            left = col - (ac + m)
+            s_w = _box(I1, top + pad, top + h + pad, left + pad, left + w + pad)
+            q_w = _box(I2, top + pad, top + h + pad, left + pad, left + w + pad)
+            n_w = rows_in * float(_span(N, left, w))
+            n_in = inside
+            if row_cut or col - ac < 0 or col - ac + K > N:
+                n_in = _mask_inside(Im, M, N, J, K, ar, ac, row, col)
+            n_top = top_inside if n_in == inside else 0.0
+            r[i, j], delta[i, j] = contrast.window_fit(s_in[i * step, j * step], n_in, s_w, q_w, n_w, full,
+                                                       s_top[i * step, j * step], n_top, two)
 
 
 # --- exact evaluation --------------------------------------------------------------------------
@@ -244,35 +266,67 @@ def _gathered_sums(img: FrameImage, layout, rows: np.ndarray, cols: np.ndarray, 
             s_top[at[s:s + step]] = win @ layout.top_matrix
 
 
-def _statistic_at(img: FrameImage, rows, cols, s_in, s_top, margins, shapes, centres, inside, top_inside, cut_counts):
+def _statistic_at(img: FrameImage, rows, cols, tile, s_in, s_top, margins, shapes, centres, inside, top_inside,
+                  cut_counts):
     """r (evidence-weighted) and Delta at window centres from the sums inside the silhouettes
-    and the templates' geometry per centre ((n, A) margins, inside and top counts, (n, A, 2)
-    shapes and centres); the window sums from the integral images. `cut_counts(clipped)`
-    gives the silhouettes' pixels inside the frame at the centres of index `clipped`, whose
-    windows reach past the frame."""
-    size = shapes + 2 * margins[..., None]
-    wanchor = centres + margins[..., None]
-    rr, cc = rows[:, None], cols[:, None]
+    ((n, A) s_in, s_top) and the templates' geometry of each centre's tile (`tile`: its row of
+    the (T, A) margins, inside and top counts and the (T, A, 2) shapes and centres); the window
+    sums from the integral images. `cut_counts(clipped)` gives the silhouettes' pixels inside
+    the frame at the centres of index `clipped`, whose windows reach past the frame."""
+    n, A = s_in.shape
     M, N = img.shape
-    top, left = rr - wanchor[..., 0], cc - wanchor[..., 1]
-    a0, a1 = top + img.pad, top + size[..., 0] + img.pad         # in the padded integral images
-    b0, b1 = left + img.pad, left + size[..., 1] + img.pad
+    rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
+    tile = np.asarray(tile, np.int64)
+    margins, shapes, centres = (np.ascontiguousarray(x, np.int64) for x in (margins, shapes, centres))
+    inside = np.ascontiguousarray(inside, np.float64)
+    clipped = np.flatnonzero(_reach_past(rows, cols, tile, margins, shapes, centres, M, N))
+    cut = np.full(n, -1, np.int64)
+    cut[clipped] = np.arange(len(clipped))
+    cut_inside = np.ascontiguousarray(cut_counts(clipped), np.float64) if len(clipped) else np.zeros((0, A))
+    two = s_top is not None
     I1, I2 = img.padded_integrals()
-    s_w = I1[a1, b1] - I1[a0, b1] - I1[a1, b0] + I1[a0, b0]
-    q_w = I2[a1, b1] - I2[a0, b1] - I2[a1, b0] + I2[a0, b0]
-    n_w = (contrast.clamp(top + size[..., 0], 0, M) - contrast.clamp(top, 0, M)) * \
-          (contrast.clamp(left + size[..., 1], 0, N) - contrast.clamp(left, 0, N))
-    full = size.prod(axis=-1)
-    n_in = np.array(np.broadcast_to(inside, n_w.shape), np.float64)
-    clipped = np.flatnonzero((n_w < full).any(axis=1))
-    has_top = s_top is not None
-    n_top = np.array(np.broadcast_to(top_inside, n_w.shape), np.float64) if has_top else None
-    if len(clipped):        # windows that reach past the frame: count the silhouette's pixels inside it
-        n_in[clipped] = cut_counts(clipped)
-        if has_top:
-            n_top[n_in < inside] = 0     # a silhouette cut by the border: one region
-    return contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, np.broadcast_to(full, n_w.shape).astype(np.float64),
-                                        s_top, n_top)
+    r, delta = np.empty((n, A)), np.empty((n, A))
+    _fits_at(I1, I2, img.pad, M, N, rows, cols, tile, margins, shapes, centres, inside,
+             np.ascontiguousarray(top_inside, np.float64) if two else inside, s_in, s_top if two else s_in, two,
+             cut, cut_inside, r, delta)
+    return r, delta
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _reach_past(rows, cols, tile, margins, shapes, centres, M, N):
+    """Per centre: whether a window of its tile's templates reaches past the frame."""
+    out = np.zeros(len(rows), np.bool_)
+    for p in range(len(rows)):
+        t = tile[p]
+        for a in range(margins.shape[1]):
+            m = margins[t, a]
+            top, left = rows[p] - (centres[t, a, 0] + m), cols[p] - (centres[t, a, 1] + m)
+            if top < 0 or left < 0 or top + shapes[t, a, 0] + 2 * m > M or left + shapes[t, a, 1] + 2 * m > N:
+                out[p] = True
+                break
+    return out
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _fits_at(I1, I2, pad, M, N, rows, cols, tile, margins, shapes, centres, inside, top_inside, s_in, s_top, two,
+             cut, cut_inside, r, delta):
+    for p in range(len(rows)):
+        t = tile[p]
+        for a in range(r.shape[1]):
+            m = margins[t, a]
+            h, w = shapes[t, a, 0] + 2 * m, shapes[t, a, 1] + 2 * m
+            top, left = rows[p] - (centres[t, a, 0] + m), cols[p] - (centres[t, a, 1] + m)
+            s_w = _box(I1, top + pad, top + h + pad, left + pad, left + w + pad)
+            q_w = _box(I2, top + pad, top + h + pad, left + pad, left + w + pad)
+            n_w = float(_span(M, top, h) * _span(N, left, w))
+            n_in = inside[t, a]
+            n_top = top_inside[t, a]
+            if cut[p] >= 0:
+                n_in = cut_inside[cut[p], a]
+                if n_in < inside[t, a]:
+                    n_top = 0.0      # a silhouette cut by the border: one region
+            r[p, a], delta[p, a] = contrast.window_fit(s_in[p, a], n_in, s_w, q_w, n_w, float(h * w),
+                                                       s_top[p, a], n_top, two)
 
 
 def _cut_counts(img: FrameImage, prep: PreparedClass, idx, rows, cols):
@@ -298,8 +352,9 @@ def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np
     s_in = np.zeros((n, A), np.float64)
     s_top = np.zeros((n, A), np.float64) if has_top else None
     _gathered_sums(img, layout, rows, cols, s_in, s_top, np.arange(n))
-    return _statistic_at(img, rows, cols, s_in, s_top, prep.margins[idx][None, :], prep.shapes[idx][None],
-                         prep.centres[idx][None], prep.inside[idx][None, :], layout.top_inside[None, :],
+    return _statistic_at(img, rows, cols, np.zeros(n, np.int64), s_in, s_top, prep.margins[idx][None, :],
+                         prep.shapes[idx][None], prep.centres[idx][None], prep.inside[idx][None, :],
+                         layout.top_inside[None, :],
                          lambda k: _cut_counts(img, prep, idx, rows[k], cols[k]))
 
 
@@ -336,8 +391,8 @@ def _evaluate_tiles(img, preps, layouts, templates, tile, rows, cols, has_top: b
         if len(at):
             _gathered_sums(img, layout, rows[at], cols[at], s_in, s_top, at)
 
-    def stacked(get):
-        return np.stack([get(p)[i] for p, i in zip(preps, idx)])[tile]
+    def stacked(get):      # (T, A, ...): each tile's row
+        return np.stack([get(p)[i] for p, i in zip(preps, idx)])
 
     def cut_counts(clipped):
         out = np.zeros((len(clipped), A))
@@ -346,9 +401,9 @@ def _evaluate_tiles(img, preps, layouts, templates, tile, rows, cols, has_top: b
             out[np.searchsorted(clipped, k)] = _cut_counts(img, preps[t], idx[t], rows[k], cols[k])
         return out
 
-    return _statistic_at(img, rows, cols, s_in, s_top, stacked(lambda p: p.margins), stacked(lambda p: p.shapes),
+    return _statistic_at(img, rows, cols, tile, s_in, s_top, stacked(lambda p: p.margins), stacked(lambda p: p.shapes),
                          stacked(lambda p: p.centres), stacked(lambda p: p.inside),
-                         np.stack([lay.top_inside for lay in layouts])[tile], cut_counts)
+                         np.stack([lay.top_inside for lay in layouts]), cut_counts)
 
 
 def dense_tile(img: FrameImage, prep: PreparedClass, rect):
@@ -370,19 +425,13 @@ def dense_tile(img: FrameImage, prep: PreparedClass, rect):
             spectra[shape] = sfft.rfft2(crop, s=shape)
         corr = sfft.irfft2(spectra[shape] * _spectrum(prep, a, shape), s=shape)
         s_in = corr[r0 - cr0:r1 - cr0, c0 - cc0:c1 - cc0]
-        m = int(prep.margins[a])
-        size = (int(prep.shapes[a, 0]) + 2 * m, int(prep.shapes[a, 1]) + 2 * m)
-        s_w, q_w, n_w = img.window_sums(size, (anchor[0] + m, anchor[1] + m), rect)
-        n_in = inside_counts(img, prep.inside[a], _mask_integral(prep, a), mask.shape, anchor, rect)
-        s_top = n_top = None
+        s_top = None
         top_pixels = float(prep.layout.full.top_inside[a])
         if top_pixels > 0:
-            top = _top_mask(prep, a)
-            corr = sfft.irfft2(spectra[shape] * search.anchored_spectrum(top, anchor, shape), s=shape)
+            corr = sfft.irfft2(spectra[shape] * search.anchored_spectrum(_top_mask(prep, a), anchor, shape), s=shape)
             s_top = corr[r0 - cr0:r1 - cr0, c0 - cc0:c1 - cc0]
-            n_top = np.where(n_in == prep.inside[a], top_pixels, 0.0)     # one region where cut by the border
-        r_all[a], d_all[a] = contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, float(size[0] * size[1]),
-                                                          s_top, n_top)
+        r_all[a], d_all[a] = grid_fits(img, mask.shape, anchor, int(prep.margins[a]), float(prep.inside[a]),
+                                       _mask_integral(prep, a), rect, 1, s_in, s_top, top_pixels)
     return r_all, d_all
 
 
@@ -507,20 +556,15 @@ def proxy_statistic(img: FrameImage, proxy: Proxy, rect, step: int = 1, s_in: np
     given)."""
     if s_in is None:
         s_in = proxy_correlation(img, proxy, rect)
-    s_in = s_in[::step, ::step]
-    J, K = proxy.mask.shape
-    m = proxy.margin
-    size = (J + 2 * m, K + 2 * m)
-    s_w, q_w, n_w = img.window_sums(size, (proxy.anchor[0] + m, proxy.anchor[1] + m), rect, step=step)
-    n_in = inside_counts(img, proxy.inside, proxy.integral, proxy.mask.shape, proxy.anchor, rect, step)
-    return contrast.statistic_from_sums(s_in, n_in, s_w, q_w, n_w, float(size[0] * size[1]))
+    return grid_fits(img, proxy.mask.shape, proxy.anchor, proxy.margin, proxy.inside, proxy.integral, rect, step, s_in)
 
 
 def proxy_at(img: FrameImage, proxy: Proxy, s_in: np.ndarray, rect, rows: np.ndarray, cols: np.ndarray):
     """r (evidence-weighted) and Delta of the proxy at window centres (rows, cols) of rect
     (rect-relative), from its `proxy_correlation` of rect and the frame's integral images."""
     fr, fc = rows + rect[0], cols + rect[2]
-    r, delta = _statistic_at(img, fr, fc, s_in[rows, cols][:, None], None, np.array([[proxy.margin]]),
+    r, delta = _statistic_at(img, fr, fc, np.zeros(len(fr), np.int64), s_in[rows, cols][:, None], None,
+                             np.array([[proxy.margin]]),
                              np.array([[proxy.mask.shape]]), np.array([[proxy.anchor]]), np.array([[proxy.inside]]),
                              None, lambda k: contrast.valid_counts(img.shape, proxy.integral, proxy.anchor,
                                                                    fr[k], fc[k])[:, None])

@@ -8,6 +8,11 @@ rosdistro:
   repository: https://github.com/ros/rosdistro
   commit: 8468e88ccd523427f9131e39d2af0938f1c298b2
 rosdep/python.yaml:
+  python3-numba:
+    debian:
+    - python3-numba
+    ubuntu:
+    - python3-numba
   python3-numpy:
     alpine:
     - py3-numpy
