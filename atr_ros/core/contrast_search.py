@@ -18,8 +18,9 @@ band share one background and, in the fast mode, one screen.
   `SCREEN_SIGNIFICANCE` (below the floor, for slack) and whose proxy correlation reaches
   t1 - `SCREEN_FIT_SLACK` are kept where they peak; the full-resolution centres around those
   peaks pass the same screen one by one (from the same correlation) and are evaluated exactly,
-  every template of their tile at once (gathered windows times the templates, one matrix
-  product per tile, the rest for the whole band). A class of many azimuths evaluates each run's
+  every template of their tile at once (the sums inside the silhouettes from the frame's
+  row-wise cumulative sums, two reads per run of a silhouette's row; the rest for the whole
+  band). A class of many azimuths evaluates each run's
   seeds on the every-other-centre grid first and the others only next to a grid seed that
   nearly fits (`GRID_FIT_SLACK`).
   Unlike the thesis statistic's screen (`atr_ros.core.search`), this is not a bound: no bound
@@ -41,7 +42,6 @@ from functools import cached_property
 import numba
 import numpy as np
 import scipy.fft as sfft
-from numpy.lib.stride_tricks import sliding_window_view
 
 from atr_ros.core import contrast, search
 from atr_ros.core.search import PreparedClass
@@ -72,8 +72,6 @@ GRID_FIT_SLACK = 0.1
 #: A class with at most this many templates evaluates all of them at every seed; one with more,
 #: each azimuth run's templates at that run's seeds.
 ALL_TEMPLATES_UP_TO = 12
-#: Bytes of gathered windows evaluated at once (bounds memory whatever the number of survivors).
-GATHER_BYTES = 8 << 20
 
 
 @dataclass
@@ -123,12 +121,21 @@ class FrameImage:
         self.pad = int(pad)
         self.padded = np.pad(X, self.pad)
         self._padded_integrals = None
+        self._row_sums = None
         self._spectra: dict = {}
         self.tile_index: dict = {}          # a band's tiles -> each centre's tile (_ScreenMap)
 
     def crop(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
         M, N = self.shape
         return self.X[max(r0, 0):min(r1, M), max(c0, 0):min(c1, N)]
+
+    def row_sums(self) -> np.ndarray:
+        """The zero-padded frame's cumulative sums along its rows, float64, with a zero first
+        column: the sum of padded[i, a:b] is C[i, b] - C[i, a]."""
+        if self._row_sums is None:
+            self._row_sums = np.zeros((self.padded.shape[0], self.padded.shape[1] + 1))
+            np.cumsum(self.padded, axis=1, dtype=np.float64, out=self._row_sums[:, 1:])
+        return self._row_sums
 
     def padded_integrals(self):
         if self._padded_integrals is None:
@@ -252,18 +259,27 @@ def _sub_layout(prep: PreparedClass, templates: tuple[int, ...]):
 
 def _gathered_sums(img: FrameImage, layout, rows: np.ndarray, cols: np.ndarray, s_in, s_top, at):
     """The sums of X inside each silhouette (and top region) of `layout` at window centres
-    (rows, cols), by gathered windows of the zero-padded frame (one matrix product per chunk),
-    written into s_in[at] (and s_top[at])."""
-    (ur, uc), (ju, ku) = layout.anchor, layout.canvas
-    view = sliding_window_view(img.padded, (ju, ku))
-    step = max(1, GATHER_BYTES // (4 * ju * ku))
-    has_top = s_top is not None
-    for s in range(0, len(rows), step):
-        rr, cc = rows[s:s + step], cols[s:s + step]
-        win = view[rr + (img.pad - ur), cc + (img.pad - uc)].reshape(len(rr), ju * ku)
-        s_in[at[s:s + step]] = win @ layout.matrix
-        if has_top:
-            s_top[at[s:s + step]] = win @ layout.top_matrix
+    (rows, cols), from the zero-padded frame's row-wise cumulative sums and the silhouettes'
+    runs along rows (`search.Layout.runs`), written into s_in[at] (and s_top[at])."""
+    ur, uc = layout.anchor
+    C = img.row_sums()
+    rows, cols, at = (np.asarray(x, np.int64) for x in (rows, cols, at))
+    masks, tops = layout.runs
+    _run_sums(C, rows, cols, img.pad - ur, img.pad - uc, *masks, s_in, at)
+    if s_top is not None:
+        _run_sums(C, rows, cols, img.pad - ur, img.pad - uc, *tops, s_top, at)
+
+
+@numba.njit(cache=True, nogil=True)
+def _run_sums(C, rows, cols, dr, dc, run_row, run_first, run_stop, bounds, out, at):
+    for p in range(len(rows)):
+        r0, c0 = rows[p] + dr, cols[p] + dc
+        for a in range(len(bounds) - 1):
+            s = 0.0
+            for k in range(bounds[a], bounds[a + 1]):
+                i = r0 + run_row[k]
+                s += C[i, c0 + run_stop[k]] - C[i, c0 + run_first[k]]
+            out[at[p], a] = s
 
 
 def _statistic_at(img: FrameImage, rows, cols, tile, s_in, s_top, margins, shapes, centres, inside, top_inside,
@@ -332,19 +348,26 @@ def _fits_at(I1, I2, pad, M, N, rows, cols, tile, margins, shapes, centres, insi
 def _cut_counts(img: FrameImage, prep: PreparedClass, idx, rows, cols):
     """The silhouettes' (templates idx) pixels inside the frame at window centres (rows, cols)."""
     stack, sides, anchors = _mask_integrals(prep, tuple(int(a) for a in idx))
-    M, N = img.shape
-    r0, r1 = contrast.window_spans(M, sides[None, :, 0], anchors[None, :, 0], rows[:, None])
-    c0, c1 = contrast.window_spans(N, sides[None, :, 1], anchors[None, :, 1], cols[:, None])
-    k = np.arange(len(idx))[None, :]
-    return stack[k, r1, c1] - stack[k, r0, c1] - stack[k, r1, c0] + stack[k, r0, c0]
+    return _masks_inside(stack, sides, anchors, np.asarray(rows, np.int64), np.asarray(cols, np.int64),
+                         img.shape[0], img.shape[1])
+
+
+@numba.njit(cache=True, nogil=True)
+def _masks_inside(stack, sides, anchors, rows, cols, M, N):
+    out = np.empty((len(rows), len(sides)), np.int64)
+    for p in range(len(rows)):
+        for a in range(len(sides)):
+            out[p, a] = _mask_inside(stack[a], M, N, sides[a, 0], sides[a, 1], anchors[a, 0], anchors[a, 1],
+                                     rows[p], cols[p])
+    return out
 
 
 def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np.ndarray,
                 templates: tuple[int, ...] | None = None):
     """r (evidence-weighted) and Delta of the class's templates (all, or those indexed by
     `templates`) at window centres (rows, cols): two (n, len) arrays. The sums inside the
-    silhouettes come from gathered windows of the zero-padded frame (one matrix product per
-    chunk), the window sums from the integral images."""
+    silhouettes come from the zero-padded frame's row-wise cumulative sums (`_gathered_sums`),
+    the window sums from the integral images."""
     idx = np.arange(prep.count) if templates is None else np.asarray(templates, np.int64)
     layout = prep.layout.full if templates is None else _sub_layout(prep, tuple(templates))
     n, A = len(rows), len(idx)
@@ -589,19 +612,33 @@ def near_peaks(rows: np.ndarray, cols: np.ndarray, score: np.ndarray, shape) -> 
     thesis' clustering keeps. Sparse: about 1 % of a frame's grid passes the screen."""
     if not len(rows):
         return rows, cols
-    R, H, W = PEAK_RADIUS, shape[0], shape[1]
+    return _near_peaks(np.asarray(rows, np.int64), np.asarray(cols, np.int64), np.asarray(score, np.float64),
+                       int(shape[0]), int(shape[1]), PEAK_RADIUS, PEAK_REACH)
+
+
+@numba.njit(cache=True, nogil=True)
+def _near_peaks(rows, cols, score, H, W, R, reach):
     dense = np.full((H + 2 * R, W + 2 * R), -np.inf)
-    dense[rows + R, cols + R] = score
-    top = np.ones(len(rows), bool)
-    for dr in range(-R, R + 1):
-        for dc in range(-R, R + 1):
-            if dr or dc:
-                top &= score >= dense[rows + R + dr, cols + R + dc]
-    off = np.arange(-PEAK_REACH, PEAK_REACH + 1)
-    pr = np.broadcast_to(rows[top][:, None, None] + off[None, :, None], (int(top.sum()), len(off), len(off)))
-    pc = np.broadcast_to(cols[top][:, None, None] + off[None, None, :], pr.shape)
-    inside = (pr >= 0) & (pr < H) & (pc >= 0) & (pc < W)    # screened in or not: the best may lie beside
-    return pr[inside], pc[inside]
+    for k in range(len(rows)):
+        dense[rows[k] + R, cols[k] + R] = score[k]
+    side = 2 * reach + 1
+    pr = np.empty(len(rows) * side * side, np.int64)
+    pc = np.empty_like(pr)
+    n = 0
+    for k in range(len(rows)):
+        peak = True
+        for dr in range(-R, R + 1):
+            for dc in range(-R, R + 1):
+                if (dr or dc) and not score[k] >= dense[rows[k] + R + dr, cols[k] + R + dc]:
+                    peak = False
+        if peak:
+            for dr in range(-reach, reach + 1):
+                for dc in range(-reach, reach + 1):
+                    i, j = rows[k] + dr, cols[k] + dc
+                    if 0 <= i < H and 0 <= j < W:      # screened in or not: the best may lie beside
+                        pr[n], pc[n] = i, j
+                        n += 1
+    return pr[:n], pc[:n]
 
 
 #: The background's spread is measured on the quantile SPREAD_QUANTILE of |Delta - median|,
@@ -636,17 +673,43 @@ def _grid_seeds(gi: np.ndarray, gj: np.ndarray, shape) -> tuple[np.ndarray, np.n
     if not len(gi):
         z = np.zeros(0, np.int64)
         return z, z
-    return np.nonzero(_near_grid(gi, gj, shape))
+    H, W = int(shape[0]), int(shape[1])
+    at = np.sort(_near_grid_pixels(np.asarray(gi, np.int64), np.asarray(gj, np.int64), H, W, GRID_REACH))
+    return np.divmod(at, W)
 
 
 def _near_grid(gi: np.ndarray, gj: np.ndarray, shape) -> np.ndarray:
     """A boolean map of rect (`shape`) marking the centres within GRID_REACH pixels of the
     points (gi, gj) of its every-other-centre grid."""
-    out = np.zeros(shape, bool)
-    for dr in range(-GRID_REACH, GRID_REACH + 1):
-        rr = contrast.clamp(2 * gi + dr, 0, shape[0] - 1)
-        for dc in range(-GRID_REACH, GRID_REACH + 1):
-            out[rr, contrast.clamp(2 * gj + dc, 0, shape[1] - 1)] = True
+    return _near_grid_map(np.asarray(gi, np.int64), np.asarray(gj, np.int64), int(shape[0]), int(shape[1]), GRID_REACH)
+
+
+@numba.njit(cache=True, nogil=True)
+def _near_grid_pixels(gi, gj, H, W, reach):
+    """`_near_grid`'s marked centres as raster indices, each once, unordered."""
+    seen = np.zeros((H, W), np.bool_)
+    out = np.empty(len(gi) * (2 * reach + 1) ** 2, np.int64)
+    n = 0
+    for k in range(len(gi)):
+        for dr in range(-reach, reach + 1):
+            i = min(max(2 * gi[k] + dr, 0), H - 1)
+            for dc in range(-reach, reach + 1):
+                j = min(max(2 * gj[k] + dc, 0), W - 1)
+                if not seen[i, j]:
+                    seen[i, j] = True
+                    out[n] = i * W + j
+                    n += 1
+    return out[:n]
+
+
+@numba.njit(cache=True, nogil=True)
+def _near_grid_map(gi, gj, H, W, reach):
+    out = np.zeros((H, W), np.bool_)
+    for k in range(len(gi)):
+        for dr in range(-reach, reach + 1):
+            i = min(max(2 * gi[k] + dr, 0), H - 1)
+            for dc in range(-reach, reach + 1):
+                out[i, min(max(2 * gj[k] + dc, 0), W - 1)] = True
     return out
 
 

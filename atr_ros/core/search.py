@@ -104,6 +104,23 @@ class Layout:
         (ur, uc), (ju, ku) = self.anchor, self.canvas
         return ur, ju - 1 - ur, uc, ku - 1 - uc
 
+    @cached_property
+    def runs(self) -> tuple:
+        """Each template's pixels as runs along the canvas rows, for sums from a row-wise
+        cumulative sum (two reads a run instead of one a pixel): (canvas row, first column,
+        one-past-last column) arrays of all runs, template after template, and each
+        template's first run (A + 1 bounds); the top regions' the same, or None."""
+        def runs_of(matrix):
+            ju, ku = self.canvas
+            m = np.zeros((matrix.shape[1], ju, ku + 2), np.int8)
+            m[:, :, 1:-1] = matrix.T.reshape(-1, ju, ku) > 0
+            edge = np.diff(m, axis=2)
+            a, row, first = np.nonzero(edge == 1)
+            stop = np.nonzero(edge == -1)[2]
+            bounds = np.searchsorted(a, np.arange(matrix.shape[1] + 1))
+            return row.astype(np.int64), first.astype(np.int64), stop.astype(np.int64), bounds.astype(np.int64)
+        return runs_of(self.matrix), None if self.top_matrix is None else runs_of(self.top_matrix)
+
 
 @dataclass
 class Group:
