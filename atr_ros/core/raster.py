@@ -2,8 +2,8 @@
 
 Polygons are passed flattened: their vertices concatenated into `pts` (P, 2) [u, v] (column, row;
 pixel centres at integer coordinates), `lengths` (n,) vertex counts, and the view (output mask)
-each polygon belongs to. Many views are rasterised in one pass of numpy operations, which is
-what makes 36 azimuths x several classes cheap.
+each polygon belongs to. Many views are rasterised in one pass, which is what makes 36 azimuths
+x several classes cheap.
 
 Rule: a pixel is covered when its centre lies inside at least one polygon (each a simple
 polygon, convex or not, either orientation). Centres exactly on an edge follow the usual top-left
@@ -12,12 +12,13 @@ x_left <= x < x_right), so shapes whose edges fall on pixel centres keep their e
 polygons sharing an edge leave no crack. Every edge is walked over the pixel rows it spans; per
 polygon and row the sorted crossings pair up into inside intervals (even-odd rule), and the
 intervals are summed into a per-row difference array whose running sum is the coverage:
-O(edge crossings * log + area).
+O(edge crossings * log + area), one compiled loop over the polygons.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 
@@ -132,40 +133,70 @@ def coverage(pts: np.ndarray, lengths: np.ndarray, view: np.ndarray, n_views: in
         pts, lengths, view = pts[np.repeat(keep, lengths)], lengths[keep], view[keep]
     if len(lengths) == 0 or n_cells == 0:
         return result
-    # every edge's crossings with the pixel rows y_low <= y < y_high it owns
-    u, v = pts[:, 0], pts[:, 1]
-    idx = np.arange(len(pts))
-    nxt = next_vertex(lengths)
-    lower = v <= v[nxt]
-    ia, ib = np.where(lower, idx, nxt), np.where(lower, nxt, idx)
-    ya, yb, xa, xb = v[ia], v[ib], u[ia], u[ib]
-    e_r0 = np.ceil(ya).astype(np.int64)
-    e_n = (np.ceil(yb).astype(np.int64) - e_r0).clip(min=0)
-    edge = np.repeat(idx, e_n)
-    row = e_r0[edge] + (np.arange(len(edge)) - np.repeat(np.cumsum(e_n) - e_n, e_n))
-    x = xa[edge] + (row - ya[edge]) * ((xb - xa) / np.where(yb > ya, yb - ya, 1.0))[edge]
-    # sort the crossings by (polygon, row), then x: consecutive pairs bound the inside (even-odd)
-    poly = np.repeat(np.arange(len(lengths)), lengths)[edge]
-    vv = view[poly]
-    span = float(cols.max()) + 2.0
-    cell = poly * (int(rows.max()) + 1) + (row - r0[vv])
-    if float(cell.max(initial=0) + 1) * span < 2.0 ** 40:  # one float key keeps 1e-4 px of x
-        order = np.argsort(cell * span + (x - c0[vv] + 1.0))
-    else:
-        order = np.lexsort((x, cell))
-    x, vv, row = x[order], vv[order], row[order]
-    first = vv[0::2]
-    line = base[first] + (row[0::2] - r0[first]) * cols[first]        # the row's first cell
-    lo = np.ceil(x[0::2]).astype(np.int64) - c0[first]
-    hi = np.ceil(x[1::2]).astype(np.int64) - c0[first]                # exclusive
-    ok = lo < hi
-    # +1 where an interval starts, -1 where it ends; every row's changes sum to zero, so one
-    # running sum over the whole buffer is every canvas's coverage (an interval ending at its
-    # row's last column puts its -1 on the next row's first cell, where it belongs)
-    diff = (np.bincount(line[ok] + lo[ok], minlength=n_cells + 1)
-            - np.bincount(line[ok] + hi[ok], minlength=n_cells + 1))[:n_cells].astype(np.int32)
-    result.covered = np.cumsum(diff, dtype=np.int32) > 0
+    starts = np.cumsum(lengths) - lengths
+    result.covered = _scan(pts[:, 0].copy(), pts[:, 1].copy(), starts, lengths, view, r0, c0, cols, base, n_cells)
     return result
+
+
+@numba.njit(cache=True, nogil=True)
+def _scan(u, v, starts, lengths, view, r0, c0, cols, base, n_cells):
+    """The coverage buffer: per polygon, every edge's crossings with the pixel rows
+    y_low <= y < y_high it owns; per row the crossings sorted by x pair up into inside intervals
+    (even-odd), +1 where one starts and -1 where it ends in a difference array whose running sum
+    over the whole buffer is every canvas's coverage (an interval ending at its row's last
+    column puts its -1 on the next row's first cell, where it belongs)."""
+    diff = np.zeros(n_cells + 1, np.int32)
+    for q in range(len(lengths)):
+        s, n, w = starts[q], lengths[q], view[q]
+        y_lo, y_hi = np.inf, -np.inf
+        for k in range(s, s + n):
+            y_lo, y_hi = min(y_lo, v[k]), max(y_hi, v[k])
+        first_row = int(np.ceil(y_lo))
+        n_rows = int(np.ceil(y_hi)) - first_row
+        if n_rows <= 0:
+            continue
+        count = np.zeros(n_rows + 1, np.int64)
+        for pass_no in range(2):        # count each row's crossings, then place them
+            if pass_no == 1:
+                for i in range(n_rows):
+                    count[i + 1] += count[i]
+                xs = np.empty(count[n_rows])
+                fill = count[:n_rows].copy()
+            for k in range(s, s + n):
+                nk = k + 1 if k + 1 < s + n else s
+                a, b = (k, nk) if v[k] <= v[nk] else (nk, k)
+                ya, yb, xa = v[a], v[b], u[a]
+                e0 = int(np.ceil(ya))
+                e1 = int(np.ceil(yb))
+                slope = (u[b] - xa) / (yb - ya if yb > ya else 1.0)
+                for row in range(e0, e1):
+                    i = row - first_row
+                    if pass_no == 0:
+                        count[i + 1] += 1
+                    else:
+                        xs[fill[i]] = xa + (row - ya) * slope
+                        fill[i] += 1
+        for i in range(n_rows):
+            j0, j1 = count[i], count[i + 1]
+            for j in range(j0 + 1, j1):         # insertion sort: a row has few crossings
+                x, m = xs[j], j - 1
+                while m >= j0 and xs[m] > x:
+                    xs[m + 1] = xs[m]
+                    m -= 1
+                xs[m + 1] = x
+            line = base[w] + (first_row + i - r0[w]) * cols[w]        # the row's first cell
+            for j in range(j0, j1 - 1, 2):
+                lo = int(np.ceil(xs[j])) - c0[w]
+                hi = int(np.ceil(xs[j + 1])) - c0[w]                  # exclusive
+                if lo < hi:
+                    diff[line + lo] += 1
+                    diff[line + hi] -= 1
+    covered = np.empty(n_cells, np.bool_)
+    total = 0
+    for i in range(n_cells):
+        total += diff[i]
+        covered[i] = total > 0
+    return covered
 
 
 def rasterise_flat(pts: np.ndarray, lengths: np.ndarray, view: np.ndarray, n_views: int,
