@@ -245,29 +245,37 @@ def _mask_integrals(prep: PreparedClass, templates: tuple[int, ...]):
     return hit
 
 
-def _sub_layout(prep: PreparedClass, templates: tuple[int, ...]):
-    """The search.Layout of some of a class's templates (their own, smaller canvas), cached on
-    the class's layout by the templates' indices."""
+def _template_runs(prep: PreparedClass, templates: tuple[int, ...]) -> tuple:
+    """The runs along rows (`search.Layout.runs`) of some of a class's templates, and of their top
+    regions (None when the class has none), cached on the class's layout by the templates'
+    indices."""
+    key = ("runs", templates)
     cache = prep.layout.sub_layouts
-    hit = cache.get(templates)
+    hit = cache.get(key)
     if hit is None:
-        hit = search.layout_of([prep.masks[a] for a in templates],
-                               [_top_mask(prep, a) if prep.layout.full.top_inside[a] > 0 else None for a in templates])
-        cache[templates] = hit
+        masks, tops = prep.layout.full.runs
+        hit = cache[key] = (_select_runs(masks, templates), None if tops is None else _select_runs(tops, templates))
     return hit
 
 
-def _gathered_sums(img: FrameImage, layout, rows: np.ndarray, cols: np.ndarray, s_in, s_top, at):
-    """The sums of X inside each silhouette (and top region) of `layout` at window centres
+def _select_runs(runs, templates):
+    row, first, stop, bounds = runs
+    take = [np.arange(bounds[a], bounds[a + 1]) for a in templates]
+    at = np.concatenate(take)
+    return row[at], first[at], stop[at], np.cumsum([0] + [len(t) for t in take]).astype(np.int64)
+
+
+def _gathered_sums(img: FrameImage, prep: PreparedClass, templates: tuple[int, ...], rows: np.ndarray,
+                   cols: np.ndarray, s_in, s_top, at):
+    """The sums of X inside some of a class's silhouettes (and top regions) at window centres
     (rows, cols), from the zero-padded frame's row-wise cumulative sums and the silhouettes'
-    runs along rows (`search.Layout.runs`), written into s_in[at] (and s_top[at])."""
-    ur, uc = layout.anchor
+    runs along rows (`_template_runs`), written into s_in[at] (and s_top[at])."""
     C = img.row_sums()
     rows, cols, at = (np.asarray(x, np.int64) for x in (rows, cols, at))
-    masks, tops = layout.runs
-    _run_sums(C, rows, cols, img.pad - ur, img.pad - uc, *masks, s_in, at)
+    masks, tops = _template_runs(prep, templates)
+    _run_sums(C, rows, cols, img.pad, img.pad, *masks, s_in, at)
     if s_top is not None:
-        _run_sums(C, rows, cols, img.pad - ur, img.pad - uc, *tops, s_top, at)
+        _run_sums(C, rows, cols, img.pad, img.pad, *tops, s_top, at)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -369,15 +377,15 @@ def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np
     silhouettes come from the zero-padded frame's row-wise cumulative sums (`_gathered_sums`),
     the window sums from the integral images."""
     idx = np.arange(prep.count) if templates is None else np.asarray(templates, np.int64)
-    layout = prep.layout.full if templates is None else _sub_layout(prep, tuple(templates))
+    top_inside = prep.layout.full.top_inside[idx]
     n, A = len(rows), len(idx)
-    has_top = bool(layout.top_inside.any())
+    has_top = bool(top_inside.any())
     s_in = np.zeros((n, A), np.float64)
     s_top = np.zeros((n, A), np.float64) if has_top else None
-    _gathered_sums(img, layout, rows, cols, s_in, s_top, np.arange(n))
+    _gathered_sums(img, prep, tuple(int(a) for a in idx), rows, cols, s_in, s_top, np.arange(n))
     return _statistic_at(img, rows, cols, np.zeros(n, np.int64), s_in, s_top, prep.margins[idx][None, :],
                          prep.shapes[idx][None], prep.centres[idx][None], prep.inside[idx][None, :],
-                         layout.top_inside[None, :],
+                         top_inside[None, :],
                          lambda k: _cut_counts(img, prep, idx, rows[k], cols[k]))
 
 
@@ -387,35 +395,34 @@ def evaluate_tiles(img: FrameImage, preps: list[PreparedClass], tile: np.ndarray
     the tiles' classes; `templates`: each tile's template indices, all of one length, or every
     template of tiles with as many), the tiles evaluated together: the same values as one
     `evaluate_at` per tile."""
-    layouts = [p.layout.full if templates is None else _sub_layout(p, tuple(templates[t]))
-               for t, p in enumerate(preps)]
-    with_top = np.array([bool(lay.top_inside.any()) for lay in layouts])
+    idx = [tuple(range(p.count)) if templates is None else tuple(int(a) for a in templates[t])
+           for t, p in enumerate(preps)]
+    top_inside = np.stack([p.layout.full.top_inside[list(i)] for p, i in zip(preps, idx)])
+    with_top = top_inside.any(axis=1)
     if with_top.any() and not with_top.all():      # tiles with and without top regions: each its own fit
-        A = len(layouts[0].masks)
+        A = len(idx[0])
         r, delta = np.zeros((len(rows), A)), np.zeros((len(rows), A))
         for top in (False, True):
             sel = np.flatnonzero(with_top[tile] == top)
             if len(sel):
-                r[sel], delta[sel] = _evaluate_tiles(img, preps, layouts, templates, tile[sel], rows[sel], cols[sel],
-                                                     top)
+                r[sel], delta[sel] = _evaluate_tiles(img, preps, idx, top_inside, tile[sel], rows[sel], cols[sel], top)
         return r, delta
-    return _evaluate_tiles(img, preps, layouts, templates, tile, rows, cols, bool(with_top.any()))
+    return _evaluate_tiles(img, preps, idx, top_inside, tile, rows, cols, bool(with_top.any()))
 
 
-def _evaluate_tiles(img, preps, layouts, templates, tile, rows, cols, has_top: bool):
-    n, A = len(rows), len(layouts[0].masks)
-    idx = [np.arange(A) if templates is None else np.asarray(templates[t], np.int64) for t in range(len(preps))]
+def _evaluate_tiles(img, preps, idx, top_inside, tile, rows, cols, has_top: bool):
+    n, A = len(rows), len(idx[0])
     s_in = np.zeros((n, A), np.float64)
     s_top = np.zeros((n, A), np.float64) if has_top else None
     order = np.argsort(tile, kind="stable")
     bounds = np.searchsorted(tile[order], np.arange(len(preps) + 1))
-    for t, layout in enumerate(layouts):
+    for t, prep in enumerate(preps):
         at = order[bounds[t]:bounds[t + 1]]
         if len(at):
-            _gathered_sums(img, layout, rows[at], cols[at], s_in, s_top, at)
+            _gathered_sums(img, prep, idx[t], rows[at], cols[at], s_in, s_top, at)
 
     def stacked(get):      # (T, A, ...): each tile's row
-        return np.stack([get(p)[i] for p, i in zip(preps, idx)])
+        return np.stack([get(p)[list(i)] for p, i in zip(preps, idx)])
 
     def cut_counts(clipped):
         out = np.zeros((len(clipped), A))
@@ -425,8 +432,7 @@ def _evaluate_tiles(img, preps, layouts, templates, tile, rows, cols, has_top: b
         return out
 
     return _statistic_at(img, rows, cols, tile, s_in, s_top, stacked(lambda p: p.margins), stacked(lambda p: p.shapes),
-                         stacked(lambda p: p.centres), stacked(lambda p: p.inside),
-                         np.stack([lay.top_inside for lay in layouts]), cut_counts)
+                         stacked(lambda p: p.centres), stacked(lambda p: p.inside), top_inside, cut_counts)
 
 
 def dense_tile(img: FrameImage, prep: PreparedClass, rect):

@@ -106,19 +106,20 @@ class Layout:
 
     @cached_property
     def runs(self) -> tuple:
-        """Each template's pixels as runs along the canvas rows, for sums from a row-wise
-        cumulative sum (two reads a run instead of one a pixel): (canvas row, first column,
-        one-past-last column) arrays of all runs, template after template, and each
+        """Each template's pixels as runs along rows, relative to the window centre, for sums
+        from a row-wise cumulative sum (two reads a run instead of one a pixel): (row, first
+        column, one-past-last column) arrays of all runs, template after template, and each
         template's first run (A + 1 bounds); the top regions' the same, or None."""
+        (ur, uc), (ju, ku) = self.anchor, self.canvas
+
         def runs_of(matrix):
-            ju, ku = self.canvas
             m = np.zeros((matrix.shape[1], ju, ku + 2), np.int8)
             m[:, :, 1:-1] = matrix.T.reshape(-1, ju, ku) > 0
             edge = np.diff(m, axis=2)
             a, row, first = np.nonzero(edge == 1)
             stop = np.nonzero(edge == -1)[2]
             bounds = np.searchsorted(a, np.arange(matrix.shape[1] + 1))
-            return row.astype(np.int64), first.astype(np.int64), stop.astype(np.int64), bounds.astype(np.int64)
+            return row - ur, first - uc, stop - uc, bounds.astype(np.int64)
         return runs_of(self.matrix), None if self.top_matrix is None else runs_of(self.top_matrix)
 
 
@@ -246,13 +247,18 @@ def azimuth_groups(layout: Layout, ratio: float = GROUP_RATIO) -> list[list[int]
     merged union is smallest relative to their smallest silhouette, while that ratio <= `ratio`."""
     unions = (layout.matrix.T > 0).astype(np.float32)          # (G, Ju*Ku)
     mins = layout.inside.astype(np.float64).copy()
-    groups = [[a] for a in range(len(mins))]
+    groups: list = [[a] for a in range(len(mins))]
     counts = unions.sum(axis=1, dtype=np.float64)
     common = unions @ unions.T          # pixels two groups' unions share (exact integers in float32)
-    while len(groups) > 1:
-        size = counts[:, None] + counts[None, :] - common
-        merged = size / np.minimum(mins[:, None], mins[None, :])
+    # merged groups stay in place, the absorbed one is marked gone (its row and column never win):
+    # the survivors keep their order, so the first smallest ratio is the same pair as in the
+    # matrix of survivors alone
+    gone = np.zeros(len(mins), bool)
+    for _ in range(len(mins) - 1):
+        merged = (counts[:, None] + counts[None, :] - common) / np.minimum(mins[:, None], mins[None, :])
         np.fill_diagonal(merged, np.inf)
+        merged[gone, :] = np.inf
+        merged[:, gone] = np.inf
         i, j = np.unravel_index(int(np.argmin(merged)), merged.shape)
         if merged[i, j] > ratio:
             break
@@ -260,15 +266,10 @@ def azimuth_groups(layout: Layout, ratio: float = GROUP_RATIO) -> list[list[int]
         groups[i] = sorted(groups[i] + groups[j])
         unions[i] = np.maximum(unions[i], unions[j])
         mins[i] = min(mins[i], mins[j])
-        del groups[j]
-        unions = np.delete(unions, j, axis=0)
-        mins = np.delete(mins, j)
-        # only the merged group's counts change
-        counts = np.delete(counts, j)
-        counts[i] = unions[i].sum(dtype=np.float64)
-        common = np.delete(np.delete(common, j, axis=0), j, axis=1)
+        gone[j] = True
+        counts[i] = unions[i].sum(dtype=np.float64)         # only the merged group's counts change
         common[i, :] = common[:, i] = unions @ unions[i]
-    return sorted(groups)
+    return sorted(g for g, out in zip(groups, gone) if not out)
 
 
 def class_layout(masks, tops=None) -> ClassLayout:
