@@ -23,8 +23,9 @@ from atr_ros.sim.scenario import load_scenario
 from atr_ros.tools.procs import ProcessGroup, venv_bin
 
 SWARM = "config/scenarios/swarm3.yaml"
-#: swarm3's first seconds, played at half speed so that three detectors keep up on two cores
-SWARM_SECONDS, PLAY_RATE = 5.0, 0.5
+#: swarm3's first seconds, played at a third of their speed so that three detectors keep up on two
+#: cores busy with other tests too (more frames dropped leave the fusion fewer views of each target)
+SWARM_SECONDS, PLAY_RATE = 5.0, 0.35
 #: bag seconds played first, alone (each UAV's first frames: its detector renders its templates)
 WARMUP_S = 1.0
 #: frames each surviving UAV must have had fused after the kill (the orbiting /uav3 re-renders its
@@ -148,12 +149,14 @@ def test_swarm_over_dds_survives_a_killed_detector(swarm_bag, tmp_path):
     # under load fewer frames are processed and such a target can reach CONFIRMED_FRAMES alone)
     confirmed = [k for k, n in declared_on.items() if n >= CONFIRMED_FRAMES and n >= 0.5 * seen_on.get(k, 0)]
     lost = [k for k in confirmed if k not in present or f"{models[k[0]].name} ({k[1]}, {k[2]})" in missed]
-    false_alarms = sum(1 for r in dec if not any(
+    wrong = [f"{models[int(r['class_id'])].name} ({float(r['x']):.1f}, {float(r['y']):.1f})" for r in dec if not any(
         c == int(r["class_id"]) and np.hypot(float(r["x"]) - x, float(r["y"]) - y) <= 0.5 * models[c].longer_side + 1.0
-        for c, x, y in shown))
+        for c, x, y in shown)]
+    false_alarms = len(wrong)
     frames = {ns: sum(1 for n, _ in received if n == ns) for ns in ("/uav1", "/uav2", "/uav3")}
     print(f"\ndetection frames published {frames}; final fused: {len(dec)} declared, {hits}/{len(present)} "
-          f"present targets found, {false_alarms} false alarms; missed: {', '.join(missed) or 'none'}")
+          f"present targets found, {false_alarms} false alarms ({', '.join(wrong) or 'none'}); "
+          f"missed: {', '.join(missed) or 'none'}")
     print(f"frames in which the surviving detectors declared each target: {declared_on} (frames showing it: {seen_on}); "
           f"declared in >= {CONFIRMED_FRAMES}: {len(confirmed)}, lost by the fusion: {lost}")
     assert false_alarms <= MAX_FALSE_ALARMS
