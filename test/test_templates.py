@@ -481,3 +481,16 @@ def test_sphere_disk_radius_is_f_R_over_h_within_a_pixel(f, h, R):
     pose = CameraPose.looking_down([0.0, 0.0, h + R], 90.0, 0.0)
     t = render(build_model({"name": "s", "shape": "sphere", "radius": R}), cam, pose, [0, 0, 0.0], 0.0)
     assert math.sqrt(t.count / math.pi) == pytest.approx(f * R / h, abs=1.0)
+
+
+def test_a_template_labelled_with_another_azimuth_keeps_every_other_field():
+    """`Template.with_azimuth` is `dataclasses.replace(t, azimuth=...)`: every field carried over,
+    whatever fields the class has."""
+    import dataclasses
+    from atr_ros.core.types import Template
+    t = Template(np.ones((3, 4), np.float32), 0.25, (1.5, -0.5), top=np.zeros((3, 4), np.float32), surface=object())
+    turned = t.with_azimuth(1.0)
+    assert turned.azimuth == 1.0
+    for f in dataclasses.fields(Template):
+        if f.name != "azimuth":
+            assert getattr(turned, f.name) is getattr(t, f.name), f.name

@@ -124,6 +124,7 @@ class FrameImage:
         self._row_sums = None
         self._spectra: dict = {}
         self.tile_index: dict = {}          # a band's tiles -> each centre's tile (_ScreenMap)
+        self.tables: dict = {}              # the frame's tiles and templates -> their geometry (_evaluate_tiles)
 
     def crop(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
         M, N = self.shape
@@ -421,8 +422,12 @@ def _evaluate_tiles(img, preps, idx, top_inside, tile, rows, cols, has_top: bool
         if len(at):
             _gathered_sums(img, prep, idx[t], rows[at], cols[at], s_in, s_top, at)
 
-    def stacked(get):      # (T, A, ...): each tile's row
-        return np.stack([get(p)[list(i)] for p, i in zip(preps, idx)])
+    # the tiles' (T, A, ...) tables: the same for every evaluation of these templates in the frame
+    key = (tuple(id(p) for p in preps), tuple(idx))
+    tables = img.tables.get(key)
+    if tables is None:
+        tables = img.tables[key] = tuple(np.stack([get(p)[list(i)] for p, i in zip(preps, idx)]) for get in (
+            lambda p: p.margins, lambda p: p.shapes, lambda p: p.centres, lambda p: p.inside))
 
     def cut_counts(clipped):
         out = np.zeros((len(clipped), A))
@@ -431,8 +436,7 @@ def _evaluate_tiles(img, preps, idx, top_inside, tile, rows, cols, has_top: bool
             out[np.searchsorted(clipped, k)] = _cut_counts(img, preps[t], idx[t], rows[k], cols[k])
         return out
 
-    return _statistic_at(img, rows, cols, tile, s_in, s_top, stacked(lambda p: p.margins), stacked(lambda p: p.shapes),
-                         stacked(lambda p: p.centres), stacked(lambda p: p.inside), top_inside, cut_counts)
+    return _statistic_at(img, rows, cols, tile, s_in, s_top, *tables, top_inside, cut_counts)
 
 
 def dense_tile(img: FrameImage, prep: PreparedClass, rect):

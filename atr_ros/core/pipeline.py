@@ -346,8 +346,8 @@ class DetectorPipeline:
             classes = held.classes
             turn = geo.beta - held.geo.beta
             if turn:
-                classes = [replace(c, templates=[replace(t, azimuth=wrap_azimuth(t.azimuth + turn,
-                                                                                 self.models[c.class_id].symmetry))
+                classes = [replace(c, templates=[t.with_azimuth(wrap_azimuth(t.azimuth + turn,
+                                                                             self.models[c.class_id].symmetry))
                                                  for t in c.templates]) for c in classes]
             self.held_views += 1
         else:

@@ -38,6 +38,12 @@ class Template:
         """|T|: number of pixels inside the silhouette (the normaliser of the first metric)."""
         return float(self.mask.sum())
 
+    def with_azimuth(self, azimuth: float) -> "Template":
+        """This template labelled with another azimuth (the image turned about the optical axis):
+        `dataclasses.replace`'s result at half its cost (a turning view relabels every
+        template of every tile each frame)."""
+        return Template(self.mask, azimuth, self.offset, self.top, self.surface)
+
 
 @dataclass
 class ClassTemplates:
