@@ -227,25 +227,6 @@ def _mask_integral(prep: PreparedClass, a: int) -> np.ndarray:
     return hit
 
 
-def _mask_integrals(prep: PreparedClass, templates: tuple[int, ...]):
-    """The mask integral images of some templates stacked (zero-padded to the largest), with
-    each one's mask rows, columns and centre element: `contrast.valid_counts` for all of them
-    at once. Cached on the class's layout by the templates' indices."""
-    key = ("integrals", templates)
-    cache = prep.layout.sub_layouts
-    hit = cache.get(key)
-    if hit is None:
-        ints = [_mask_integral(prep, a) for a in templates]
-        shape = np.max([i.shape for i in ints], axis=0)
-        stack = np.zeros((len(ints), shape[0], shape[1]), np.int32)     # pixel counts: exact, half of float64
-        for k, i in enumerate(ints):
-            stack[k, :i.shape[0], :i.shape[1]] = i
-        sides = np.array([(i.shape[0] - 1, i.shape[1] - 1) for i in ints], np.int64)
-        hit = (stack, sides, prep.centres[list(templates)].astype(np.int64))
-        cache[key] = hit
-    return hit
-
-
 def _template_runs(prep: PreparedClass, templates: tuple[int, ...]) -> tuple:
     """The runs along rows (`search.Layout.runs`) of some of a class's templates, and of their top
     regions (None when the class has none), cached on the class's layout by the templates'
@@ -355,19 +336,22 @@ def _fits_at(I1, I2, pad, M, N, rows, cols, tile, margins, shapes, centres, insi
 
 
 def _cut_counts(img: FrameImage, prep: PreparedClass, idx, rows, cols):
-    """The silhouettes' (templates idx) pixels inside the frame at window centres (rows, cols)."""
-    stack, sides, anchors = _mask_integrals(prep, tuple(int(a) for a in idx))
-    return _masks_inside(stack, sides, anchors, np.asarray(rows, np.int64), np.asarray(cols, np.int64),
-                         img.shape[0], img.shape[1])
+    """The silhouettes' (templates idx) pixels inside the frame at window centres (rows, cols),
+    from their runs along rows."""
+    masks, _ = _template_runs(prep, tuple(int(a) for a in idx))
+    return _run_counts(np.asarray(rows, np.int64), np.asarray(cols, np.int64), img.shape[0], img.shape[1], *masks)
 
 
 @numba.njit(cache=True, nogil=True)
-def _masks_inside(stack, sides, anchors, rows, cols, M, N):
-    out = np.empty((len(rows), len(sides)), np.int64)
+def _run_counts(rows, cols, M, N, run_row, run_first, run_stop, bounds):
+    out = np.zeros((len(rows), len(bounds) - 1), np.int64)
     for p in range(len(rows)):
-        for a in range(len(sides)):
-            out[p, a] = _mask_inside(stack[a], M, N, sides[a, 0], sides[a, 1], anchors[a, 0], anchors[a, 1],
-                                     rows[p], cols[p])
+        for a in range(len(bounds) - 1):
+            n = 0
+            for k in range(bounds[a], bounds[a + 1]):
+                if 0 <= rows[p] + run_row[k] < M:
+                    n += max(min(cols[p] + run_stop[k], N) - max(cols[p] + run_first[k], 0), 0)
+            out[p, a] = n
     return out
 
 
