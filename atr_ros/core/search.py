@@ -53,6 +53,7 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 from functools import cached_property
 
+import numba
 import numpy as np
 import scipy.fft as sfft
 from numpy.lib.stride_tricks import sliding_window_view
@@ -245,31 +246,62 @@ def layout_of(masks, tops=None) -> Layout:
 def azimuth_groups(layout: Layout, ratio: float = GROUP_RATIO) -> list[list[int]]:
     """Agglomerative grouping of a layout's templates: repeatedly merge the two groups whose
     merged union is smallest relative to their smallest silhouette, while that ratio <= `ratio`."""
-    unions = (layout.matrix.T > 0).astype(np.float32)          # (G, Ju*Ku)
-    mins = layout.inside.astype(np.float64).copy()
-    groups: list = [[a] for a in range(len(mins))]
-    counts = unions.sum(axis=1, dtype=np.float64)
-    common = unions @ unions.T          # pixels two groups' unions share (exact integers in float32)
-    # merged groups stay in place, the absorbed one is marked gone (its row and column never win):
-    # the survivors keep their order, so the first smallest ratio is the same pair as in the
-    # matrix of survivors alone
-    gone = np.zeros(len(mins), bool)
-    for _ in range(len(mins) - 1):
-        merged = (counts[:, None] + counts[None, :] - common) / np.minimum(mins[:, None], mins[None, :])
-        np.fill_diagonal(merged, np.inf)
-        merged[gone, :] = np.inf
-        merged[:, gone] = np.inf
-        i, j = np.unravel_index(int(np.argmin(merged)), merged.shape)
-        if merged[i, j] > ratio:
+    inside = np.ascontiguousarray(layout.matrix.T > 0)          # (G, Ju*Ku)
+    words = np.packbits(inside, axis=1)
+    words = np.ascontiguousarray(np.pad(words, ((0, 0), (0, -words.shape[1] % 8)))).view(np.uint64)  # 64 px a word
+    common = inside.astype(np.float32) @ inside.T.astype(np.float32)   # shared pixels (exact integers)
+    owner = _merge_groups(words, np.rint(common).astype(np.int64),
+                          layout.inside.astype(np.float64), float(ratio))
+    groups: dict = {}
+    for a, g in enumerate(owner):
+        groups.setdefault(int(g), []).append(a)
+    return sorted(groups.values())
+
+
+@numba.njit(cache=True, nogil=True)
+def _popcount(x):
+    x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
+    x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
+    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+    return (x * np.uint64(0x0101010101010101)) >> np.uint64(56)
+
+
+@numba.njit(cache=True, nogil=True)
+def _merge_groups(words, common, mins, ratio):
+    """`azimuth_groups`' merges on the unions as bit sets: each template's group (the index of
+    its group's first template). Merged groups stay in place and the absorbed one is marked
+    gone; the survivors keep their order, so the first smallest ratio in row order is the pair
+    the matrix of survivors alone would give."""
+    G = words.shape[0]
+    counts = np.diag(common).copy()
+    mins = mins.copy()
+    owner = np.arange(G)
+    gone = np.zeros(G, np.bool_)
+    for _ in range(G - 1):
+        best, bi, bj = np.inf, -1, -1
+        for i in range(G):
+            if gone[i]:
+                continue
+            for j in range(i + 1, G):
+                if not gone[j]:
+                    merged = (counts[i] + counts[j] - common[i, j]) / min(mins[i], mins[j])
+                    if merged < best:
+                        best, bi, bj = merged, i, j
+        if bi < 0 or best > ratio:
             break
-        i, j = min(i, j), max(i, j)
-        groups[i] = sorted(groups[i] + groups[j])
-        unions[i] = np.maximum(unions[i], unions[j])
-        mins[i] = min(mins[i], mins[j])
-        gone[j] = True
-        counts[i] = unions[i].sum(dtype=np.float64)         # only the merged group's counts change
-        common[i, :] = common[:, i] = unions @ unions[i]
-    return sorted(g for g, out in zip(groups, gone) if not out)
+        words[bi] |= words[bj]
+        mins[bi] = min(mins[bi], mins[bj])
+        gone[bj] = True
+        for a in range(G):
+            if owner[a] == bj:
+                owner[a] = bi
+        for k in range(G):
+            n = 0
+            for w in range(words.shape[1]):
+                n += _popcount(words[bi, w] & words[k, w])
+            common[bi, k] = common[k, bi] = n
+        counts[bi] = common[bi, bi]
+    return owner
 
 
 def class_layout(masks, tops=None) -> ClassLayout:
