@@ -59,8 +59,8 @@ def test_both_evaluations_give_pearsons_r_over_the_pixels_inside_the_image(row, 
 def test_the_two_region_fit_is_the_share_of_the_window_s_variance_its_three_regions_explain(row, col):
     """With a top region, z = sign(mu_top - mu_out) sqrt(SS_between / SS_total) over the three
     regions (top, rest of the silhouette, surround), computed here from the window's pixels;
-    the FFT path and the gathered path give it, and the broadcasting front door to the same
-    compiled fit gives it from the sums."""
+    the FFT path and the gathered path give it, and the compiled fit they share gives it from
+    the window's sums."""
     from atr_ros.core import contrast_search as cs
     from atr_ros.core.search import prepare
     rng = np.random.default_rng(5)
@@ -85,10 +85,10 @@ def test_the_two_region_fit_is_the_share_of_the_window_s_variance_its_three_regi
     assert dense_r[0, row, col] == pytest.approx(want, abs=1e-5)
     inside, n_top, n_w = float(mask.sum()), float(top.sum()), float(win.size)
     sums = [win[regions > 0].sum(), inside, win.sum(), (win ** 2).sum(), n_w, n_w, win[regions == 1].sum(), n_top]
-    r, d = contrast.statistic_from_sums(*[np.full((2, 3), v) for v in sums[:6]], *sums[6:])
-    assert r.shape == (2, 3) and np.all(r == r[0, 0]) and r[0, 0] == pytest.approx(want, abs=1e-9)
-    assert d[0, 0] == pytest.approx(win[regions > 0].mean() - win[regions == 0].mean(), abs=1e-9)
-    assert at_d[0, 0] == pytest.approx(d[0, 0], abs=1e-5)
+    r, d = contrast.window_fit(*sums, True)
+    assert r == pytest.approx(want, abs=1e-9)
+    assert d == pytest.approx(win[regions > 0].mean() - win[regions == 0].mean(), abs=1e-9)
+    assert at_d[0, 0] == pytest.approx(d, abs=1e-5)
 
 
 def test_gathered_windows_of_templates_of_several_sizes_count_the_pixels_inside_the_frame():

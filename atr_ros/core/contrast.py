@@ -25,9 +25,10 @@ second metric), with n = |T| pixels inside, W \\ T outside and p = n / |W|:
   midpoint, so no fixed threshold (the thesis' 0.5) decides what "bright" is.
 
 Honest borders: pixels outside the image are missing, not padded. Every sum runs over the
-window's pixels inside the image, with the counts they have there (`valid_counts`); the
-fraction of the surround inside the image is returned so a caller can refuse to declare a
-candidate whose surround is mostly unknown.
+window's pixels inside the image, with the counts they have there (the search counts them from
+each silhouette's integral image or its runs along rows); the fraction of the surround inside
+the image is returned so a caller can refuse to declare a candidate whose surround is mostly
+unknown.
 
 numpy / scipy, and numba for the loops over windows (one compiled loop where numpy would
 make a temporary array per operation): no ROS here.
@@ -66,40 +67,25 @@ def integral(X: np.ndarray) -> np.ndarray:
 ROW_BY_ROW_FROM = 256
 
 
-def clamp(x, lo, hi):
-    """np.clip(x, lo, hi) for the search's many small index arrays: the same values, without
-    np.clip's per-call overhead (its dtype-limit checks cost more than the clamping there)."""
-    return np.minimum(np.maximum(x, lo), hi)
-
-
-def window_spans(n: int, size: int, anchor: int, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """For window centres `centres` along one axis of an image of `n` pixels and a window of
-    `size` elements whose centre element is `anchor`: the first and one-past-last window element
-    inside the image."""
-    lo = clamp(anchor - centres, 0, size)
-    hi = clamp(n + anchor - centres, 0, size)
-    return lo, np.maximum(hi, lo)
-
-
-def valid_counts(shape: tuple[int, int], mask_integral: np.ndarray, anchor: tuple[int, int],
-                 rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """Number of the mask's pixels inside an image of `shape` for a window centred at each
-    (rows[k], cols[k]) (broadcast), from the mask's integral image: exact, O(1) per centre."""
-    J, K = mask_integral.shape[0] - 1, mask_integral.shape[1] - 1
-    r0, r1 = window_spans(shape[0], J, anchor[0], rows)
-    c0, c1 = window_spans(shape[1], K, anchor[1], cols)
-    I = mask_integral
-    return I[r1, c1] - I[r0, c1] - I[r1, c0] + I[r0, c0]
-
-
 #: A window with at least this fraction of its pixels inside the image keeps its correlation.
 FULL_EVIDENCE = 0.7
 
 
-def statistic_from_sums(s_in, n_in, s_w, q_w, n_w, full, s_top=None, n_top=None):
-    """(z weighted by the evidence seen, Delta) from window sums (module docstring): s_in, n_in
-    the sum and count inside the silhouette, s_w, q_w, n_w the window's sums of X, X^2 and its
-    count, all over pixels inside the image, `full` the window's size. With d = s_in - n_in
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def evidence_weight(seen: float) -> float:
+    """Shrinks a correlation measured on a window only partly inside the image (`seen`: the
+    fraction of its pixels inside), by the square root of that fraction relative to
+    FULL_EVIDENCE (a correlation's noise grows as 1 / sqrt(pixels)), so a few pixels at the
+    border cannot look like a whole target, while a target cut by the border at its middle
+    keeps most of its score."""
+    return np.sqrt(min(max(seen / FULL_EVIDENCE, 0.0), 1.0))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def window_fit(s_in, n_in, s_w, q_w, n_w, full, s_top, n_top, two_region):
+    """(z weighted by the evidence seen, Delta) of one window from its sums (module docstring):
+    s_in, n_in the sum and count inside the silhouette, s_w, q_w, n_w the window's sums of X,
+    X^2 and its count, all over pixels inside the image, `full` the window's size. With d = s_in - n_in
     mean_W, the one-region fit is r = d / sqrt(n_in n_out var_W) (= sqrt(p (1 - p))
     (mu_in - mu_out) / sigma_W) and Delta = mu_in - mu_out = d n_W / (n_in n_out).
 
@@ -110,25 +96,8 @@ def statistic_from_sums(s_in, n_in, s_w, q_w, n_w, full, s_top=None, n_top=None)
     contrast with the surround. Where n_top is 0 (none, or a window cut by the image border) the
     one-region fit stands. z = Delta = 0 where the window is flat or a part is empty.
 
-    The arguments broadcast together; the arithmetic is `window_fit`'s, one compiled loop."""
-    two = s_top is not None
-    args = [s_in, n_in, s_w, q_w, n_w, full] + ([s_top, n_top] if two else [])
-    arrays = [np.asarray(a, np.float64) for a in args]
-    shape = np.broadcast_shapes(*[a.shape for a in arrays])
-    arrays = [np.broadcast_to(a, shape) for a in arrays]        # read-only views
-    flat = [a.reshape(-1, shape[-1]) if a.ndim >= 2 else a.reshape(1, -1) for a in arrays]
-    if not two:
-        flat += flat[:2]        # unread: one-region fits
-    r = np.empty(flat[0].shape)
-    delta = np.empty(flat[0].shape)
-    _window_fits(*flat, two, r, delta)
-    return r.reshape(shape), delta.reshape(shape)
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def window_fit(s_in, n_in, s_w, q_w, n_w, full, s_top, n_top, two_region):
-    """`statistic_from_sums` at one window, scalars in float64: (r, Delta). Every compiled
-    search loop calls this one; the operations and their order are numpy's of the formulas."""
+    Scalars in float64; `two_region` says whether a top region is given (else s_top and n_top
+    are not read). Every compiled search loop calls this one."""
     mean = s_w / n_w
     var = q_w / n_w
     var -= mean * mean                  # the window's variance (float64: a difference)
@@ -154,26 +123,13 @@ def window_fit(s_in, n_in, s_w, q_w, n_w, full, s_top, n_top, two_region):
             r = d / np.sqrt(inside_out * var)
         r = min(max(r, -1.0), 1.0)
     if n_w < full:      # the weight is exactly 1 elsewhere
-        r *= np.sqrt(min(max(n_w / full / FULL_EVIDENCE, 0.0), 1.0))
+        r *= evidence_weight(n_w / full)
     return r, delta
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _sign(x):
     return 1.0 if x > 0 else (-1.0 if x < 0 else x)     # np.sign: 0 and NaN kept
-
-
-#: 2-D float64 arrays of any strides (broadcast views included): one compiled loop for all
-_GRID = numba.types.Array(numba.float64, 2, "A")
-_GRID_IN = numba.types.Array(numba.float64, 2, "A", readonly=True)
-
-
-@numba.njit(numba.void(*[_GRID_IN] * 8, numba.boolean, _GRID, _GRID), cache=True, nogil=True, error_model="numpy")
-def _window_fits(s_in, n_in, s_w, q_w, n_w, full, s_top, n_top, two_region, r, delta):
-    for i in range(r.shape[0]):
-        for j in range(r.shape[1]):
-            r[i, j], delta[i, j] = window_fit(s_in[i, j], n_in[i, j], s_w[i, j], q_w[i, j], n_w[i, j], full[i, j],
-                                              s_top[i, j], n_top[i, j], two_region)
 
 
 def template_fft_shape(shape: tuple[int, int], mask_shape: tuple[int, int],
@@ -183,14 +139,6 @@ def template_fft_shape(shape: tuple[int, int], mask_shape: tuple[int, int],
     (M, N), (J, K) = shape, mask_shape
     return (sfft.next_fast_len(M + max(anchor[0], J - 1 - anchor[0]), real=True),
             sfft.next_fast_len(N + max(anchor[1], K - 1 - anchor[1]), real=True))
-
-
-def evidence_weight(seen: np.ndarray) -> np.ndarray:
-    """Shrinks a correlation measured on a window only partly inside the image, by the square
-    root of the fraction seen relative to FULL_EVIDENCE (a correlation's noise grows as
-    1 / sqrt(pixels)), so a few pixels at the border cannot look like a whole target, while a
-    target cut by the border at its middle keeps most of its score."""
-    return np.sqrt(np.clip(np.asarray(seen) / FULL_EVIDENCE, 0.0, 1.0))
 
 
 def window_pixels(X: np.ndarray, mask: np.ndarray, anchor: tuple[int, int], margin: int, row: int, col: int,

@@ -187,10 +187,20 @@ def _span(n, lo, size):
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _mask_inside(Im, M, N, J, K, ar, ac, row, col):
-    """`contrast.valid_counts` at one window centre."""
+    """The pixels of a J x K mask (centre element (ar, ac), integral image Im) inside an M x N
+    frame for the window centred at (row, col): exact, O(1)."""
     lo_r, hi_r = min(max(ar - row, 0), J), min(max(M + ar - row, 0), J)
     lo_c, hi_c = min(max(ac - col, 0), K), min(max(N + ac - col, 0), K)
     return _box(Im, lo_r, max(hi_r, lo_r), lo_c, max(hi_c, lo_c))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _masks_inside(Im, M, N, J, K, ar, ac, rows, cols):
+    """`_mask_inside` at each window centre (rows[k], cols[k])."""
+    out = np.empty(len(rows))
+    for k in range(len(rows)):
+        out[k] = _mask_inside(Im, M, N, J, K, ar, ac, rows[k], cols[k])
+    return out
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -232,7 +242,7 @@ def _template_runs(prep: PreparedClass, templates: tuple[int, ...]) -> tuple:
     regions (None when the class has none), cached on the class's layout by the templates'
     indices."""
     key = ("runs", templates)
-    cache = prep.layout.sub_layouts
+    cache = prep.layout.derived
     hit = cache.get(key)
     if hit is None:
         masks, tops = prep.layout.full.runs
@@ -583,8 +593,8 @@ def proxy_at(img: FrameImage, proxy: Proxy, s_in: np.ndarray, rect, rows: np.nda
     r, delta = _statistic_at(img, fr, fc, np.zeros(len(fr), np.int64), s_in[rows, cols][:, None], None,
                              np.array([[proxy.margin]]),
                              np.array([[proxy.mask.shape]]), np.array([[proxy.anchor]]), np.array([[proxy.inside]]),
-                             None, lambda k: contrast.valid_counts(img.shape, proxy.integral, proxy.anchor,
-                                                                   fr[k], fc[k])[:, None])
+                             None, lambda k: _masks_inside(proxy.integral, img.shape[0], img.shape[1],
+                                                           *proxy.mask.shape, *proxy.anchor, fr[k], fc[k])[:, None])
     return r[:, 0], delta[:, 0]
 
 
@@ -647,7 +657,7 @@ def class_proxy(prep: PreparedClass, run, margin: int) -> Proxy:
     """The proxy of an azimuth run (`_proxy`), kept on the class's layout with its spectra: the
     same view's templates serve frame after frame."""
     key = ("proxy", tuple(run), margin)
-    cache = prep.layout.sub_layouts
+    cache = prep.layout.derived
     hit = cache.get(key)
     if hit is None:
         hit = cache[key] = _proxy(prep.layout.full, run, margin)
@@ -668,19 +678,20 @@ def _grid_seeds(gi: np.ndarray, gj: np.ndarray, shape) -> tuple[np.ndarray, np.n
         z = np.zeros(0, np.int64)
         return z, z
     H, W = int(shape[0]), int(shape[1])
-    at = np.sort(_near_grid_pixels(np.asarray(gi, np.int64), np.asarray(gj, np.int64), H, W, GRID_REACH))
+    at = np.sort(_near_grid_marks(np.asarray(gi, np.int64), np.asarray(gj, np.int64), H, W, GRID_REACH)[1])
     return np.divmod(at, W)
 
 
 def _near_grid(gi: np.ndarray, gj: np.ndarray, shape) -> np.ndarray:
     """A boolean map of rect (`shape`) marking the centres within GRID_REACH pixels of the
     points (gi, gj) of its every-other-centre grid."""
-    return _near_grid_map(np.asarray(gi, np.int64), np.asarray(gj, np.int64), int(shape[0]), int(shape[1]), GRID_REACH)
+    return _near_grid_marks(np.asarray(gi, np.int64), np.asarray(gj, np.int64), int(shape[0]), int(shape[1]),
+                            GRID_REACH)[0]
 
 
 @numba.njit(cache=True, nogil=True)
-def _near_grid_pixels(gi, gj, H, W, reach):
-    """`_near_grid`'s marked centres as raster indices, each once, unordered."""
+def _near_grid_marks(gi, gj, H, W, reach):
+    """`_near_grid`'s map, and its marked centres as raster indices, each once, unordered."""
     seen = np.zeros((H, W), np.bool_)
     out = np.empty(len(gi) * (2 * reach + 1) ** 2, np.int64)
     n = 0
@@ -693,18 +704,7 @@ def _near_grid_pixels(gi, gj, H, W, reach):
                     seen[i, j] = True
                     out[n] = i * W + j
                     n += 1
-    return out[:n]
-
-
-@numba.njit(cache=True, nogil=True)
-def _near_grid_map(gi, gj, H, W, reach):
-    out = np.zeros((H, W), np.bool_)
-    for k in range(len(gi)):
-        for dr in range(-reach, reach + 1):
-            i = min(max(2 * gi[k] + dr, 0), H - 1)
-            for dc in range(-reach, reach + 1):
-                out[i, min(max(2 * gj[k] + dc, 0), W - 1)] = True
-    return out
+    return seen, out[:n]
 
 
 class _ScreenMap:

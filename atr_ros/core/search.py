@@ -185,12 +185,12 @@ class Group:
 class ClassLayout:
     """All of a class's templates (`full`), their azimuth groups (`group_indices`; each group's
     own Layout in `groups`, laid out on first use: only the thesis statistic's screen searches
-    by group), and layouts of subsets of them (by template indices: the contrast search's
-    azimuth runs), made on first use."""
+    by group), and what the contrast search derives from them by key (its azimuth runs'
+    proxies, the runs along rows of template subsets), made on first use."""
 
     full: Layout
     group_indices: list
-    sub_layouts: dict = field(default_factory=dict)
+    derived: dict = field(default_factory=dict)
 
     @cached_property
     def groups(self) -> list:
@@ -249,9 +249,7 @@ def azimuth_groups(layout: Layout, ratio: float = GROUP_RATIO) -> list[list[int]
     inside = np.ascontiguousarray(layout.matrix.T > 0)          # (G, Ju*Ku)
     words = np.packbits(inside, axis=1)
     words = np.ascontiguousarray(np.pad(words, ((0, 0), (0, -words.shape[1] % 8)))).view(np.uint64)  # 64 px a word
-    common = inside.astype(np.float32) @ inside.T.astype(np.float32)   # shared pixels (exact integers)
-    owner = _merge_groups(words, np.rint(common).astype(np.int64),
-                          layout.inside.astype(np.float64), float(ratio))
+    owner = _merge_groups(words, layout.inside.astype(np.float64), float(ratio))
     groups: dict = {}
     for a, g in enumerate(owner):
         groups.setdefault(int(g), []).append(a)
@@ -267,12 +265,25 @@ def _popcount(x):
 
 
 @numba.njit(cache=True, nogil=True)
-def _merge_groups(words, common, mins, ratio):
+def _shared(words, i, k):
+    """Pixels the bit sets of rows i and k of `words` share."""
+    n = 0
+    for w in range(words.shape[1]):
+        n += _popcount(words[i, w] & words[k, w])
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
+def _merge_groups(words, mins, ratio):
     """`azimuth_groups`' merges on the unions as bit sets: each template's group (the index of
     its group's first template). Merged groups stay in place and the absorbed one is marked
     gone; the survivors keep their order, so the first smallest ratio in row order is the pair
     the matrix of survivors alone would give."""
     G = words.shape[0]
+    common = np.empty((G, G), np.int64)
+    for i in range(G):
+        for k in range(i, G):
+            common[i, k] = common[k, i] = _shared(words, i, k)
     counts = np.diag(common).copy()
     mins = mins.copy()
     owner = np.arange(G)
@@ -296,10 +307,7 @@ def _merge_groups(words, common, mins, ratio):
             if owner[a] == bj:
                 owner[a] = bi
         for k in range(G):
-            n = 0
-            for w in range(words.shape[1]):
-                n += _popcount(words[bi, w] & words[k, w])
-            common[bi, k] = common[k, bi] = n
+            common[bi, k] = common[k, bi] = _shared(words, bi, k)
         counts[bi] = common[bi, bi]
     return owner
 
