@@ -134,14 +134,13 @@ class FrameImage:
         """The zero-padded frame's cumulative sums along its rows, float64, with a zero first
         column: the sum of padded[i, a:b] is C[i, b] - C[i, a]."""
         if self._row_sums is None:
-            self._row_sums = np.zeros((self.padded.shape[0], self.padded.shape[1] + 1))
-            np.cumsum(self.padded, axis=1, dtype=np.float64, out=self._row_sums[:, 1:])
+            self._row_sums = _row_sums(self.padded)
         return self._row_sums
 
     def padded_integrals(self):
+        """The integral images (`contrast.integral`) of the zero-padded frame and of its square."""
         if self._padded_integrals is None:
-            self._padded_integrals = (contrast.integral(self.padded),
-                                      contrast.integral(np.square(self.padded, dtype=np.float64)))
+            self._padded_integrals = _integrals(self.padded)
         return self._padded_integrals
 
     def spectrum(self, crop: np.ndarray, origin: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:
@@ -153,6 +152,52 @@ class FrameImage:
             hit = sfft.rfft2(crop, s=shape)
             self._spectra[key] = hit
         return hit
+
+
+#: Rows whose running sums `_integrals` and `_row_sums` advance side by side: independent
+#: additions the processor overlaps, where one row at a time waits on each previous sum.
+_ROW_BLOCK = 8
+
+
+@numba.njit(cache=True, nogil=True)
+def _integrals(X):
+    """contrast.integral of X and of X^2 (float64) in one compiled pass each way, with the same
+    additions in the same order (the same values to the last bit): down the columns, then along
+    the rows."""
+    M, N = X.shape
+    s = np.empty((M + 1, N + 1))
+    q = np.empty((M + 1, N + 1))
+    s[0, :] = 0.0
+    q[0, :] = 0.0
+    for i in range(M):
+        s[i + 1, 0] = 0.0
+        q[i + 1, 0] = 0.0
+        for j in range(N):
+            v = np.float64(X[i, j])
+            s[i + 1, j + 1] = s[i, j + 1] + v
+            q[i + 1, j + 1] = q[i, j + 1] + v * v
+    for i0 in range(1, M + 1, _ROW_BLOCK):
+        i1 = min(i0 + _ROW_BLOCK, M + 1)
+        for j in range(1, N + 1):
+            for i in range(i0, i1):
+                s[i, j] += s[i, j - 1]
+                q[i, j] += q[i, j - 1]
+    return s, q
+
+
+@numba.njit(cache=True, nogil=True)
+def _row_sums(X):
+    """Cumulative sums of X along its rows in float64 (numpy's cumsum, value for value), with a
+    zero first column."""
+    M, N = X.shape
+    C = np.empty((M, N + 1))
+    C[:, 0] = 0.0
+    for i0 in range(0, M, _ROW_BLOCK):
+        i1 = min(i0 + _ROW_BLOCK, M)
+        for j in range(N):
+            for i in range(i0, i1):
+                C[i, j + 1] = C[i, j] + np.float64(X[i, j])
+    return C
 
 
 def grid_fits(img: FrameImage, mask_shape, anchor, margin: int, inside: float, mask_integral: np.ndarray, rect,
