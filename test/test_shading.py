@@ -109,6 +109,24 @@ def test_a_lit_sphere_is_explained_by_its_shading_and_not_by_its_silhouette_alon
     assert contrast.shaded_fit(np.full((60, 60), 0.5), t.mask, t.surface.normals, anchor, 3, 30, 30) == 0.0
 
 
+
+def test_the_shaded_fit_settles_where_the_surface_explains_the_window_best():
+    """With a reach, the fit is the best over the window centres around the given one: every
+    one of them fitted on its own gives the same best, inside the image and at its border."""
+    _, pose, t = one_template({"name": "ball", "shape": "sphere", "radius": 1.5}, depression=90.0)
+    J, K = t.mask.shape
+    anchor = window_centre((J, K))
+    X = shaded_image(t, np.array([0.25, -0.15, -0.2]), noise=0.01, seed=4)
+    for row, col in ((30, 30), (31, 28), (28, 33), (30, 30 + 30 - 4)):       # the last reaches past the image
+        each = [contrast.shaded_fit(X, t.mask, t.surface.normals, anchor, 3, row + dr, col + dc)
+                for dr in range(-2, 3) for dc in range(-2, 3)]
+        best = contrast.shaded_fit(X, t.mask, t.surface.normals, anchor, 3, row, col, reach=2)
+        assert best == pytest.approx(max(each), abs=1e-12)
+    # off the sphere by 2 pixels, the reach finds it where a single fit does not
+    off = contrast.shaded_fit(X, t.mask, t.surface.normals, anchor, 3, 32, 31)
+    assert contrast.shaded_fit(X, t.mask, t.surface.normals, anchor, 3, 32, 31, reach=2) > max(off, 0.99)
+    assert contrast.shaded_fit(np.full((60, 60), 0.5), t.mask, t.surface.normals, anchor, 3, 30, 30, reach=2) == 0.0
+
 def candidates(rows):
     """Candidate records from (row, col, class_id, z1) tuples (bright, declared), gates J + K = 20."""
     c = np.zeros(len(rows), CANDIDATE_DTYPE)

@@ -193,8 +193,18 @@ def _split_quality(inside: np.ndarray, surround: np.ndarray, dark: bool) -> floa
     return float(min(clean, filled))
 
 
+#: How far (pixels, along rows and columns) `shaded_fit` lets a class's shaded surface settle
+#: around the window centre its silhouette fit chose. The binary silhouette and the shaded
+#: surface weigh a window's pixels differently (a cylinder's dark side and its cast shadow pull
+#: the silhouette's best centre a pixel or two away from the surface's), and of two classes
+#: compared at one place each should be judged where it explains the window best. On the tuning
+#: seeds' contested places: the class of the larger evidence is the true one at 621 of 666
+#: judged at the silhouette's centre, 629 within 2 pixels (no condition worse).
+SHADED_REACH = 2
+
+
 def shaded_fit(X: np.ndarray, mask: np.ndarray, normals: np.ndarray, anchor: tuple[int, int], margin: int,
-               row: int, col: int) -> float:
+               row: int, col: int, reach: int = 0) -> float:
     """How much of a candidate's window the class's shaded surface explains: R^2 of the window's
     pixels (those inside the image; the silhouette's box plus `margin`, the second metric's
     window) fitted by a constant surround and, inside the silhouette, brightness linear in the
@@ -203,7 +213,20 @@ def shaded_fit(X: np.ndarray, mask: np.ndarray, normals: np.ndarray, anchor: tup
     limb, a box's or cylinder's lit top and shaded sides, all fitted by one model per class. The
     least-squares fit goes through the 4 x 4 normal equations of the centred regressors (T and T n),
     solved by eigen-decomposition so that collinear ones (a flat top, where T n_z = T) drop out.
-    0 for a flat window."""
+    0 for a flat window.
+
+    With `reach` > 0, the best R^2 of the window centred anywhere within `reach` pixels (rows and
+    columns) of (row, col) (SHADED_REACH)."""
+    if reach > 0:
+        around = _shaded_fits_inside(X, mask, normals, anchor, margin, row, col, reach)
+        if around is not None:
+            return around
+        return max(_shaded_fit_at(X, mask, normals, anchor, margin, row + dr, col + dc)
+                   for dr in range(-reach, reach + 1) for dc in range(-reach, reach + 1))
+    return _shaded_fit_at(X, mask, normals, anchor, margin, row, col)
+
+
+def _shaded_fit_at(X, mask, normals, anchor, margin, row, col) -> float:
     M, N = X.shape
     J, K = mask.shape
     r0, c0 = row - anchor[0] - margin, col - anchor[1] - margin
@@ -237,6 +260,43 @@ def shaded_fit(X: np.ndarray, mask: np.ndarray, normals: np.ndarray, anchor: tup
     proj = V[:, keep].T @ b
     explained = float(np.sum(proj * proj / w[keep]))
     return min(max(explained / total, 0.0), 1.0)
+
+
+def _shaded_fits_inside(X, mask, normals, anchor, margin, row, col, reach):
+    """`shaded_fit`'s best R^2 over the centres within `reach` of (row, col), where every such
+    window lies inside the image (else None): the regressors and their normal equations are the
+    same at every centre, so only the window's sums and the regressors' correlations with it
+    change, all from one patch."""
+    M, N = X.shape
+    J, K = mask.shape
+    H, W = J + 2 * margin, K + 2 * margin
+    r0, c0 = row - anchor[0] - margin - reach, col - anchor[1] - margin - reach
+    if r0 < 0 or c0 < 0 or r0 + H + 2 * reach > M or c0 + W + 2 * reach > N:
+        return None
+    t = mask > 0
+    if not t.any():
+        return 0.0
+    patch = X[r0:r0 + H + 2 * reach, c0:c0 + W + 2 * reach].astype(np.float64)
+    windows = np.lib.stride_tricks.sliding_window_view(patch, (H, W))     # (2R+1, 2R+1, H, W)
+    regs = np.zeros((4, H, W))
+    regs[0, margin:margin + J, margin:margin + K] = t
+    regs[1:, margin:margin + J, margin:margin + K] = np.moveaxis(normals, -1, 0) * t
+    n = H * W
+    sums = windows.sum(axis=(2, 3))
+    means = sums / n
+    totals = np.square(windows).sum(axis=(2, 3)) - sums * means
+    A = regs.reshape(4, -1)
+    col_mean = A.sum(axis=1) / n
+    G = A @ A.T - n * (col_mean[:, None] * col_mean)
+    b = np.einsum("kp,ijp->ijk", A, windows.reshape(windows.shape[0], windows.shape[1], -1)) \
+        - n * means[..., None] * col_mean
+    w, V = np.linalg.eigh(G)
+    keep = w > 1e-10 * max(float(w[-1]), 1e-300)
+    proj = b @ V[:, keep]
+    explained = np.sum(proj * proj / w[keep], axis=-1)
+    flat = totals <= FLAT_VARIANCE * n
+    r2 = np.where(flat, 0.0, np.clip(explained / np.where(flat, 1.0, totals), 0.0, 1.0))
+    return float(r2.max())
 
 
 # --- the background's contrast distribution (false-alarm budget) ------------------------------

@@ -385,9 +385,10 @@ def settle_classes(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig
 
 
 def shaded_fits(X: np.ndarray, cands: np.ndarray, preps: list):
-    """`settle_classes`' `shaded`: candidate i's shaded fit (`contrast.shaded_fit`) in image X
-    with its template (`preps[i]`, the PreparedClass it was found with), computed once; NaN for
-    a template without a surface (made by hand)."""
+    """`settle_classes`' `shaded`: candidate i's shaded fit (`contrast.shaded_fit`, the best
+    within contrast.SHADED_REACH of its window centre) in image X with its template (`preps[i]`,
+    the PreparedClass it was found with), computed once; NaN for a template without a surface
+    (made by hand)."""
     memo: dict[int, float] = {}
 
     def shaded(i: int) -> float:
@@ -396,7 +397,7 @@ def shaded_fits(X: np.ndarray, cands: np.ndarray, preps: list):
             surface = prep.surfaces[a] if a < len(prep.surfaces) else None
             memo[i] = float("nan") if surface is None else contrast.shaded_fit(
                 X, prep.masks[a], surface.normals, tuple(int(v) for v in prep.centres[a]), int(prep.margins[a]),
-                int(cands["wrow"][i]), int(cands["wcol"][i]))
+                int(cands["wrow"][i]), int(cands["wcol"][i]), contrast.SHADED_REACH)
         return memo[i]
     return shaded
 
