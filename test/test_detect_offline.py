@@ -86,6 +86,7 @@ def test_only_the_named_namespaces_and_the_params_file_applies(bag):
     res = atr_detect(path, "-o", out, "--params", params, "--ns", "uav1")
     assert res.returncode == 0, res.stderr
     assert "warning: " in res.stderr and "ignoring thresholds.zeppelin.t1: no class 'zeppelin'" in res.stderr
+    assert "no section of this params file applies" not in res.stderr
     dets = read_detections(out)
     assert list(dets) == ["/uav1/atr/detections"]
     for _, rec in dets["/uav1/atr/detections"].values():
@@ -101,6 +102,7 @@ def _bad(tmp, name, text):
 
 @pytest.mark.parametrize("case", ["missing bag", "corrupt bag", "bag without images", "unknown namespace",
                                   "bad params value", "params not YAML", "unknown parameter",
+                                  "params at the top level",
                                   "bad targets file", "output is the input"])
 def test_bad_input_one_line_nonzero_exit_no_output(bag, case, capsys):
     tmp, path, targets, stamps = bag
@@ -132,6 +134,9 @@ def test_bad_input_one_line_nonzero_exit_no_output(bag, case, capsys):
     elif case == "unknown parameter":
         args += ["--params", _bad(tmp, "p3.yaml", "/**:\n  ros__parameters:\n    alpha: 0.5\n")]
         expect = "p3.yaml: unknown parameter(s) alpha"
+    elif case == "params at the top level":       # no node section: nothing would apply
+        args += ["--params", _bad(tmp, "p4.yaml", "a: 0.5\n")]
+        expect = "p4.yaml: 'a' is not a node section"
     elif case == "bad targets file":
         args[4], expect = _bad(tmp, "t.yaml", "targets:\n  - name: blob\n    shape: blob\n"), "t.yaml"
     elif case == "output is the input":
@@ -146,3 +151,15 @@ def test_bad_input_one_line_nonzero_exit_no_output(bag, case, capsys):
     assert expect in lines[0], lines[0]
     assert not out.exists()
     assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}")]   # no temp file left
+
+
+def test_a_params_file_for_other_nodes_only_is_said_not_silently_ignored(bag, capsys):
+    tmp, path, targets, stamps = bag
+    params = _bad(tmp, "fusion_only.yaml", "fusion:\n  ros__parameters:\n    a: 0.5\n")
+    out = tmp / "defaults.mcap"
+    from atr_ros.cli import main
+    assert main(["detect", str(path), "-o", str(out), "--targets", str(targets), "--params", str(params),
+                 "--ns", "uav1", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "fusion_only.yaml: no section of this params file applies to /uav1/detector" in err, err
+    assert len(read_detections(out)["/uav1/atr/detections"]) == len(stamps)

@@ -46,7 +46,8 @@ def test_params_file_sections_match_like_rcl(tmp_path):
     assert load_params_file(str(p), "detector", "/uav3") == {"a": 0.2, "polarity": "dark"}
     assert load_params_file(str(p), "fusion", "/") == {"a": 0.5, "polarity": "dark"}
     for text, words in (("[1, 2]", "mapping of node names"), ("/**:\n  a: 1\n", "'ros__parameters'"),
-                        ("/**: {ros__parameters: [}", "not valid YAML")):
+                        ("/**: {ros__parameters: [}", "not valid YAML"),
+                        ("a: 0.5\npolarity: dark\n", "'a' is not a node section")):
         p.write_text(text)
         with pytest.raises(ValueError, match=words):
             load_params_file(str(p), "detector")

@@ -93,13 +93,19 @@ def test_bad_command_lines_print_one_line_and_leave_nothing(tmp_path, capsys, ar
     assert not out.exists()
 
 
-def test_a_bad_variant_params_file_is_refused_before_any_work(tmp_path, capsys):
+@pytest.mark.parametrize("text, words", [
+    ("/**:\n  ros__parameters:\n    polarity: sideways\n", "polarity"),
+    # parameters at the top level, or only another node's section: the variant would run the defaults
+    ("polarity: dark\n", "'polarity' is not a node section"),
+    ("fusion:\n  ros__parameters:\n    a: 0.5\n", "no section of this params file applies to the detector"),
+])
+def test_a_bad_variant_params_file_is_refused_before_any_work(tmp_path, capsys, text, words):
     params = tmp_path / "p.yaml"
-    params.write_text("/**:\n  ros__parameters:\n    polarity: sideways\n")
+    params.write_text(text)
     out = tmp_path / "out"
     assert suite.main(["-o", str(out), "--config", write_config(tmp_path), "--variant", f"x={params}"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and str(params) in err[0] and "polarity" in err[0]
+    assert len(err) == 1 and str(params) in err[0] and words in err[0]
     assert not out.exists()
 
 

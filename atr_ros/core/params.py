@@ -284,6 +284,10 @@ def load_params_file(path: str, node_name: str, namespace: str = "/") -> dict[st
     for key, section in doc.items():
         if not isinstance(key, str):
             raise ValueError(f"{path}: node key {key!r} is not a string")
+        if not isinstance(section, dict):
+            # parameters written at the top level would apply to no node at all
+            raise ValueError(f"{path}: '{key}' is not a node section (a params file is "
+                             f"'NODE_NAME:' or '/**:' holding 'ros__parameters:' and the parameters under it)")
         if not _node_key_matches([t for t in key.split("/") if t], full):
             continue
         if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):

@@ -102,6 +102,9 @@ class DetectRun:
                                  f"(the bag has: {', '.join(available)})")
         for ns in wanted:
             given = load_params_file(self.args.params, NODE_NAME, ns) if self.args.params else {}
+            if self.args.params and not given:
+                self._warn_once(f"{self.args.params}: no section of this params file applies to "
+                                f"{ns.rstrip('/')}/{NODE_NAME}: the detector's defaults")
             where = self.args.params or "parameters"
             step = step_from_params_file_values(given, where, self.args.targets, warn=self._warn_once)
             pose_wait = given.get("pose_wait", 0.1)

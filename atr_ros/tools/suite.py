@@ -328,6 +328,9 @@ def _variants(args, cfg: SuiteConfig) -> dict[str, str | None]:
             values = load_params_file(path, "detector")
         except ValueError as e:
             raise ValueError(str(e) if path in str(e) else f"{path}: {e}") from None
+        if not values:
+            raise ValueError(f"{path}: no section of this params file applies to the detector "
+                             f"(--variant {name}: it would run the defaults)")
         _check_params(values, path, cfg.targets_file)
         out[name] = os.path.abspath(path)
     return out
