@@ -207,96 +207,102 @@ def shaded_fit(X: np.ndarray, mask: np.ndarray, normals: np.ndarray, anchor: tup
                row: int, col: int, reach: int = 0) -> float:
     """How much of a candidate's window the class's shaded surface explains: R^2 of the window's
     pixels (those inside the image; the silhouette's box plus `margin`, the second metric's
-    window) fitted by a constant surround and, inside the silhouette, brightness linear in the
-    surface normal n (`Template.surface`): X = c + T (b + s . n). That is Lambertian shading
-    under one unknown light s, unclamped, with an unknown albedo b: a sphere's bright cap and dark
-    limb, a box's or cylinder's lit top and shaded sides, all fitted by one model per class. The
-    least-squares fit goes through the 4 x 4 normal equations of the centred regressors (T and T n),
-    solved by eigen-decomposition so that collinear ones (a flat top, where T n_z = T) drop out.
-    0 for a flat window.
+    window) fitted by a surround that is a plane in the window's coordinates and, inside the
+    silhouette, brightness linear in the surface normal n (`Template.surface`):
+
+        X = c + S (g_r r + g_c c) + T (b + s . n),   S = 1 - T.
+
+    Inside, that is Lambertian shading under one unknown light s, unclamped, with an unknown
+    albedo b: a sphere's bright cap and dark limb, a box's or cylinder's lit top and shaded sides,
+    all fitted by one model per class. The surround's plane takes up what is not the target's and
+    is not constant either: a cast shadow darkening one side of the window, a light gradient,
+    vignetting (on the tuning seeds' contested places the true class wins 634 of 666 with it,
+    629 without). The least-squares fit goes through the normal equations of the centred
+    regressors, solved by eigen-decomposition so that collinear ones (a flat top, where
+    T n_z = T) drop out. 0 for a flat window.
 
     With `reach` > 0, the best R^2 of the window centred anywhere within `reach` pixels (rows and
     columns) of (row, col) (SHADED_REACH)."""
+    regs = _regressors(mask, normals, margin)
     if reach > 0:
-        around = _shaded_fits_inside(X, mask, normals, anchor, margin, row, col, reach)
+        around = _shaded_fits_inside(X, regs, anchor, margin, row, col, reach)
         if around is not None:
             return around
-        return max(_shaded_fit_at(X, mask, normals, anchor, margin, row + dr, col + dc)
+        return max(_shaded_fit_at(X, regs, anchor, margin, row + dr, col + dc)
                    for dr in range(-reach, reach + 1) for dc in range(-reach, reach + 1))
-    return _shaded_fit_at(X, mask, normals, anchor, margin, row, col)
+    return _shaded_fit_at(X, regs, anchor, margin, row, col)
 
 
-def _shaded_fit_at(X, mask, normals, anchor, margin, row, col) -> float:
-    M, N = X.shape
-    J, K = mask.shape
-    r0, c0 = row - anchor[0] - margin, col - anchor[1] - margin
-    a0, b0 = max(r0, 0), max(c0, 0)
-    a1, b1 = min(r0 + J + 2 * margin, M), min(c0 + K + 2 * margin, N)
-    if a1 <= a0 or b1 <= b0:
-        return 0.0
-    x = X[a0:a1, b0:b1].astype(np.float64)
-    # the part of the mask inside this crop (crop rows a0..a1 are mask rows a0 - r0 - margin ..)
-    m0, n0 = a0 - r0 - margin, b0 - c0 - margin
-    i0, j0 = max(m0, 0), max(n0, 0)
-    i1, j1 = min(m0 + x.shape[0], J), min(n0 + x.shape[1], K)
-    if i1 <= i0 or j1 <= j0:
-        return 0.0
-    t = mask[i0:i1, j0:j1] > 0
-    inside = x[i0 - m0:i1 - m0, j0 - n0:j1 - n0][t]
-    A = np.empty((inside.size, 4))
-    A[:, 0] = 1.0
-    A[:, 1:] = normals[i0:i1, j0:j1][t]
-    n = x.size
-    mean = x.mean()
-    total = float(np.square(x - mean).sum())
-    if inside.size == 0 or total <= FLAT_VARIANCE * n:
-        return 0.0
-    # centred regressors over the whole window: column means are A's sums / n (zero outside T)
-    col_mean = A.sum(axis=0) / n
-    G = A.T @ A - n * (col_mean[:, None] * col_mean)
-    b = A.T @ inside - n * col_mean * mean
-    w, V = np.linalg.eigh(G)
-    keep = w > 1e-10 * max(float(w[-1]), 1e-300)
-    proj = V[:, keep].T @ b
-    explained = float(np.sum(proj * proj / w[keep]))
-    return min(max(explained / total, 0.0), 1.0)
-
-
-def _shaded_fits_inside(X, mask, normals, anchor, margin, row, col, reach):
-    """`shaded_fit`'s best R^2 over the centres within `reach` of (row, col), where every such
-    window lies inside the image (else None): the regressors and their normal equations are the
-    same at every centre, so only the window's sums and the regressors' correlations with it
-    change, all from one patch."""
-    M, N = X.shape
+def _regressors(mask: np.ndarray, normals: np.ndarray, margin: int) -> np.ndarray:
+    """(6, H, W) regressors of `shaded_fit` over the window (the mask's box plus `margin`): T,
+    T n_x, T n_y, T n_z, and the surround's row and column coordinates (centred, in window sides)."""
     J, K = mask.shape
     H, W = J + 2 * margin, K + 2 * margin
-    r0, c0 = row - anchor[0] - margin - reach, col - anchor[1] - margin - reach
-    if r0 < 0 or c0 < 0 or r0 + H + 2 * reach > M or c0 + W + 2 * reach > N:
-        return None
     t = mask > 0
-    if not t.any():
-        return 0.0
-    patch = X[r0:r0 + H + 2 * reach, c0:c0 + W + 2 * reach].astype(np.float64)
-    windows = np.lib.stride_tricks.sliding_window_view(patch, (H, W))     # (2R+1, 2R+1, H, W)
-    regs = np.zeros((4, H, W))
+    regs = np.zeros((6, H, W))
     regs[0, margin:margin + J, margin:margin + K] = t
-    regs[1:, margin:margin + J, margin:margin + K] = np.moveaxis(normals, -1, 0) * t
-    n = H * W
-    sums = windows.sum(axis=(2, 3))
+    regs[1:4, margin:margin + J, margin:margin + K] = np.moveaxis(normals, -1, 0) * t
+    surround = 1.0 - regs[0]
+    regs[4] = surround * ((np.arange(H) - (H - 1) / 2) / H)[:, None]
+    regs[5] = surround * ((np.arange(W) - (W - 1) / 2) / W)[None, :]
+    return regs
+
+
+def _explained(A: np.ndarray, x: np.ndarray, n: int, col_mean: np.ndarray, G: np.ndarray):
+    """R^2 of pixel values `x` (..., n) on the regressors A (k, n) whose centred normal equations
+    are G (col_mean their means): b = A x - n m mean, R^2 = b' G^+ b / total."""
+    sums = x.sum(axis=-1)
     means = sums / n
-    totals = np.square(windows).sum(axis=(2, 3)) - sums * means
-    A = regs.reshape(4, -1)
-    col_mean = A.sum(axis=1) / n
-    G = A @ A.T - n * (col_mean[:, None] * col_mean)
-    b = np.einsum("kp,ijp->ijk", A, windows.reshape(windows.shape[0], windows.shape[1], -1)) \
-        - n * means[..., None] * col_mean
+    totals = np.square(x).sum(axis=-1) - sums * means
+    b = x @ A.T - n * means[..., None] * col_mean
     w, V = np.linalg.eigh(G)
     keep = w > 1e-10 * max(float(w[-1]), 1e-300)
     proj = b @ V[:, keep]
     explained = np.sum(proj * proj / w[keep], axis=-1)
     flat = totals <= FLAT_VARIANCE * n
-    r2 = np.where(flat, 0.0, np.clip(explained / np.where(flat, 1.0, totals), 0.0, 1.0))
-    return float(r2.max())
+    return np.where(flat, 0.0, np.clip(explained / np.where(flat, 1.0, totals), 0.0, 1.0))
+
+
+def _normal_equations(A: np.ndarray, n: int):
+    col_mean = A.sum(axis=1) / n
+    return col_mean, A @ A.T - n * (col_mean[:, None] * col_mean)
+
+
+def _shaded_fit_at(X, regs, anchor, margin, row, col) -> float:
+    M, N = X.shape
+    _, H, W = regs.shape
+    r0, c0 = row - anchor[0] - margin, col - anchor[1] - margin
+    a0, b0 = max(r0, 0), max(c0, 0)
+    a1, b1 = min(r0 + H, M), min(c0 + W, N)
+    if a1 <= a0 or b1 <= b0:
+        return 0.0
+    part = regs[:, a0 - r0:a1 - r0, b0 - c0:b1 - c0]
+    if not part[0].any():           # none of the silhouette inside the image
+        return 0.0
+    x = X[a0:a1, b0:b1].astype(np.float64).ravel()
+    A = part.reshape(len(regs), -1)
+    col_mean, G = _normal_equations(A, x.size)
+    return float(_explained(A, x, x.size, col_mean, G))
+
+
+def _shaded_fits_inside(X, regs, anchor, margin, row, col, reach):
+    """`shaded_fit`'s best R^2 over the centres within `reach` of (row, col), where every such
+    window lies inside the image (else None): the regressors and their normal equations are the
+    same at every centre, so only the window's sums and the regressors' correlations with it
+    change, all from one patch."""
+    M, N = X.shape
+    _, H, W = regs.shape
+    r0, c0 = row - anchor[0] - margin - reach, col - anchor[1] - margin - reach
+    if r0 < 0 or c0 < 0 or r0 + H + 2 * reach > M or c0 + W + 2 * reach > N:
+        return None
+    if not regs[0].any():
+        return 0.0
+    patch = X[r0:r0 + H + 2 * reach, c0:c0 + W + 2 * reach].astype(np.float64)
+    windows = np.lib.stride_tricks.sliding_window_view(patch, (H, W))     # (2R+1, 2R+1, H, W)
+    x = windows.reshape(windows.shape[0], windows.shape[1], -1)
+    A = regs.reshape(len(regs), -1)
+    col_mean, G = _normal_equations(A, H * W)
+    return float(_explained(A, x, H * W, col_mean, G).max())
 
 
 # --- the background's contrast distribution (false-alarm budget) ------------------------------
