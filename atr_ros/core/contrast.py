@@ -226,10 +226,7 @@ def shaded_fit(X: np.ndarray, mask: np.ndarray, normals: np.ndarray, anchor: tup
     regs = _regressors(mask, normals, margin)
     if reach > 0:
         around = _shaded_fits_inside(X, regs, anchor, margin, row, col, reach)
-        if around is not None:
-            return around
-        return max(_shaded_fit_at(X, regs, anchor, margin, row + dr, col + dc)
-                   for dr in range(-reach, reach + 1) for dc in range(-reach, reach + 1))
+        return around if around is not None else _shaded_fits_at_border(X, regs, anchor, margin, row, col, reach)
     return _shaded_fit_at(X, regs, anchor, margin, row, col)
 
 
@@ -303,6 +300,42 @@ def _shaded_fits_inside(X, regs, anchor, margin, row, col, reach):
     A = regs.reshape(len(regs), -1)
     col_mean, G = _normal_equations(A, H * W)
     return float(_explained(A, x, H * W, col_mean, G).max())
+
+
+def _shaded_fits_at_border(X, regs, anchor, margin, row, col, reach) -> float:
+    """`_shaded_fits_inside` where some of the windows reach past the image: each centre's fit
+    on its own pixels inside the image (`_shaded_fit_at`'s), their normal equations stacked."""
+    M, N = X.shape
+    k, H, W = regs.shape
+    r0, c0 = row - anchor[0] - margin - reach, col - anchor[1] - margin - reach
+    PH, PW = H + 2 * reach, W + 2 * reach
+    patch = np.zeros((PH, PW))
+    seen = np.zeros((PH, PW))
+    a0, b0, a1, b1 = max(r0, 0), max(c0, 0), min(r0 + PH, M), min(c0 + PW, N)
+    if a1 > a0 and b1 > b0:
+        patch[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = X[a0:a1, b0:b1]
+        seen[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = 1.0
+    view = np.lib.stride_tricks.sliding_window_view
+    x = view(patch, (H, W)).reshape(-1, H * W)          # zero where unseen
+    v = view(seen, (H, W)).reshape(-1, H * W)
+    A = regs.reshape(k, -1)
+    n = v.sum(axis=1)
+    ok = (n > 0) & (v @ A[0] > 0)                      # some of the window and of the silhouette seen
+    if not ok.any():
+        return 0.0
+    x, v, n = x[ok], v[ok], n[ok]
+    sums = x.sum(axis=1)
+    totals = np.square(x).sum(axis=1) - sums * sums / n
+    col = v @ A.T                                       # each regressor's sum over the seen pixels
+    G = (v[:, None, :] * A) @ A.T - col[:, :, None] * col[:, None, :] / n[:, None, None]
+    b = x @ A.T - col * (sums / n)[:, None]
+    w, V = np.linalg.eigh(G)
+    keep = w > 1e-10 * np.maximum(w[:, -1:], 1e-300)
+    proj = (np.swapaxes(V, 1, 2) @ b[:, :, None])[:, :, 0]
+    explained = np.sum(np.where(keep, proj * proj / np.where(keep, w, 1.0), 0.0), axis=1)
+    flat = totals <= FLAT_VARIANCE * n
+    r2 = np.where(flat, 0.0, np.clip(explained / np.where(flat, 1.0, totals), 0.0, 1.0))
+    return float(r2.max())
 
 
 # --- the background's contrast distribution (false-alarm budget) ------------------------------
