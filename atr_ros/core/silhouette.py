@@ -27,6 +27,7 @@ import threading
 from dataclasses import dataclass, field
 
 import cv2
+import numba
 import numpy as np
 import trimesh
 
@@ -321,37 +322,48 @@ def surface_normals(model: RenderModel, camera: PinholeCamera, p_cam: np.ndarray
         out.flags.writeable = False
         return out
     uv = camera.project(tri.reshape(-1, 3))[0].reshape(-1, 3, 2) - np.array([origin[1], origin[0]], float)
-    lo = np.maximum(np.ceil(uv.min(axis=1) - 1e-9), 0).astype(np.int64)             # (F, 2) col, row
-    hi = np.minimum(np.floor(uv.max(axis=1) + 1e-9), [K - 1, J - 1]).astype(np.int64)
-    w = np.maximum(hi[:, 0] - lo[:, 0] + 1, 0)
-    h = np.maximum(hi[:, 1] - lo[:, 1] + 1, 0)
-    n_px = w * h
-    f = np.repeat(np.arange(len(tri)), n_px)
-    if not len(f):
-        out.flags.writeable = False
-        return out
-    k = np.arange(len(f)) - np.repeat(np.cumsum(n_px) - n_px, n_px)
-    col = lo[f, 0] + k % w[f]
-    row = lo[f, 1] + k // w[f]
-    a, b, c = uv[f, 0], uv[f, 1], uv[f, 2]
-    p = np.stack([col, row], axis=1).astype(np.float64)
-
-    def edge(p0, p1, q):
-        return (p1[:, 0] - p0[:, 0]) * (q[:, 1] - p0[:, 1]) - (p1[:, 1] - p0[:, 1]) * (q[:, 0] - p0[:, 0])
-    area = edge(a, b, c)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        w0, w1, w2 = edge(b, c, p) / area, edge(c, a, p) / area, edge(a, b, p) / area
-        eps = -1e-9
-        inside = (w0 >= eps) & (w1 >= eps) & (w2 >= eps) & (area != 0) & (mask[row, col] > 0)
-        z = tri[f][:, :, 2]
-        inv_depth = w0 / z[:, 0] + w1 / z[:, 1] + w2 / z[:, 2]
-    f, row, col, inv_depth = f[inside], row[inside], col[inside], inv_depth[inside]
-    pix = row * K + col
-    order = np.lexsort((-inv_depth, pix))                                # nearest first per pixel
-    first = order[np.r_[True, pix[order][1:] != pix[order][:-1]]] if len(order) else order
-    out[row[first], col[first]] = (normal / length[:, None])[f[first]]
+    _nearest_faces(uv, np.ascontiguousarray(tri[:, :, 2]), (normal / length[:, None]).astype(np.float32),
+                   np.ascontiguousarray(mask > 0), out)
     out.flags.writeable = False
     return out
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _nearest_faces(uv, z, unit_normal, mask, out):
+    """`surface_normals`' rasterisation: each face (image corners uv (F, 3, 2) as col, row on the
+    mask's grid, depths z (F, 3)) at the pixel centres of its bounding box inside the mask, by its
+    barycentric weights (a centre on an edge counts, within 1e-9), the nearest face (largest 1/z
+    interpolated across it; of equal ones the first) writing its unit normal into `out`."""
+    J, K = mask.shape
+    best = np.full((J, K), -np.inf)
+    for f in range(uv.shape[0]):
+        ax, ay = uv[f, 0, 0], uv[f, 0, 1]
+        bx, by = uv[f, 1, 0], uv[f, 1, 1]
+        cx, cy = uv[f, 2, 0], uv[f, 2, 1]
+        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        if area == 0:
+            continue
+        c_lo = max(int(np.ceil(min(ax, bx, cx) - 1e-9)), 0)
+        r_lo = max(int(np.ceil(min(ay, by, cy) - 1e-9)), 0)
+        c_hi = min(int(np.floor(max(ax, bx, cx) + 1e-9)), K - 1)
+        r_hi = min(int(np.floor(max(ay, by, cy) + 1e-9)), J - 1)
+        for row in range(r_lo, r_hi + 1):
+            py = float(row)
+            for col in range(c_lo, c_hi + 1):
+                if not mask[row, col]:
+                    continue
+                px = float(col)
+                w0 = ((cx - bx) * (py - by) - (cy - by) * (px - bx)) / area
+                w1 = ((ax - cx) * (py - cy) - (ay - cy) * (px - cx)) / area
+                w2 = ((bx - ax) * (py - ay) - (by - ay) * (px - ax)) / area
+                if w0 < -1e-9 or w1 < -1e-9 or w2 < -1e-9:
+                    continue
+                inv_depth = w0 / z[f, 0] + w1 / z[f, 1] + w2 / z[f, 2]
+                if inv_depth > best[row, col]:
+                    best[row, col] = inv_depth
+                    out[row, col, 0] = unit_normal[f, 0]
+                    out[row, col, 1] = unit_normal[f, 1]
+                    out[row, col, 2] = unit_normal[f, 2]
 
 
 def _top_region(cov, view: int, S: int, mask: np.ndarray, row0: int, col0: int):
