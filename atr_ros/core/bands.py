@@ -198,35 +198,46 @@ def search_tiles(camera: PinholeCamera, pose: CameraPose, ground_height: float =
     bands = range_bands(camera, pose, ground_height, max_range, tolerance, max(min_rows, min_tile_px))
     step = math.radians(view_tolerance_deg)
     cols = _angle_splits(0, camera.width, camera.cx, camera.fx, step, min_tile_px)
-    tiles: list[SearchTile] = []
+    rects = []
     for b_index, band in enumerate(bands):
         rows = _angle_splits(band.row0, band.row1, camera.cy, camera.fy, step, min_tile_px)
-        for r0, r1 in zip(rows, rows[1:]):
-            for c0, c1 in zip(cols, cols[1:]):
-                tile = _make_tile(camera, pose, ground_height, max_range, r0, r1, c0, c1, b_index)
-                if tile is not None:
-                    tiles.append(tile)
+        rects += [(r0, r1, c0, c1, b_index) for r0, r1 in zip(rows, rows[1:]) for c0, c1 in zip(cols, cols[1:])]
+    tiles = _make_tiles(camera, pose, ground_height, max_range, rects)
     if not tiles:
         raise NoGroundInView("beyond_max_range", f"no part of the image sees ground within max_range = "
                              f"{max_range:g} m")
     return tiles
 
 
-def _make_tile(camera, pose, ground_height, max_range, r0, r1, c0, c1, band) -> SearchTile | None:
-    centre = ((c0 + c1 - 1) / 2.0, (r0 + r1 - 1) / 2.0)
-    samples = np.array([centre, (c0, r0), (c1 - 1, r0), (c0, r1 - 1), (c1 - 1, r1 - 1),
-                        (centre[0], r0), (centre[0], r1 - 1), (c0, centre[1]), (c1 - 1, centre[1])], float)
-    pts, ok = ground_points(camera, pose, samples, ground_height)
+def _make_tiles(camera, pose, ground_height, max_range, rects) -> list[SearchTile]:
+    """The tiles of image rectangles (row0, row1, col0, col1, band): each one's ground point is
+    where its centre's ray meets the ground, or, where that sees no ground within max_range, the
+    nearest of its corners and edge midpoints that does; rectangles with none are left out. All
+    rectangles' rays in one pass (the same values as one at a time: every step is per ray)."""
+    if not rects:
+        return []
+    r = np.array([q[:4] for q in rects], float)
+    r0, r1, c0, c1 = r.T
+    cu, cv = (c0 + c1 - 1) / 2.0, (r0 + r1 - 1) / 2.0
+    samples = np.stack([np.stack(p, axis=1) for p in (
+        (cu, cv), (c0, r0), (c1 - 1, r0), (c0, r1 - 1), (c1 - 1, r1 - 1),
+        (cu, r0), (cu, r1 - 1), (c0, cv), (c1 - 1, cv))], axis=1)              # (T, 9, 2)
+    pts, ok = ground_points(camera, pose, samples.reshape(-1, 2), ground_height)
+    rng = np.full(len(pts), np.inf)
     if ok.any():
-        rng = np.full(len(pts), np.inf)
         rng[ok] = elevation_range(pose, pts[ok])[1]
-        ok &= rng <= max_range
-    if not ok.any():
-        return None
-    i = 0 if ok[0] else int(np.flatnonzero(ok)[np.argmin(np.hypot(*(samples[ok] - samples[0]).T))])
-    phi, r = elevation_range(pose, pts[i:i + 1])
-    return SearchTile(int(r0), int(r1), int(c0), int(c1), (float(samples[i, 0]), float(samples[i, 1])),
-                      pts[i], float(phi[0]), float(r[0]), band)
+    ok &= rng <= max_range
+    pts, ok = pts.reshape(len(rects), 9, 3), ok.reshape(len(rects), 9)
+    out = []
+    for k, (row0, row1, col0, col1, band) in enumerate(rects):
+        if not ok[k].any():
+            continue
+        i = 0 if ok[k, 0] else int(np.flatnonzero(ok[k])[np.argmin(np.hypot(*(samples[k][ok[k]] - samples[k, 0]).T))])
+        phi, rr = elevation_range(pose, pts[k, i:i + 1])
+        out.append(SearchTile(int(row0), int(row1), int(col0), int(col1),
+                              (float(samples[k, i, 0]), float(samples[k, i, 1])), pts[k, i], float(phi[0]),
+                              float(rr[0]), band))
+    return out
 
 
 def tiles_at(camera: PinholeCamera, pose: CameraPose, tiles: list[SearchTile], ground_height: float = 0.0,
@@ -234,8 +245,7 @@ def tiles_at(camera: PinholeCamera, pose: CameraPose, tiles: list[SearchTile], g
     """The same image rectangles as `tiles` (from another, nearby pose) with their ground points,
     elevation and range seen from `pose`; rectangles that see no ground within max_range now are
     left out. Raises NoGroundInView when none is left."""
-    out = [t for t in (_make_tile(camera, pose, ground_height, max_range, t.row0, t.row1, t.col0, t.col1, t.band)
-                       for t in tiles) if t is not None]
+    out = _make_tiles(camera, pose, ground_height, max_range, [(t.row0, t.row1, t.col0, t.col1, t.band) for t in tiles])
     if not out:
         raise NoGroundInView("beyond_max_range", "no part of the image sees ground within "
                              f"max_range = {max_range:g} m")
