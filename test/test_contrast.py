@@ -196,16 +196,22 @@ def test_the_grid_first_evaluation_keeps_the_grid_and_the_neighbours_of_good_fit
     assert len(at) == 0 and r.shape == (0, 2)
 
 
-def test_the_frame_s_padded_integral_images_are_those_of_the_padded_frame():
-    """Bit for bit numpy's cumulative sums of the zero-padded frame (`contrast.integral` runs the
-    column sums row by row)."""
-    from atr_ros.core import contrast_search as cs
-    X = np.random.default_rng(6).random((61, 83)).astype(np.float32)
+@pytest.mark.parametrize("shape", [(61, 83), (40, 301), (1, 1)])
+def test_the_frame_s_padded_integral_images_are_those_of_the_padded_frame(shape):
+    """Bit for bit numpy's cumulative sums of the zero-padded frame, and `contrast.integral`'s
+    (which runs the column sums row by row on wide images): the compiled passes make the same
+    additions in the same order. The row-wise sums too."""
+    from atr_ros.core import contrast, contrast_search as cs
+    X = np.random.default_rng(6).random(shape).astype(np.float32)
     img = cs.FrameImage(X, 7)
     for want, got in zip((img.padded, np.square(img.padded, dtype=np.float64)), img.padded_integrals()):
         direct = np.zeros((want.shape[0] + 1, want.shape[1] + 1))
         direct[1:, 1:] = np.cumsum(np.cumsum(want, axis=0, dtype=np.float64), axis=1)
         assert np.array_equal(got, direct)
+        assert np.array_equal(got, contrast.integral(want))
+    rows = np.zeros((img.padded.shape[0], img.padded.shape[1] + 1))
+    rows[:, 1:] = np.cumsum(img.padded, axis=1, dtype=np.float64)
+    assert np.array_equal(img.row_sums(), rows)
 
 
 def test_the_background_s_median_and_spread_are_numpy_s():

@@ -110,6 +110,26 @@ def test_a_lit_sphere_is_explained_by_its_shading_and_not_by_its_silhouette_alon
 
 
 
+
+def test_a_surround_that_darkens_towards_one_side_is_the_plane_s_not_the_target_s():
+    """A light gradient (or a cast shadow's side) across the window is explained by the
+    surround's plane, for every class alike: the lit sphere's fit stays whole, and a flat
+    disk's stays as poor as on a level surround."""
+    _, pose, t = one_template({"name": "ball", "shape": "sphere", "radius": 1.5}, depression=90.0)
+    J, K = t.mask.shape
+    anchor = window_centre((J, K))
+    light = np.array([0.25, -0.15, -0.2])
+    X = shaded_image(t, light, noise=0.002)
+    ramp = 0.004 * (np.arange(60)[None, :] - 30.0)               # brighter to the right
+    outside = np.ones((60, 60), bool)
+    r0, c0 = 30 - anchor[0], 30 - anchor[1]
+    outside[r0:r0 + J, c0:c0 + K] = t.mask <= 0
+    tilted = X + np.where(outside, ramp, 0.0)
+    lit = contrast.shaded_fit(X, t.mask, t.surface.normals, anchor, 3, 30, 30)
+    assert contrast.shaded_fit(tilted, t.mask, t.surface.normals, anchor, 3, 30, 30) == pytest.approx(lit, abs=2e-3)
+    flat = np.zeros_like(t.surface.normals)
+    assert contrast.shaded_fit(tilted, t.mask, flat, anchor, 3, 30, 30) < 0.9
+
 def test_the_shaded_fit_settles_where_the_surface_explains_the_window_best():
     """With a reach, the fit is the best over the window centres around the given one: every
     one of them fitted on its own gives the same best, inside the image and at its border."""
