@@ -200,6 +200,22 @@ def test_a_signal_inside_the_message_decoder_stops_the_read_and_is_no_decoding_e
     assert stopped.value.signum == signal.SIGTERM
 
 
+@pytest.mark.parametrize("where", ["__init__", "start"])
+def test_a_signal_while_a_bag_writer_starts_leaves_no_temporary_file(tmp_path, monkeypatch, where):
+    """Between the temporary file's creation and a started writer (before any `with` could
+    clean up), a signal raised as Stopped takes the file with it."""
+    import mcap.writer
+    from atr_ros.bag.writer import BagWriter
+    from atr_ros.outputs import Stopped
+
+    def hit(*args, **kwargs):
+        raise Stopped(signal.SIGTERM)
+    monkeypatch.setattr(mcap.writer.Writer, where, hit)
+    with pytest.raises(Stopped):
+        BagWriter(tmp_path / "out.mcap")
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
 def test_a_signal_during_detect_removes_its_temporary_file(tmp_path, sig):
     out = tmp_path / "out.mcap"

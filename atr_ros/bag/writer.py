@@ -101,23 +101,6 @@ class BagWriter:
         except ValueError as e:
             raise BagError(str(e)) from None
         self._real = real
-        try:
-            if self.incremental:
-                self._tmp = None
-                self._file = open(real, "wb")
-            else:
-                self._tmp = Path(temp_beside(str(real)))
-                self._file = open(self._tmp, "xb")
-        except OSError as e:
-            raise BagError(f"{self.path}: cannot write bag: {e.strerror or e}") from None
-        try:
-            self._mcap = Writer(self._file, chunk_size=int(chunk_size),
-                                compression=_COMPRESSION[compression], enable_crcs=True)
-            self._mcap.start(profile="ros2", library=LIBRARY)
-            self._file.flush()
-        except Exception as e:
-            self._discard()
-            raise BagError(f"{self.path}: cannot start MCAP writer: {e}") from None
         self._lock = threading.Lock()
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, _Channel] = {}
@@ -126,7 +109,28 @@ class BagWriter:
         self._count = 0
         self._unflushed = 0              # messages in the open chunk (incremental writing)
         self._last_flush = time.monotonic()
-        self._open = True
+        self._open = False
+        self._file = None
+        self._tmp = None if self.incremental else Path(temp_beside(str(real)))
+        # from the file's creation to a started writer, whatever stops it (an OSError, a signal
+        # raised as outputs.Stopped) takes the file with it
+        try:
+            try:
+                self._file = open(real, "wb") if self.incremental else open(self._tmp, "xb")
+            except OSError as e:
+                self._tmp = None            # not ours: nothing to take away
+                raise BagError(f"{self.path}: cannot write bag: {e.strerror or e}") from None
+            try:
+                self._mcap = Writer(self._file, chunk_size=int(chunk_size),
+                                    compression=_COMPRESSION[compression], enable_crcs=True)
+                self._mcap.start(profile="ros2", library=LIBRARY)
+                self._file.flush()
+            except Exception as e:
+                raise BagError(f"{self.path}: cannot start MCAP writer: {e}") from None
+            self._open = True
+        except BaseException:
+            self._discard()
+            raise
 
     # --- context manager -------------------------------------------------------------------
     def __enter__(self) -> "BagWriter":
@@ -320,7 +324,7 @@ class BagWriter:
 
     def _discard(self):
         try:
-            if not self._file.closed:
+            if self._file is not None and not self._file.closed:
                 if self.incremental:
                     self._file.flush()
                 self._file.close()
