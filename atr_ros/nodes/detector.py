@@ -277,13 +277,15 @@ class DetectorNode(Node):
         with self._publish_lock:
             if self._closed:        # stopped while this frame was processed: it is abandoned
                 return
-            self.pub_detections.publish(self.step.detections_message(result))
-            self.pub_markers.publish(self.step.markers_message(result))
-            if self._publish_annotated:
+            detections = self.step.detections_message(result)
+            self.pub_detections.publish(detections)
+            # the views for people are built only while someone subscribes (image_proc's lazy way)
+            if self.pub_markers.get_subscription_count():
+                self.pub_markers.publish(self.step.markers_message(result))
+            if self._publish_annotated and self.pub_annotated.get_subscription_count():
                 self.pub_annotated.publish(self.step.annotated_message(result, msg.header.frame_id))
-            if self.pub_detection3d is not None:
-                header = self.step.detections_message(result).header
-                self.pub_detection3d.publish(self._detection3d(result.detections, header,
+            if self.pub_detection3d is not None and self.pub_detection3d.get_subscription_count():
+                self.pub_detection3d.publish(self._detection3d(result.detections, detections.header,
                                                                self.pipeline.class_names, self.step.sizes))
         report = self.pipeline.last_report
         if report is not None:
