@@ -222,12 +222,11 @@ def shaded_fit(X: np.ndarray, mask: np.ndarray, normals: np.ndarray, anchor: tup
     T n_z = T) drop out. 0 for a flat window.
 
     With `reach` > 0, the best R^2 of the window centred anywhere within `reach` pixels (rows and
-    columns) of (row, col) (SHADED_REACH)."""
+    columns) of (row, col) (SHADED_REACH). Windows wholly inside the image share their normal
+    equations; at the border each centre is fitted on its own pixels inside the image."""
     regs = _regressors(mask, normals, margin)
-    if reach > 0:
-        around = _shaded_fits_inside(X, regs, anchor, margin, row, col, reach)
-        return around if around is not None else _shaded_fits_at_border(X, regs, anchor, margin, row, col, reach)
-    return _shaded_fit_at(X, regs, anchor, margin, row, col)
+    inside = _shaded_fits_inside(X, regs, anchor, margin, row, col, reach)
+    return inside if inside is not None else _shaded_fits_at_border(X, regs, anchor, margin, row, col, reach)
 
 
 def _regressors(mask: np.ndarray, normals: np.ndarray, margin: int) -> np.ndarray:
@@ -245,41 +244,16 @@ def _regressors(mask: np.ndarray, normals: np.ndarray, margin: int) -> np.ndarra
     return regs
 
 
-def _explained(A: np.ndarray, x: np.ndarray, n: int, col_mean: np.ndarray, G: np.ndarray):
-    """R^2 of pixel values `x` (..., n) on the regressors A (k, n) whose centred normal equations
-    are G (col_mean their means): b = A x - n m mean, R^2 = b' G^+ b / total."""
-    sums = x.sum(axis=-1)
-    means = sums / n
-    totals = np.square(x).sum(axis=-1) - sums * means
-    b = x @ A.T - n * means[..., None] * col_mean
+def _r_squared(G: np.ndarray, b: np.ndarray, totals: np.ndarray, n) -> np.ndarray:
+    """R^2 = b' G^+ b / total of fits whose centred normal equations are G ((k, k), or one per
+    fit (..., k, k)) and right-hand sides b (..., k); eigen-directions under 1e-10 of G's largest
+    (collinear regressors) are left out; 0 for a flat window (total <= FLAT_VARIANCE n)."""
     w, V = np.linalg.eigh(G)
-    keep = w > 1e-10 * max(float(w[-1]), 1e-300)
-    proj = b @ V[:, keep]
-    explained = np.sum(proj * proj / w[keep], axis=-1)
+    keep = w > 1e-10 * np.maximum(w[..., -1:], 1e-300)
+    proj = (np.swapaxes(V, -1, -2) @ b[..., None])[..., 0]
+    explained = np.sum(np.where(keep, proj * proj / np.where(keep, w, 1.0), 0.0), axis=-1)
     flat = totals <= FLAT_VARIANCE * n
     return np.where(flat, 0.0, np.clip(explained / np.where(flat, 1.0, totals), 0.0, 1.0))
-
-
-def _normal_equations(A: np.ndarray, n: int):
-    col_mean = A.sum(axis=1) / n
-    return col_mean, A @ A.T - n * (col_mean[:, None] * col_mean)
-
-
-def _shaded_fit_at(X, regs, anchor, margin, row, col) -> float:
-    M, N = X.shape
-    _, H, W = regs.shape
-    r0, c0 = row - anchor[0] - margin, col - anchor[1] - margin
-    a0, b0 = max(r0, 0), max(c0, 0)
-    a1, b1 = min(r0 + H, M), min(c0 + W, N)
-    if a1 <= a0 or b1 <= b0:
-        return 0.0
-    part = regs[:, a0 - r0:a1 - r0, b0 - c0:b1 - c0]
-    if not part[0].any():           # none of the silhouette inside the image
-        return 0.0
-    x = X[a0:a1, b0:b1].astype(np.float64).ravel()
-    A = part.reshape(len(regs), -1)
-    col_mean, G = _normal_equations(A, x.size)
-    return float(_explained(A, x, x.size, col_mean, G))
 
 
 def _shaded_fits_inside(X, regs, anchor, margin, row, col, reach):
@@ -288,23 +262,27 @@ def _shaded_fits_inside(X, regs, anchor, margin, row, col, reach):
     same at every centre, so only the window's sums and the regressors' correlations with it
     change, all from one patch."""
     M, N = X.shape
-    _, H, W = regs.shape
+    k, H, W = regs.shape
     r0, c0 = row - anchor[0] - margin - reach, col - anchor[1] - margin - reach
     if r0 < 0 or c0 < 0 or r0 + H + 2 * reach > M or c0 + W + 2 * reach > N:
         return None
     if not regs[0].any():
         return 0.0
     patch = X[r0:r0 + H + 2 * reach, c0:c0 + W + 2 * reach].astype(np.float64)
-    windows = np.lib.stride_tricks.sliding_window_view(patch, (H, W))     # (2R+1, 2R+1, H, W)
-    x = windows.reshape(windows.shape[0], windows.shape[1], -1)
-    A = regs.reshape(len(regs), -1)
-    col_mean, G = _normal_equations(A, H * W)
-    return float(_explained(A, x, H * W, col_mean, G).max())
+    x = np.lib.stride_tricks.sliding_window_view(patch, (H, W)).reshape(-1, H * W)
+    A = regs.reshape(k, -1)
+    n = H * W
+    col_mean = A.sum(axis=1) / n
+    G = A @ A.T - n * (col_mean[:, None] * col_mean)
+    sums = x.sum(axis=1)
+    means = sums / n
+    b = x @ A.T - n * means[:, None] * col_mean
+    return float(_r_squared(G, b, np.square(x).sum(axis=1) - sums * means, n).max())
 
 
 def _shaded_fits_at_border(X, regs, anchor, margin, row, col, reach) -> float:
     """`_shaded_fits_inside` where some of the windows reach past the image: each centre's fit
-    on its own pixels inside the image (`_shaded_fit_at`'s), their normal equations stacked."""
+    on its own pixels inside the image, their normal equations stacked."""
     M, N = X.shape
     k, H, W = regs.shape
     r0, c0 = row - anchor[0] - margin - reach, col - anchor[1] - margin - reach
@@ -325,17 +303,10 @@ def _shaded_fits_at_border(X, regs, anchor, margin, row, col, reach) -> float:
         return 0.0
     x, v, n = x[ok], v[ok], n[ok]
     sums = x.sum(axis=1)
-    totals = np.square(x).sum(axis=1) - sums * sums / n
     col = v @ A.T                                       # each regressor's sum over the seen pixels
     G = (v[:, None, :] * A) @ A.T - col[:, :, None] * col[:, None, :] / n[:, None, None]
     b = x @ A.T - col * (sums / n)[:, None]
-    w, V = np.linalg.eigh(G)
-    keep = w > 1e-10 * np.maximum(w[:, -1:], 1e-300)
-    proj = (np.swapaxes(V, 1, 2) @ b[:, :, None])[:, :, 0]
-    explained = np.sum(np.where(keep, proj * proj / np.where(keep, w, 1.0), 0.0), axis=1)
-    flat = totals <= FLAT_VARIANCE * n
-    r2 = np.where(flat, 0.0, np.clip(explained / np.where(flat, 1.0, totals), 0.0, 1.0))
-    return float(r2.max())
+    return float(_r_squared(G, b, np.square(x).sum(axis=1) - sums * sums / n, n).max())
 
 
 # --- the background's contrast distribution (false-alarm budget) ------------------------------
