@@ -223,20 +223,20 @@ def _make_tiles(camera, pose, ground_height, max_range, rects) -> list[SearchTil
         (cu, cv), (c0, r0), (c1 - 1, r0), (c0, r1 - 1), (c1 - 1, r1 - 1),
         (cu, r0), (cu, r1 - 1), (c0, cv), (c1 - 1, cv))], axis=1)              # (T, 9, 2)
     pts, ok = ground_points(camera, pose, samples.reshape(-1, 2), ground_height)
-    rng = np.full(len(pts), np.inf)
+    phi, rng = np.full(len(pts), np.nan), np.full(len(pts), np.inf)
     if ok.any():
-        rng[ok] = elevation_range(pose, pts[ok])[1]
+        phi[ok], rng[ok] = elevation_range(pose, pts[ok])
     ok &= rng <= max_range
-    pts, ok = pts.reshape(len(rects), 9, 3), ok.reshape(len(rects), 9)
+    shape = (len(rects), 9)
+    pts, ok, phi, rng = pts.reshape(*shape, 3), ok.reshape(shape), phi.reshape(shape), rng.reshape(shape)
     out = []
     for k, (row0, row1, col0, col1, band) in enumerate(rects):
         if not ok[k].any():
             continue
         i = 0 if ok[k, 0] else int(np.flatnonzero(ok[k])[np.argmin(np.hypot(*(samples[k][ok[k]] - samples[k, 0]).T))])
-        phi, rr = elevation_range(pose, pts[k, i:i + 1])
         out.append(SearchTile(int(row0), int(row1), int(col0), int(col1),
-                              (float(samples[k, i, 0]), float(samples[k, i, 1])), pts[k, i], float(phi[0]),
-                              float(rr[0]), band))
+                              (float(samples[k, i, 0]), float(samples[k, i, 1])), pts[k, i], float(phi[k, i]),
+                              float(rng[k, i]), band))
     return out
 
 
