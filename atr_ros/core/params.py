@@ -290,7 +290,13 @@ def load_params_file(path: str, node_name: str, namespace: str = "/") -> dict[st
                              f"'NODE_NAME:' or '/**:' holding 'ros__parameters:' and the parameters under it)")
         if not _node_key_matches([t for t in key.split("/") if t], full):
             continue
-        if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
+        if not isinstance(section.get("ros__parameters"), dict):
             raise ValueError(f"{path}: section '{key}' must hold a 'ros__parameters' mapping")
         values.update(_flatten(section["ros__parameters"]))
     return values
+
+
+def no_section_applies(path: str, node: str) -> str:
+    """The words for a params file of which no section applies to `node` (load_params_file gave
+    nothing): the node and `atr detect` warn with them, `atr suite` refuses a variant."""
+    return f"{path}: no section of this params file applies to {node}"

@@ -154,7 +154,7 @@ def startup_problem(node, args: RosArgs) -> str | None:
     but never declared (its `ignored_parameter(name)` may excuse some, e.g. thresholds of a
     class the targets file does not have, which it warns about). A params file with no section
     for this node gets a warning."""
-    from atr_ros.core.params import load_params_file
+    from atr_ros.core.params import load_params_file, no_section_applies
     from atr_ros.nodes.params import override_source, undeclared_overrides
     ignored = getattr(node, "ignored_parameter", None) or (lambda n: False)
     unknown = undeclared_overrides(node, ignored)
@@ -164,6 +164,5 @@ def startup_problem(node, args: RosArgs) -> str | None:
         return f"{src}: unknown parameter {unknown[0]}{more} of {node.get_fully_qualified_name()}"
     for path in args.params_files:
         if not load_params_file(path, node.get_name(), node.get_namespace()):
-            node.get_logger().warning(f"{path}: no section of this params file applies to "
-                                      f"{node.get_fully_qualified_name()}")
+            node.get_logger().warning(no_section_applies(path, node.get_fully_qualified_name()))
     return None

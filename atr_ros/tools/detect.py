@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from atr_ros.bag import BagError
-from atr_ros.core.params import load_params_file
+from atr_ros.core.params import load_params_file, no_section_applies
 
 if TYPE_CHECKING:       # annotations only: the heavy modules load when a command runs
     from atr_ros.bag.writer import BagWriter
@@ -103,8 +103,8 @@ class DetectRun:
         for ns in wanted:
             given = load_params_file(self.args.params, NODE_NAME, ns) if self.args.params else {}
             if self.args.params and not given:
-                self._warn_once(f"{self.args.params}: no section of this params file applies to "
-                                f"{ns.rstrip('/')}/{NODE_NAME}: the detector's defaults")
+                self._warn_once(no_section_applies(self.args.params, f"{ns.rstrip('/')}/{NODE_NAME}") +
+                                ": the detector's defaults")
             where = self.args.params or "parameters"
             step = step_from_params_file_values(given, where, self.args.targets, warn=self._warn_once)
             pose_wait = given.get("pose_wait", 0.1)

@@ -313,7 +313,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 
 def _variants(args, cfg: SuiteConfig) -> dict[str, str | None]:
     import re
-    from atr_ros.core.params import load_params_file
+    from atr_ros.core.params import load_params_file, no_section_applies
     out: dict[str, str | None] = {DEFAULT_VARIANT: None}
     taken = {DEFAULT_VARIANT, PROBE_VARIANT}
     for spec in args.variant:
@@ -329,8 +329,8 @@ def _variants(args, cfg: SuiteConfig) -> dict[str, str | None]:
         except ValueError as e:
             raise ValueError(str(e) if path in str(e) else f"{path}: {e}") from None
         if not values:
-            raise ValueError(f"{path}: no section of this params file applies to the detector "
-                             f"(--variant {name}: it would run the defaults)")
+            raise ValueError(no_section_applies(path, "the detector") +
+                             f" (--variant {name}: it would run the defaults)")
         _check_params(values, path, cfg.targets_file)
         out[name] = os.path.abspath(path)
     return out
