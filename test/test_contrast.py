@@ -198,9 +198,8 @@ def test_the_grid_first_evaluation_keeps_the_grid_and_the_neighbours_of_good_fit
 
 @pytest.mark.parametrize("shape", [(61, 83), (40, 301), (1, 1)])
 def test_the_frame_s_padded_integral_images_are_those_of_the_padded_frame(shape):
-    """Bit for bit numpy's cumulative sums of the zero-padded frame, and `contrast.integral`'s
-    (which runs the column sums row by row on wide images): the compiled passes make the same
-    additions in the same order. The row-wise sums too."""
+    """Bit for bit numpy's cumulative sums of the zero-padded frame, and `contrast.integral`'s:
+    the compiled passes make the same additions in the same order. The row-wise sums too."""
     from atr_ros.core import contrast, contrast_search as cs
     X = np.random.default_rng(6).random(shape).astype(np.float32)
     img = cs.FrameImage(X, 7)

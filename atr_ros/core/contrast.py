@@ -48,23 +48,13 @@ FLAT_VARIANCE = 1e-7
 
 def integral(X: np.ndarray) -> np.ndarray:
     """(M + 1) x (N + 1) float64 integral image: I[i, j] = sum of X[:i, :j] (down the columns,
-    then along the rows). On wide images the column sums run row by row: the same additions as
-    numpy's cumsum over axis 0, which strides through memory and costs twice as much on a
-    frame (on a template's mask the per-row calls would cost more)."""
+    then along the rows), of a template's mask or proxy; the frame's are compiled passes with
+    the same additions (`contrast_search._integrals`)."""
     out = np.zeros((X.shape[0] + 1, X.shape[1] + 1), np.float64)
     body = out[1:, 1:]
-    if X.shape[1] < ROW_BY_ROW_FROM:
-        np.cumsum(X, axis=0, dtype=np.float64, out=body)
-    else:
-        body[...] = X
-        for i in range(1, X.shape[0]):
-            np.add(body[i], body[i - 1], out=body[i])
+    np.cumsum(X, axis=0, dtype=np.float64, out=body)
     np.cumsum(body, axis=1, out=body)
     return out
-
-
-#: Images at least this wide get their column sums row by row (`integral`).
-ROW_BY_ROW_FROM = 256
 
 
 #: A window with at least this fraction of its pixels inside the image keeps its correlation.
