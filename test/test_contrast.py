@@ -296,6 +296,61 @@ def test_second_metric_sees_a_stripe_through_the_surround_and_a_half_filled_disk
     assert contrast.second_metric(inside_full, clean, dark=False, seen=0.4) == pytest.approx(0.4 + 0.5 * 0.6)
 
 
+def _enclosure_at(X, mask, row, col, margin=4, dark=False):
+    from test_detect_support import window_centre
+    anchor = window_centre(*mask.shape)
+    return contrast.enclosure(X, contrast.sector_map(mask, anchor, margin), anchor, margin, row, col, dark)
+
+
+def test_enclosure_is_the_least_contrasting_side_of_the_surround_as_a_share_of_the_whole():
+    square = rectangle_mask(11, 11, 0.0)
+    X = np.full((60, 60), 0.2, np.float32)
+    paste(X, square, 30, 30, 0.8)
+    assert _enclosure_at(X, square, 30, 30) == pytest.approx(0.99)          # every side dark: clipped
+    assert _enclosure_at(np.float32(1) - X, square, 30, 30, dark=True) == pytest.approx(0.99)
+    assert _enclosure_at(X, square, 30, 30, dark=True) == 0.0               # no dark target there
+    bar = X.copy()                                        # the square is the end of a bar, going off
+    u, v = np.mgrid[0:60, 0:60] - 30.0                    # along the middle of one sector
+    along = np.cos(np.pi / 8) * v + np.sin(np.pi / 8) * u
+    bar[(along >= 0) & (np.abs(np.cos(np.pi / 8) * u - np.sin(np.pi / 8) * v) <= 5.5)] = 0.8
+    e = _enclosure_at(bar, square, 30, 30)
+    assert -0.2 < e < 0.2
+    assert contrast.enclosure_factor(e) < 0.95
+    shadow = X.copy()
+    shadow[25:36, 36:42] = 0.05                           # a darker cast shadow on one side: more contrast
+    assert _enclosure_at(shadow, square, 30, 30) > 0.9
+    assert contrast.enclosure_factor(_enclosure_at(shadow, square, 30, 30)) == 1.0
+    # a sector left with too few pixels inside the image is not judged
+    edge = np.full((60, 60), 0.2, np.float32)
+    paste(edge, square, 30, 5, 0.8)
+    assert _enclosure_at(edge, square, 30, 5) == pytest.approx(0.99)
+    assert contrast.enclosure_factor(contrast.ENCLOSURE_FLOOR) == 1.0
+    assert contrast.enclosure_factor(-1.0) == 0.0
+
+
+def test_the_end_of_a_bar_is_scored_down_by_its_enclosure_and_a_box_is_not():
+    """A square box, and the square end of a bright bar: the bar end still fits the box's
+    silhouette (z1, z2 about 0.75), but has no contrast where the bar goes on, so its score is
+    its dual statistic times the enclosure's factor; the box keeps its whole dual statistic."""
+    rng = np.random.default_rng(8)
+    X = (0.2 + 0.02 * rng.standard_normal((80, 160))).clip(0, 1).astype(np.float32)
+    box = Template(rectangle_mask(12, 12, 0.0), 0.0, (0.0, 0.0))
+    paste(X, box.mask, 40, 40, 0.8)
+    paste(X, box.mask, 40, 110, 0.8)
+    u, v = np.mgrid[0:80, 0:160] - np.array([40.0, 110.0])[:, None, None]
+    along = np.cos(np.pi / 8) * v + np.sin(np.pi / 8) * u       # along the middle of one sector
+    X[(along >= 0) & (np.abs(np.cos(np.pi / 8) * u - np.sin(np.pi / 8) * v) <= 6)] = 0.8
+    cls = [ClassTemplates(0, "box", [box], t1=0.5, t2=0.3)]
+    cfg = DetectorConfig(false_alarm_budget=0.0, polarity="bright")
+    got = detect(X, cls, cfg)
+    square = got[(got["row"] == 40) & (got["col"] == 40)][0]
+    end = got[(got["row"] == 40) & (got["col"] == 110)][0]
+    assert end["z1"] > 0.7 and end["z2"] > 0.7
+    dual = lambda c: cfg.a * float(c["z1"]) + (1 - cfg.a) * float(c["z2"])
+    assert square["score"] == pytest.approx(dual(square), rel=1e-5)
+    assert end["score"] / dual(end) < 0.85
+
+
 def test_a_candidate_whose_surround_is_mostly_outside_the_image_is_not_declared():
     rng = np.random.default_rng(6)
     X = (0.2 + 0.02 * rng.standard_normal((60, 60))).clip(0, 1).astype(np.float32)

@@ -157,6 +157,80 @@ def window_pixels(X: np.ndarray, mask: np.ndarray, anchor: tuple[int, int], marg
     return win[inside], surround, (surround.size / surround_total if surround_total else 1.0)
 
 
+#: Sectors of the surround around the window centre that `enclosure` compares the inside with.
+ENCLOSURE_SECTORS = 8
+#: Sectors with fewer surround pixels inside the image than this are not judged.
+ENCLOSURE_MIN_PIXELS = 3
+#: Enclosure at and above which the score is not lowered (`enclosure_factor`).
+ENCLOSURE_FLOOR = 0.3
+
+
+def sector_map(mask: np.ndarray, anchor: tuple[int, int], margin: int) -> np.ndarray:
+    """A template's window (its silhouette's box widened by `margin`) as `enclosure` divides
+    it: -1 inside the silhouette, else the pixel's angular sector (0 .. ENCLOSURE_SECTORS - 1)
+    about the window centre."""
+    J, K = mask.shape
+    u, v = np.mgrid[0:J + 2 * margin, 0:K + 2 * margin]
+    angle = np.arctan2((u - (anchor[0] + margin)).astype(np.float64), (v - (anchor[1] + margin)).astype(np.float64))
+    out = (((angle + np.pi) / (2 * np.pi) * ENCLOSURE_SECTORS).astype(np.int64) % ENCLOSURE_SECTORS).astype(np.int8)
+    out[margin:margin + J, margin:margin + K][mask > 0] = -1
+    return out
+
+
+def enclosure(X: np.ndarray, sectors: np.ndarray, anchor: tuple[int, int], margin: int, row: int, col: int,
+              dark: bool) -> float:
+    """How well the surround encloses a candidate on every side: the contrast between the
+    inside's mean and the least contrasting of ENCLOSURE_SECTORS angular sectors of the surround
+    (`sectors`: the template's `sector_map`), as a share of the contrast to the whole surround,
+    clipped to [-1, 0.99]. A target on open ground has contrast on every side (near 1); the end
+    of a bar or a stripe has none where the bar goes on (near 0), which the whole surround's mean
+    and z2's bright-pixel fraction hardly see. 0 when the inside does not contrast with the
+    surround at all. Pixels outside the image are missing; sectors with fewer than
+    ENCLOSURE_MIN_PIXELS surround pixels inside the image are not judged."""
+    return float(_enclosure(X, sectors, int(anchor[0]), int(anchor[1]), int(margin), int(row), int(col),
+                            -1.0 if dark else 1.0, ENCLOSURE_SECTORS, ENCLOSURE_MIN_PIXELS))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _enclosure(X, sectors, ar, ac, margin, row, col, sign, n_sectors, min_pixels):
+    M, N = X.shape
+    H, W = sectors.shape
+    r0, c0 = row - ar - margin, col - ac - margin
+    sums = np.zeros(n_sectors)
+    counts = np.zeros(n_sectors)
+    s_in = 0.0
+    n_in = 0.0
+    for i in range(max(r0, 0), min(r0 + H, M)):
+        for j in range(max(c0, 0), min(c0 + W, N)):
+            k = sectors[i - r0, j - c0]
+            if k < 0:
+                s_in += X[i, j]
+                n_in += 1.0
+            else:
+                sums[k] += X[i, j]
+                counts[k] += 1.0
+    n_out = counts.sum()
+    if n_in == 0 or n_out == 0:
+        return 0.0
+    mu_in = s_in / n_in
+    whole = sign * (mu_in - sums.sum() / n_out)
+    if whole <= 0:
+        return 0.0
+    weakest = np.inf
+    for k in range(n_sectors):
+        if counts[k] >= min_pixels:
+            weakest = min(weakest, sign * (mu_in - sums[k] / counts[k]) / whole)
+    if weakest == np.inf:
+        return 0.0
+    return min(max(weakest, -1.0), 0.99)
+
+
+def enclosure_factor(e: float) -> float:
+    """The score's factor for an enclosure e: 1 from ENCLOSURE_FLOOR up, falling linearly to 0
+    at e = -1 ((1 + e) / (1 + ENCLOSURE_FLOOR) below the floor)."""
+    return min(1.0, (1.0 + e) / (1.0 + ENCLOSURE_FLOOR))
+
+
 def second_metric(inside: np.ndarray, surround: np.ndarray, dark: bool, seen: float = 1.0) -> float:
     """z2 of the module docstring from a candidate's inside and surround pixel values (dark: the
     target is darker than its surround). `seen` is the fraction of the surround inside the image:

@@ -515,6 +515,17 @@ def _top_mask(prep: PreparedClass, a: int) -> np.ndarray:
     return full.top_matrix[:, a].reshape(full.canvas)[r0:r0 + J, c0:c0 + K]
 
 
+def _sector_map(prep: PreparedClass, a: int) -> np.ndarray:
+    """`contrast.sector_map` of a template with its surround ring, cached on the class's layout."""
+    m = int(prep.margins[a])
+    key = ("sectors", a, m)
+    cache = prep.layout.derived
+    hit = cache.get(key)
+    if hit is None:
+        hit = cache[key] = contrast.sector_map(prep.masks[a], tuple(int(v) for v in prep.centres[a]), m)
+    return hit
+
+
 def _spectrum(prep: PreparedClass, a: int, shape):
     cache = prep.layout.__dict__.setdefault("_spectra", {})
     key = (a, shape)
@@ -982,7 +993,8 @@ def record_preps(tiles: list[TileClass], s1: S1, keep: np.ndarray) -> list:
 def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, class_id: int, t2: float,
             polarity: int, config, expected: np.ndarray, share: float):
     """Candidate records (CANDIDATE_DTYPE) of the kept S1 centres and their J + K gates: z2 (S2),
-    score = significance x (a z1 + (1 - a) z2), declared = z1 >= t1 (S1 holds only those),
+    score = significance x (a z1 + (1 - a) z2) x the enclosure's factor (`contrast.enclosure`,
+    `contrast.enclosure_factor`), declared = z1 >= t1 (S1 holds only those),
     z2 >= t2 (less config.dark_t2_allowance for the dark polarity), enough of the surround inside
     the frame and, with a false-alarm budget, no more expected background candidates this strong
     than the class's and polarity's share.
@@ -1007,7 +1019,10 @@ def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, c
         rec["col"] = s1.cols[i] + prep.offsets[a, 1]
         rec["class_id"], rec["template"], rec["azimuth"] = class_id, a, prep.azimuths[a]
         rec["z1"], rec["z2"] = z1, z2
-        rec["score"] = float(contrast.weight_of_evidence(e)) * (config.a * z1 + (1 - config.a) * z2)
+        enclosed = contrast.enclosure(img.X, _sector_map(prep, a), tuple(int(v) for v in prep.centres[a]),
+                                      int(prep.margins[a]), int(s1.rows[i]), int(s1.cols[i]), polarity == 1)
+        rec["score"] = float(contrast.weight_of_evidence(e)) * (config.a * z1 + (1 - config.a) * z2) \
+            * contrast.enclosure_factor(enclosed)
         rec["Z1"], rec["Z2"] = z1, z2
         rec["polarity"] = polarity
         declared = z2 >= gate_t2 and frac >= config.min_surround_inside
