@@ -75,15 +75,31 @@ def test_the_best_rival_of_each_class_counts_once():
     assert p[0] == pytest.approx(1 / (1 + math.exp(-2.0)))
 
 
+def test_a_dark_candidate_weighs_its_rivals_with_the_dark_temperature():
+    # the same near tie (0.01 apart) as a bright and as a dark pair
+    c, g = candidates([(50, 50, 1, 0, 0.90), (51, 51, 2, 0, 0.89), (150, 50, 1, 1, 0.90), (151, 51, 2, 1, 0.89)])
+    keep = compete(c, g, 0.5, competition_rank(c, 0.7, "fit"), declared_first=False)
+    p = class_posterior(c, g, 0.5, keep, 0.01, dark_temperature=0.02)
+    assert keep.tolist() == [True, False, True, False]
+    assert p[0] == pytest.approx(math.e / (math.e + 1.0))
+    assert p[1] == pytest.approx(math.exp(0.5) / (math.exp(0.5) + 1.0))
+    # each temperature 0 leaves its own polarity alone
+    p = class_posterior(c, g, 0.5, keep, 0.01, dark_temperature=0.0)
+    assert p[1] == 1.0 and p[0] < 1.0
+    p = class_posterior(c, g, 0.5, keep, 0.0, dark_temperature=0.02)
+    assert p[0] == 1.0 and p[1] < 1.0
+
+
 def test_a_bad_temperature_is_refused_with_its_name():
     from atr_ros.core.detect import DetectorConfig
     from atr_ros.core.detector_params import DetectorParams
-    for bad in (-0.01, 1.5, float("nan")):
-        with pytest.raises(ValueError, match="class_temperature must be"):
-            DetectorParams(class_temperature=bad)
-        with pytest.raises(ValueError, match="class_temperature"):
-            DetectorConfig(class_temperature=bad)
-    assert DetectorParams().detector_config().class_temperature == DetectorParams().class_temperature
+    for name in ("class_temperature", "dark_class_temperature"):
+        for bad in (-0.01, 1.5, float("nan")):
+            with pytest.raises(ValueError, match=f"{name} must be"):
+                DetectorParams(**{name: bad})
+            with pytest.raises(ValueError, match=name):
+                DetectorConfig(**{name: bad})
+        assert getattr(DetectorParams().detector_config(), name) == getattr(DetectorParams(), name)
 
 
 @pytest.mark.parametrize("bag, classes, rivals", [("ch5_four_frames", ["box", "sphere"], True),
@@ -105,7 +121,7 @@ def test_the_pipeline_scores_carry_the_doubt_and_nothing_else_changes(tmp_path, 
         step.add_pose(pose)
         out = {}
         for tau in (0.005, 0.0):
-            step.pipeline.update(class_temperature=tau)
+            step.pipeline.update(class_temperature=tau, dark_class_temperature=2 * tau)
             d = step.process_image(image).detections
             out[tau] = d[np.lexsort((d["v"], d["u"], d["class_id"]))]
         on, off = out[0.005], out[0.0]

@@ -108,6 +108,7 @@ class DetectorConfig:
     dark_t2_allowance: float = SPECS["dark_t2_allowance"].default
     false_alarm_budget: float = SPECS["false_alarm_budget"].default
     class_temperature: float = SPECS["class_temperature"].default
+    dark_class_temperature: float = SPECS["dark_class_temperature"].default
     shading_weight: float = SPECS["shading_weight"].default
 
     def __post_init__(self):
@@ -133,6 +134,7 @@ class DetectorConfig:
         if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) or b < 0:
             raise ValueError(f"false_alarm_budget must be a number >= 0, got {b!r}")
         _unit("class_temperature", self.class_temperature)
+        _unit("dark_class_temperature", self.dark_class_temperature)
         w = self.shading_weight
         if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or not 0 <= w <= 10:
             raise ValueError(f"shading_weight must be a number in [0, 10], got {w!r}")
@@ -334,19 +336,23 @@ def contested(cands: np.ndarray, gates: np.ndarray, overlap: float, keep: np.nda
 
 
 def class_posterior(cands: np.ndarray, gates: np.ndarray, overlap: float, keep: np.ndarray,
-                    temperature: float, evidence=None, rivals_of: Rivals | None = None) -> np.ndarray:
+                    temperature: float, evidence=None, rivals_of: Rivals | None = None,
+                    dark_temperature: float | None = None) -> np.ndarray:
     """Per kept candidate, the probability that its class is the one in view among the classes
     that competed for the place (`rivals`): exp(e / tau) over the sum of it and each rival
     class's exp(e_c / tau), e the evidence (`fit_evidence`, z1, unless given), tau =
-    `temperature`. 1 where no other class competed; all ones with temperature 0. Of two classes
-    whose silhouettes fit a place equally well (a sphere and an upright cylinder of nearly one
-    size, seen from above) the winner is a coin toss, and its score should say so rather than
-    rank with the sure ones."""
+    `temperature` (`dark_temperature` for dark-polarity candidates, when given). 1 where no other
+    class competed, and where tau is 0. Of two classes whose silhouettes fit a place equally well
+    (a sphere and an upright cylinder of nearly one size, seen from above) the winner is a coin
+    toss, and its score should say so rather than rank with the sure ones."""
     out = np.ones(len(cands))
-    if temperature <= 0 or len(cands) < 2:
+    taus = (temperature, temperature if dark_temperature is None else dark_temperature)
+    if max(taus) <= 0 or len(cands) < 2:
         return out[keep]
     for i, rv, own, others in contested(cands, gates, overlap, keep, evidence, rivals_of):
-        out[i] = 1.0 / (1.0 + np.sum(np.exp((np.array([others[c] for c in sorted(others)]) - own) / temperature)))
+        tau = taus[1] if cands["polarity"][i] == 1 else taus[0]
+        if tau > 0:
+            out[i] = 1.0 / (1.0 + np.sum(np.exp((np.array([others[c] for c in sorted(others)]) - own) / tau)))
     return out[keep]
 
 
@@ -380,7 +386,7 @@ def settle_classes(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig
         keep = settle_by_evidence(cands, gates, config.class_overlap, keep, evidence, rivals_of)
     kept = cands[keep]
     kept["score"] *= class_posterior(cands, gates, config.class_overlap, keep, config.class_temperature, evidence,
-                                     rivals_of)
+                                     rivals_of, config.dark_class_temperature)
     return kept
 
 

@@ -42,6 +42,10 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
               "its score is multiplied by its class posterior exp(e / tau) over the sum of it and each "
               "competing class's exp(e / tau); 0: scores left as they are (z1, z2 and the decision never "
               "change)", range=(0.0, 1.0)),
+    ParamSpec("dark_class_temperature", 0.02, "contrast statistic: class_temperature for dark-polarity "
+              "candidates (a dark target's cast shadow joins it into one dark blob and a dark surface shows "
+              "little shading, so its classes' evidence says less about which class it is); 0: scores left "
+              "as they are", range=(0.0, 1.0)),
     ParamSpec("shading_weight", 0.2, "contrast statistic: where classes compete for a place, each class's "
               "evidence is its fit z1 plus this weight times how much of the window its shaded surface "
               "explains (brightness linear in the surface normals: one light, any albedo); the larger "
@@ -172,7 +176,8 @@ def _detector_config(p):
                           competition=p.competition, statistic=p.statistic,
                           min_surround_inside=p.min_surround_inside, dark_t2_allowance=p.dark_t2_allowance,
                           false_alarm_budget=p.false_alarm_budget,
-                          class_temperature=p.class_temperature, shading_weight=p.shading_weight)
+                          class_temperature=p.class_temperature, dark_class_temperature=p.dark_class_temperature,
+                          shading_weight=p.shading_weight)
 
 
 DetectorParams = params_class(
