@@ -144,23 +144,56 @@ def test_tiles_evaluated_together_give_each_tile_s_own_values_bit_for_bit():
         assert np.array_equal(r[sel], want_r) and np.array_equal(d[sel], want_d)
 
 
+def _direct_sums(X, mask, anchor, rect):
+    """The sum of X (zero beyond the frame) inside `mask` at every window centre of rect."""
+    r0, r1, c0, c1 = rect
+    out = np.zeros((r1 - r0, c1 - c0))
+    M, N = X.shape
+    for u, v in zip(*np.nonzero(mask)):
+        du, dv = u - anchor[0], v - anchor[1]
+        rows, cols = np.arange(r0, r1) + du, np.arange(c0, c1) + dv
+        ok_r, ok_c = (rows >= 0) & (rows < M), (cols >= 0) & (cols < N)
+        out[np.ix_(ok_r, ok_c)] += X[np.ix_(rows[ok_r], cols[ok_c])]
+    return out
+
+
+@pytest.mark.parametrize("rect", [(4, 66, 0, 90), (0, 70, 0, 90), (0, 31, 37, 90), (33, 70, 5, 61), (1, 2, 0, 3)])
+@pytest.mark.parametrize("anchor", [(5, 5), (0, 9), (10, 0), (3, 8)])
+def test_the_proxy_s_grid_sums_are_its_sums_at_every_other_centre(rect, anchor):
+    """`proxy_grid_sums` (four phase correlations in one quarter-size inverse FFT) gives the sums
+    inside the proxy at rect's every-other centre, at any anchor and parity, borders included."""
+    from atr_ros.core import contrast_search as cs
+    rng = np.random.default_rng(3)
+    X = rng.random((70, 90)).astype(np.float32)
+    mask = (rng.random((11, 10)) < 0.7).astype(np.float32)
+    mask[[0, -1], :] = mask[:, [0, -1]] = 1.0             # the mask reaches its box's every side
+    reach = max(anchor[0], 10 - anchor[0], anchor[1], 9 - anchor[1])
+    img = cs.FrameImage(X, reach + 1)                     # the least pad the search gives (contrast_pad)
+    got = cs.proxy_grid_sums(img, cs.Proxy(mask, anchor, 3), rect)
+    want = _direct_sums(X.astype(np.float64), mask, anchor, rect)[::2, ::2]
+    assert got.shape == want.shape
+    assert np.allclose(got, want, rtol=0, atol=2e-4)
+
+
 def test_the_proxy_at_single_centres_equals_the_proxy_over_the_rectangle():
-    """The full-resolution screen's `proxy_at` gives the dense proxy statistic's values at the
-    centres it is asked for, borders included."""
+    """The full-resolution screen's `proxy_at` gives the proxy statistic's values at the centres
+    it is asked for, borders included; at rect's every-other centres those of the grid."""
     from atr_ros.core import contrast_search as cs
     rng = np.random.default_rng(2)
     X = rng.random((70, 90)).astype(np.float32)
     proxy = cs.Proxy(disk_mask(5), (5, 5), 3)
     img = cs.FrameImage(X, 20)
     rect = (4, 66, 0, 90)
-    s_in = cs.proxy_correlation(img, proxy, rect)
-    dense_r, dense_d = cs.proxy_statistic(img, proxy, rect, s_in=s_in)
+    s_in = _direct_sums(X.astype(np.float64), proxy.mask, proxy.anchor, rect)
+    dense_r, dense_d = cs.grid_fits(img, proxy.mask.shape, proxy.anchor, proxy.margin, proxy.inside,
+                                    proxy.integral, rect, 1, s_in)
     rows, cols = np.nonzero(rng.random(dense_r.shape) < 0.2)
-    r, d = cs.proxy_at(img, proxy, s_in, rect, rows, cols)
-    assert np.allclose(r, dense_r[rows, cols], rtol=0, atol=1e-12)
-    assert np.allclose(d, dense_d[rows, cols], rtol=0, atol=1e-12)
-    grid_r, _ = cs.proxy_statistic(img, proxy, rect, step=2, s_in=s_in)
-    assert np.array_equal(grid_r, dense_r[::2, ::2])
+    r, d = cs.proxy_at(img, proxy, rect, rows, cols)
+    assert np.allclose(r, dense_r[rows, cols], rtol=0, atol=1e-9)
+    assert np.allclose(d, dense_d[rows, cols], rtol=0, atol=1e-9)
+    grid_r, grid_d = cs.proxy_grid_statistic(img, proxy, rect)
+    assert np.allclose(grid_r, dense_r[::2, ::2], rtol=0, atol=1e-5)
+    assert np.allclose(grid_d, dense_d[::2, ::2], rtol=0, atol=1e-5)
 
 
 def test_the_grid_first_evaluation_keeps_the_grid_and_the_neighbours_of_good_fits_only():

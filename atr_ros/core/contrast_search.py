@@ -11,13 +11,15 @@ band share one background and, in the fast mode, one screen.
   frame's borders (`contrast.dense_correlation`).
 - fast: per class and band, one correlation with a proxy template, the intersection of the
   class's silhouettes over its azimuths (the pixels every azimuth covers: a disk for a box or a
-  truck, the silhouette itself for a sphere), over the band's crop at full resolution (the
-  crop's spectrum shared by every class of the band). A target of any azimuth fills the proxy
-  as it fills its own silhouette, so its proxy contrast is about its own. On every other window
-  centre (the grid the background is measured on) the centres whose proxy contrast reaches
-  `SCREEN_SIGNIFICANCE` (below the floor, for slack) and whose proxy correlation reaches
-  t1 - `SCREEN_FIT_SLACK` are kept where they peak; the full-resolution centres around those
-  peaks pass the same screen one by one (from the same correlation) and are evaluated exactly,
+  truck, the silhouette itself for a sphere), over the band's crop, at every other window
+  centre in each direction (the grid the background is measured on; four quarter-size phase
+  correlations summed in one inverse FFT, `proxy_grid_sums`, the crop's phase spectra shared by
+  every class of the band). A target of any azimuth fills the proxy as it fills its own
+  silhouette, so its proxy contrast is about its own. On that grid the centres whose proxy
+  contrast reaches `SCREEN_SIGNIFICANCE` (below the floor, for slack) and whose proxy
+  correlation reaches t1 - `SCREEN_FIT_SLACK` are kept where they peak; the full-resolution
+  centres around those peaks pass the same screen one by one (the sums inside the proxy from
+  the frame's row-wise cumulative sums, `proxy_at`) and are evaluated exactly,
   every template of their tile at once (the sums inside the silhouettes from the frame's
   row-wise cumulative sums, two reads per run of a silhouette's row; the rest for the whole
   band). A class of many azimuths evaluates each run's
@@ -143,13 +145,14 @@ class FrameImage:
             self._padded_integrals = _integrals(self.padded)
         return self._padded_integrals
 
-    def spectrum(self, crop: np.ndarray, origin: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:
-        """rfft2 of a crop of the frame (at `origin`) at an FFT size, kept for the frame: the
-        classes of a band share it."""
+    def phase_spectra(self, crop: np.ndarray, origin: tuple[int, int], shape: tuple[int, int]) -> list:
+        """rfft2 at an FFT size of the four phases crop[p::2, q::2] (p, q in 0, 1; in that order)
+        of a crop of the frame (at `origin`), kept for the frame: the classes of a band share
+        them."""
         key = (origin, crop.shape, shape)
         hit = self._spectra.get(key)
         if hit is None:
-            hit = sfft.rfft2(crop, s=shape)
+            hit = [sfft.rfft2(crop[p::2, q::2], s=shape) for p in (0, 1) for q in (0, 1)]
             self._spectra[key] = hit
         return hit
 
@@ -201,21 +204,22 @@ def _row_sums(X):
 
 
 def grid_fits(img: FrameImage, mask_shape, anchor, margin: int, inside: float, mask_integral: np.ndarray, rect,
-              step: int, s_in: np.ndarray, s_top: np.ndarray | None = None, top_inside: float = 0.0):
+              step: int, s_in: np.ndarray, s_top: np.ndarray | None = None, top_inside: float = 0.0,
+              sums_step: int | None = None):
     """r (evidence-weighted) and Delta of one silhouette (its box `mask_shape`, centre element
     `anchor`, surround ring `margin`, `inside` pixels, its integral image) at every `step`-th
     window centre of rect, from the sums inside it (`s_in`, and `s_top` of its top region of
-    `top_inside` pixels: rect's full-resolution grids) and the frame's integral images. Windows
-    past the frame's border count their pixels inside it; a silhouette cut by the border is one
-    region."""
+    `top_inside` pixels: rect's full-resolution grids, or with `sums_step` 1 the step's grid
+    itself) and the frame's integral images. Windows past the frame's border count their pixels
+    inside it; a silhouette cut by the border is one region."""
     r0, r1, c0, c1 = rect
     nr, nc = -(-(r1 - r0) // step), -(-(c1 - c0) // step)
     I1, I2 = img.padded_integrals()
     two = s_top is not None
     r, delta = np.empty((nr, nc)), np.empty((nr, nc))
-    _grid_fits(I1, I2, img.pad, img.shape[0], img.shape[1], r0, c0, step, int(mask_shape[0]), int(mask_shape[1]),
-               int(anchor[0]), int(anchor[1]), int(margin), float(inside), mask_integral, s_in,
-               s_top if two else s_in, float(top_inside), two, r, delta)
+    _grid_fits(I1, I2, img.pad, img.shape[0], img.shape[1], r0, c0, step, step if sums_step is None else sums_step,
+               int(mask_shape[0]), int(mask_shape[1]), int(anchor[0]), int(anchor[1]), int(margin), float(inside),
+               mask_integral, s_in, s_top if two else s_in, float(top_inside), two, r, delta)
     return r, delta
 
 
@@ -249,7 +253,8 @@ def _masks_inside(Im, M, N, J, K, ar, ac, rows, cols):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _grid_fits(I1, I2, pad, M, N, r0, c0, step, J, K, ar, ac, m, inside, Im, s_in, s_top, top_inside, two, r, delta):
+def _grid_fits(I1, I2, pad, M, N, r0, c0, step, s_step, J, K, ar, ac, m, inside, Im, s_in, s_top, top_inside, two, r,
+               delta):
     h, w = J + 2 * m, K + 2 * m
     full = float(h * w)
     for i in range(r.shape[0]):
@@ -267,8 +272,8 @@ def _grid_fits(I1, I2, pad, M, N, r0, c0, step, J, K, ar, ac, m, inside, Im, s_i
             if row_cut or col - ac < 0 or col - ac + K > N:
                 n_in = _mask_inside(Im, M, N, J, K, ar, ac, row, col)
             n_top = top_inside if n_in == inside else 0.0
-            r[i, j], delta[i, j] = contrast.window_fit(s_in[i * step, j * step], n_in, s_w, q_w, n_w, full,
-                                                       s_top[i * step, j * step], n_top, two)
+            r[i, j], delta[i, j] = contrast.window_fit(s_in[i * s_step, j * s_step], n_in, s_w, q_w, n_w, full,
+                                                       s_top[i * s_step, j * s_step], n_top, two)
 
 
 # --- exact evaluation --------------------------------------------------------------------------
@@ -558,12 +563,34 @@ class Proxy:
         """The mask's integral image."""
         return contrast.integral(self.mask)
 
-    def spectrum(self, shape: tuple[int, int]) -> np.ndarray:
-        """The mask's anchored spectrum at an FFT size (kept: few sizes recur)."""
-        hit = self.spectra.get(shape)
+    @cached_property
+    def runs(self) -> tuple:
+        """The mask's runs along its rows, as `search.Layout.runs` gives a template's: rows and
+        first / stop columns relative to the anchor, and the bounds of its one template."""
+        m = np.zeros((self.mask.shape[0], self.mask.shape[1] + 2), np.int8)
+        m[:, 1:-1] = self.mask > 0
+        edge = np.diff(m, axis=1)
+        row, first = np.nonzero(edge == 1)
+        stop = np.nonzero(edge == -1)[1]
+        return (row - self.anchor[0], first - self.anchor[1], stop - self.anchor[1],
+                np.array([0, len(row)], np.int64))
+
+    def phase_spectra(self, shape: tuple[int, int], anchor: tuple[int, int]) -> list:
+        """For `proxy_grid_sums`: the anchored spectra (search.anchored_spectrum) at an FFT size
+        of the mask's four phases that meet the crop's phases (p, q) when the mask's centre element
+        lies at `anchor` of the crop's even grid (kept: few sizes and anchors recur)."""
+        key = (shape, anchor)
+        hit = self.spectra.get(key)
         if hit is None:
-            hit = search.anchored_spectrum(self.mask, self.anchor, shape)
-            self.spectra[shape] = hit
+            hit = []
+            for p in (0, 1):
+                u0 = (p + anchor[0]) % 2        # the mask rows that land on the crop's rows of phase p
+                for q in (0, 1):
+                    v0 = (q + anchor[1]) % 2
+                    part = self.mask[u0::2, v0::2]
+                    at = ((anchor[0] + p - u0) // 2, (anchor[1] + q - v0) // 2)
+                    hit.append(search.anchored_spectrum(part, at, shape) if part.size else None)
+            self.spectra[key] = hit
         return hit
 
 
@@ -620,33 +647,57 @@ def run_templates(prep: PreparedClass, run_azimuths: np.ndarray, period: float, 
     return tuple(int(a) for a in np.flatnonzero((diff <= tolerance).any(axis=1)))
 
 
-def proxy_correlation(img: FrameImage, proxy: Proxy, rect) -> np.ndarray:
-    """The sum of X inside the proxy at every window centre of rect (frame pixels, full
-    resolution), by FFT of rect's crop widened by the frame's pad: every class and run of a band
-    correlates the same crop at the same size, so they share its spectrum."""
+def proxy_grid_sums(img: FrameImage, proxy: Proxy, rect) -> np.ndarray:
+    """The sum of X inside the proxy at every other window centre of rect in each direction
+    (frame pixels; grid point (i, j) is centre (r0 + 2 i, c0 + 2 j)), by FFT of rect's crop
+    widened by the frame's pad. Those centres see the crop's rows and columns of each phase (even,
+    odd) through the mask's rows and columns of one phase, so the four phase pairs' correlations,
+    summed, are the sums there: one inverse FFT a quarter of the frame's size. Every class and
+    run of a band correlates the same crop at the same size, so they share its phases' spectra."""
     r0, r1, c0, c1 = rect
     P = img.pad
     cr0, cc0 = max(r0 - P, 0), max(c0 - P, 0)
     crop = np.ascontiguousarray(img.crop(r0 - P, r1 + P, c0 - P, c1 + P))
-    shape = (sfft.next_fast_len(crop.shape[0] + P, real=True), sfft.next_fast_len(crop.shape[1] + P, real=True))
-    spec = img.spectrum(crop, (cr0, cc0), shape) * proxy.spectrum(shape)
-    return sfft.irfft2(spec, s=shape)[r0 - cr0:r1 - cr0, c0 - cc0:c1 - cc0]
+    # never wraps: a phase's reads past the crop, before or after it, reach at most half the pad
+    shape = (sfft.next_fast_len(-(-crop.shape[0] // 2) + -(-P // 2) + 2, real=True),
+             sfft.next_fast_len(-(-crop.shape[1] // 2) + -(-P // 2) + 2, real=True))
+    anchor = (proxy.anchor[0] - (r0 - cr0), proxy.anchor[1] - (c0 - cc0))
+    X, Mk = img.phase_spectra(crop, (cr0, cc0), shape), proxy.phase_spectra(shape, anchor)
+    if all(m is not None for m in Mk):
+        spec = _four_products(*X, *Mk)
+    else:       # a mask one row or column thick has no pixels of the odd phase there
+        spec = sum(x * m for x, m in zip(X, Mk) if m is not None)
+    return sfft.irfft2(spec, s=shape)[:-(-(r1 - r0) // 2), :-(-(c1 - c0) // 2)]
 
 
-def proxy_statistic(img: FrameImage, proxy: Proxy, rect, step: int = 1, s_in: np.ndarray | None = None):
-    """r (evidence-weighted) and Delta of the proxy at every `step`-th window centre of rect
-    (frame pixels, each direction), from `s_in` (`proxy_correlation` of rect; computed when not
-    given)."""
-    if s_in is None:
-        s_in = proxy_correlation(img, proxy, rect)
-    return grid_fits(img, proxy.mask.shape, proxy.anchor, proxy.margin, proxy.inside, proxy.integral, rect, step, s_in)
+@numba.njit(cache=True, nogil=True)
+def _four_products(x0, x1, x2, x3, m0, m1, m2, m3):
+    """x0 m0 + x1 m1 + x2 m2 + x3 m3, element by element, in one pass."""
+    out = np.empty_like(x0)
+    for i in range(x0.shape[0]):
+        for j in range(x0.shape[1]):
+            out[i, j] = x0[i, j] * m0[i, j] + x1[i, j] * m1[i, j] + x2[i, j] * m2[i, j] + x3[i, j] * m3[i, j]
+    return out
 
 
-def proxy_at(img: FrameImage, proxy: Proxy, s_in: np.ndarray, rect, rows: np.ndarray, cols: np.ndarray):
+def proxy_grid_statistic(img: FrameImage, proxy: Proxy, rect, s_grid: np.ndarray | None = None):
+    """r (evidence-weighted) and Delta of the proxy at every other window centre of rect in
+    each direction, from `s_grid` (`proxy_grid_sums` of rect; computed when not given)."""
+    if s_grid is None:
+        s_grid = proxy_grid_sums(img, proxy, rect)
+    return grid_fits(img, proxy.mask.shape, proxy.anchor, proxy.margin, proxy.inside, proxy.integral, rect, 2,
+                     s_grid, sums_step=1)
+
+
+def proxy_at(img: FrameImage, proxy: Proxy, rect, rows: np.ndarray, cols: np.ndarray):
     """r (evidence-weighted) and Delta of the proxy at window centres (rows, cols) of rect
-    (rect-relative), from its `proxy_correlation` of rect and the frame's integral images."""
+    (rect-relative), the sums inside it from the frame's row-wise cumulative sums and its runs,
+    the window sums from the integral images."""
     fr, fc = rows + rect[0], cols + rect[2]
-    r, delta = _statistic_at(img, fr, fc, np.zeros(len(fr), np.int64), s_in[rows, cols][:, None], None,
+    s_in = np.zeros((len(fr), 1))
+    _run_sums(img.row_sums(), np.asarray(fr, np.int64), np.asarray(fc, np.int64), img.pad, img.pad, *proxy.runs,
+              s_in, np.arange(len(fr), dtype=np.int64))
+    r, delta = _statistic_at(img, fr, fc, np.zeros(len(fr), np.int64), s_in, None,
                              np.array([[proxy.margin]]),
                              np.array([[proxy.mask.shape]]), np.array([[proxy.anchor]]), np.array([[proxy.inside]]),
                              None, lambda k: _masks_inside(proxy.integral, img.shape[0], img.shape[1],
@@ -846,16 +897,14 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
     margin = int(cprep.margins.max())
     proxies = [class_proxy(cprep, run, margin) for run in runs]
     # the background: the first run's proxy at every other centre, in both modes
-    first = proxy_correlation(img, proxies[0], rect)
-    first_stat = proxy_statistic(img, proxies[0], rect, 2, first)
+    first_stat = proxy_grid_statistic(img, proxies[0], rect)
     backgrounds = tile_backgrounds([first_stat[1]], rect, tiles, trials)
     seeds = []
     if mode == "fast":          # per run, the centres near the peaks of its proxy's screened fit
         screen = _ScreenMap(img, tiles, backgrounds, rect)
         fit = t1 - SCREEN_FIT_SLACK
         for ri, run in enumerate(runs):
-            s_in = first if ri == 0 else proxy_correlation(img, proxies[ri], rect)
-            pr, pd = first_stat if ri == 0 else proxy_statistic(img, proxies[ri], rect, 2, s_in)
+            pr, pd = first_stat if ri == 0 else proxy_grid_statistic(img, proxies[ri], rect)
             at = np.flatnonzero(np.abs(pr) >= fit)         # either polarity's fit (judged below)
             gi, gj = np.divmod(at, pr.shape[1])
             r_at, d_at = pr.ravel()[at], pd.ravel()[at]
@@ -866,7 +915,7 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
             rr, cc = _grid_seeds(np.concatenate([k[0] for k in kept]), np.concatenate([k[1] for k in kept]),
                                  (rect[1] - rect[0], rect[3] - rect[2]))
             if len(rr):
-                r, d = proxy_at(img, proxies[ri], s_in, rect, rr, cc)
+                r, d = proxy_at(img, proxies[ri], rect, rr, cc)
                 passed = screen.passes(r, d, rr, cc, fit, polarities)
                 rr, cc = rr[passed], cc[passed]
             seeds.append((rr, cc))
