@@ -565,15 +565,8 @@ class Proxy:
 
     @cached_property
     def runs(self) -> tuple:
-        """The mask's runs along its rows, as `search.Layout.runs` gives a template's: rows and
-        first / stop columns relative to the anchor, and the bounds of its one template."""
-        m = np.zeros((self.mask.shape[0], self.mask.shape[1] + 2), np.int8)
-        m[:, 1:-1] = self.mask > 0
-        edge = np.diff(m, axis=1)
-        row, first = np.nonzero(edge == 1)
-        stop = np.nonzero(edge == -1)[1]
-        return (row - self.anchor[0], first - self.anchor[1], stop - self.anchor[1],
-                np.array([0, len(row)], np.int64))
+        """The mask's runs along its rows relative to the anchor (`search.row_runs`)."""
+        return search.row_runs(self.mask[None], self.anchor)
 
     def phase_spectra(self, shape: tuple[int, int], anchor: tuple[int, int]) -> list:
         """For `proxy_grid_sums`: the anchored spectra (search.anchored_spectrum) at an FFT size

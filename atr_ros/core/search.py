@@ -111,17 +111,25 @@ class Layout:
         from a row-wise cumulative sum (two reads a run instead of one a pixel): (row, first
         column, one-past-last column) arrays of all runs, template after template, and each
         template's first run (A + 1 bounds); the top regions' the same, or None."""
-        (ur, uc), (ju, ku) = self.anchor, self.canvas
+        ju, ku = self.canvas
 
         def runs_of(matrix):
-            m = np.zeros((matrix.shape[1], ju, ku + 2), np.int8)
-            m[:, :, 1:-1] = matrix.T.reshape(-1, ju, ku) > 0
-            edge = np.diff(m, axis=2)
-            a, row, first = np.nonzero(edge == 1)
-            stop = np.nonzero(edge == -1)[2]
-            bounds = np.searchsorted(a, np.arange(matrix.shape[1] + 1))
-            return row - ur, first - uc, stop - uc, bounds.astype(np.int64)
+            return row_runs(matrix.T.reshape(-1, ju, ku), self.anchor)
         return runs_of(self.matrix), None if self.top_matrix is None else runs_of(self.top_matrix)
+
+
+def row_runs(masks: np.ndarray, anchor: tuple[int, int]) -> tuple:
+    """The pixels of (A, J, K) masks as runs along their rows, relative to the element `anchor`:
+    (row, first column, one-past-last column) arrays of all runs, mask after mask, and each
+    mask's first run (A + 1 bounds)."""
+    A, J, K = masks.shape
+    m = np.zeros((A, J, K + 2), np.int8)
+    m[:, :, 1:-1] = masks > 0
+    edge = np.diff(m, axis=2)
+    a, row, first = np.nonzero(edge == 1)
+    stop = np.nonzero(edge == -1)[2]
+    bounds = np.searchsorted(a, np.arange(A + 1))
+    return row - anchor[0], first - anchor[1], stop - anchor[1], bounds.astype(np.int64)
 
 
 @dataclass
