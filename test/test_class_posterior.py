@@ -17,6 +17,7 @@ def candidates(rows):
     c = np.zeros(len(rows), CANDIDATE_DTYPE)
     for k, (r, q, cls, pol, z1) in enumerate(rows):
         c[k]["row"], c[k]["col"], c[k]["class_id"], c[k]["polarity"], c[k]["z1"] = r, q, cls, pol, z1
+        c[k]["z1_open"] = z1
         c[k]["score"] = z1
         c[k]["declared"] = 1
     return c, np.full(len(rows), 20.0)
@@ -129,6 +130,6 @@ def test_the_pipeline_scores_carry_the_doubt_and_nothing_else_changes(tmp_path, 
         for f in ("u", "v", "z1", "z2", "class_id", "declared"):
             assert np.array_equal(on[f], off[f]), f
         assert np.all(on["score"] <= off["score"] + 1e-6)
-        lowered += int(np.sum(on["score"] < off["score"] - 1e-6))
+        lowered += int(np.sum(on["score"] < off["score"] - 1e-4))     # by more than a certain p (1 - 1e-6) does
         total += len(on)
     assert lowered < total and (lowered > 0) == rivals

@@ -361,6 +361,33 @@ def test_enclosure_is_the_least_contrasting_side_of_the_surround_as_a_share_of_t
     assert contrast.enclosure_factor(-1.0) == 0.0
 
 
+def test_with_its_shadow_s_side_left_out_a_dark_target_fits_its_own_silhouette_best():
+    """A dark disk of radius 6 with its cast shadow, as dark and as wide, joined to it on one side
+    (blurred by the optics): z1 (the one-region fit over the whole window) favours a disk of
+    radius 8, which takes in part of the shadow; the open-side fit (the least contrasting sector
+    left out) favours the own silhouette."""
+    from scipy.ndimage import gaussian_filter
+    from test_detect_support import window_centre
+    rng = np.random.default_rng(9)
+    X = (0.75 + 0.01 * rng.standard_normal((80, 80))).astype(np.float32)
+    own, larger = disk_mask(6), disk_mask(8)
+    paste(X, own, 40, 40, 0.15)
+    X[34:47, 40:49] = 0.15                                # the shadow, to the right
+    X = gaussian_filter(X, 1.0).astype(np.float32)
+    fits = {}
+    for name, mask in (("own", own), ("larger", larger)):
+        anchor, margin = window_centre(*mask.shape), 5
+        e, open_fit = contrast.sector_fits(X, contrast.sector_map(mask, anchor, margin), anchor, margin, 40, 40, True)
+        J, K = mask.shape
+        win = X[40 - anchor[0] - margin:40 - anchor[0] - margin + J + 2 * margin,
+                40 - anchor[1] - margin:40 - anchor[1] - margin + K + 2 * margin].astype(np.float64)
+        z1 = -np.corrcoef(win.ravel(), (np.pad(mask, margin) > 0).ravel().astype(np.float64))[0, 1]
+        fits[name] = (z1, open_fit, e)
+    assert fits["larger"][0] > fits["own"][0] + 0.02     # z1: the larger silhouette
+    assert fits["own"][1] > fits["larger"][1]            # the open side: the own
+    assert fits["own"][2] < 0.9                          # the shadow's side encloses it least
+
+
 def test_the_end_of_a_bar_is_scored_down_by_its_enclosure_and_a_box_is_not():
     """A square box, and the square end of a bright bar: the bar end still fits the box's
     silhouette (z1, z2 about 0.75), but has no contrast where the bar goes on, so its score is

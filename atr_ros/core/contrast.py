@@ -187,42 +187,69 @@ def enclosure(X: np.ndarray, sectors: np.ndarray, anchor: tuple[int, int], margi
     and z2's bright-pixel fraction hardly see. 0 when the inside does not contrast with the
     surround at all. Pixels outside the image are missing; sectors with fewer than
     ENCLOSURE_MIN_PIXELS surround pixels inside the image are not judged."""
-    return float(_enclosure(X, sectors, int(anchor[0]), int(anchor[1]), int(margin), int(row), int(col),
-                            -1.0 if dark else 1.0, ENCLOSURE_SECTORS, ENCLOSURE_MIN_PIXELS))
+    return sector_fits(X, sectors, anchor, margin, row, col, dark)[0]
+
+
+def sector_fits(X: np.ndarray, sectors: np.ndarray, anchor: tuple[int, int], margin: int, row: int, col: int,
+                dark: bool) -> tuple[float, float]:
+    """(`enclosure`, the open-side fit) of a candidate from one pass over its window. The
+    open-side fit is z1's one-region fit (r for a bright target, -r for a dark one) over the
+    window less the least contrasting sector: a dark target's cast shadow, as dark as it and
+    joined to it, lies on one side, where it makes the larger silhouette of another class fit
+    better than the target's own; with that side left out the own silhouette fits best."""
+    e, fit = _sector_fits(X, sectors, int(anchor[0]), int(anchor[1]), int(margin), int(row), int(col),
+                          -1.0 if dark else 1.0, ENCLOSURE_SECTORS, ENCLOSURE_MIN_PIXELS)
+    return float(e), float(fit)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _enclosure(X, sectors, ar, ac, margin, row, col, sign, n_sectors, min_pixels):
+def _sector_fits(X, sectors, ar, ac, margin, row, col, sign, n_sectors, min_pixels):
     M, N = X.shape
     H, W = sectors.shape
     r0, c0 = row - ar - margin, col - ac - margin
     sums = np.zeros(n_sectors)
+    squares = np.zeros(n_sectors)
     counts = np.zeros(n_sectors)
-    s_in = 0.0
-    n_in = 0.0
+    s_in = q_in = n_in = 0.0
     for i in range(max(r0, 0), min(r0 + H, M)):
         for j in range(max(c0, 0), min(c0 + W, N)):
             k = sectors[i - r0, j - c0]
+            x = float(X[i, j])
             if k < 0:
-                s_in += X[i, j]
+                s_in += x
+                q_in += x * x
                 n_in += 1.0
             else:
-                sums[k] += X[i, j]
+                sums[k] += x
+                squares[k] += x * x
                 counts[k] += 1.0
     n_out = counts.sum()
     if n_in == 0 or n_out == 0:
-        return 0.0
+        return 0.0, 0.0
     mu_in = s_in / n_in
-    whole = sign * (mu_in - sums.sum() / n_out)
-    if whole <= 0:
-        return 0.0
+    worst = -1
     weakest = np.inf
     for k in range(n_sectors):
         if counts[k] >= min_pixels:
-            weakest = min(weakest, sign * (mu_in - sums[k] / counts[k]) / whole)
-    if weakest == np.inf:
-        return 0.0
-    return min(max(weakest, -1.0), 0.99)
+            c = sign * (mu_in - sums[k] / counts[k])
+            if c < weakest:
+                weakest, worst = c, k
+    whole = sign * (mu_in - sums.sum() / n_out)
+    e = 0.0
+    if whole > 0 and worst >= 0:
+        e = min(max(weakest / whole, -1.0), 0.99)
+    s_w, q_w, n_w = s_in + sums.sum(), q_in + squares.sum(), n_in + n_out
+    if worst >= 0:
+        s_w -= sums[worst]
+        q_w -= squares[worst]
+        n_w -= counts[worst]
+    mean = s_w / n_w
+    var = q_w / n_w - mean * mean
+    rest = n_w - n_in
+    fit = 0.0
+    if rest > 0 and var > FLAT_VARIANCE:
+        fit = sign * min(max((s_in - n_in * mean) / np.sqrt(n_in * rest * var), -1.0), 1.0)
+    return e, fit
 
 
 def enclosure_factor(e: float) -> float:

@@ -1061,11 +1061,12 @@ def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, c
         rec["col"] = s1.cols[i] + prep.offsets[a, 1]
         rec["class_id"], rec["template"], rec["azimuth"] = class_id, a, prep.azimuths[a]
         rec["z1"], rec["z2"] = z1, z2
-        enclosed = contrast.enclosure(img.X, _sector_map(prep, a), tuple(int(v) for v in prep.centres[a]),
-                                      int(prep.margins[a]), int(s1.rows[i]), int(s1.cols[i]), polarity == 1)
+        enclosed, open_fit = contrast.sector_fits(img.X, _sector_map(prep, a), tuple(int(v) for v in prep.centres[a]),
+                                                  int(prep.margins[a]), int(s1.rows[i]), int(s1.cols[i]), polarity == 1)
         rec["score"] = float(contrast.weight_of_evidence(e)) * (config.a * z1 + (1 - config.a) * z2) \
             * contrast.enclosure_factor(enclosed)
         rec["Z1"], rec["Z2"] = z1, z2
+        rec["z1_open"] = open_fit
         rec["polarity"] = polarity
         declared = z2 >= gate_t2 and frac >= config.min_surround_inside
         if config.false_alarm_budget > 0:

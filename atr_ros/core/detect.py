@@ -294,10 +294,18 @@ class Rivals:
         return self._of[i]
 
 
+def class_fit(cands: np.ndarray) -> np.ndarray:
+    """Each candidate's silhouette fit as evidence for its class: z1, and for a dark-polarity
+    candidate of the contrast statistic its open-side fit (`contrast.sector_fits`): a dark
+    target's cast shadow, joined to it on one side, favours a larger silhouette in z1."""
+    return np.where(cands["polarity"] == 1, cands["z1_open"], cands["z1"]).astype(np.float64)
+
+
 def fit_evidence(cands: np.ndarray):
     """The evidence for each class at a place (`class_posterior`, `settle_by_evidence`): its
-    silhouette's fit z1. Called as evidence(i, rivals) -> (candidate i's, {class: rival's})."""
-    z1 = cands["z1"].astype(np.float64)
+    silhouette's fit (`class_fit`). Called as evidence(i, rivals) -> (candidate i's, {class:
+    rival's})."""
+    z1 = class_fit(cands)
 
     def evidence(i: int, rv: dict) -> tuple[float, dict]:
         return float(z1[i]), {c: float(z1[j]) for c, j in rv.items()}
@@ -310,7 +318,7 @@ def shaded_evidence(cands: np.ndarray, shaded, weight: float):
     seen from above fits a window a little worse than the smaller cylinder top inside its dark
     limb (z1), but its shading explains the limb; the two err in opposite directions. Where a
     template at the place has no surface (made by hand), the place is judged by z1 alone."""
-    z1 = cands["z1"].astype(np.float64)
+    z1 = class_fit(cands)
     plain = fit_evidence(cands)
 
     def evidence(i: int, rv: dict) -> tuple[float, dict]:
