@@ -194,9 +194,11 @@ def sector_fits(X: np.ndarray, sectors: np.ndarray, anchor: tuple[int, int], mar
                 dark: bool) -> tuple[float, float]:
     """(`enclosure`, the open-side fit) of a candidate from one pass over its window. The
     open-side fit is z1's one-region fit (r for a bright target, -r for a dark one) over the
-    window less the least contrasting sector: a dark target's cast shadow, as dark as it and
-    joined to it, lies on one side, where it makes the larger silhouette of another class fit
-    better than the target's own; with that side left out the own silhouette fits best."""
+    window less its least contrasting side: the least contrasting sector and the less
+    contrasting of its two neighbours (a quarter of the surround with 8 sectors). A dark
+    target's cast shadow, as dark as it and joined to it, lies on one side, where it makes the
+    larger silhouette of another class fit better than the target's own; with that side left out
+    the own silhouette fits best."""
     e, fit = _sector_fits(X, sectors, int(anchor[0]), int(anchor[1]), int(margin), int(row), int(col),
                           -1.0 if dark else 1.0, ENCLOSURE_SECTORS, ENCLOSURE_MIN_PIXELS)
     return float(e), float(fit)
@@ -239,10 +241,20 @@ def _sector_fits(X, sectors, ar, ac, margin, row, col, sign, n_sectors, min_pixe
     if whole > 0 and worst >= 0:
         e = min(max(weakest / whole, -1.0), 0.99)
     s_w, q_w, n_w = s_in + sums.sum(), q_in + squares.sum(), n_in + n_out
-    if worst >= 0:
+    if worst >= 0:      # the open side: the weakest sector and the weaker of its neighbours
+        side = worst
+        for k in ((worst - 1) % n_sectors, (worst + 1) % n_sectors):
+            if counts[k] >= min_pixels:
+                c = sign * (mu_in - sums[k] / counts[k])
+                if side == worst or c < sign * (mu_in - sums[side] / counts[side]):
+                    side = k
         s_w -= sums[worst]
         q_w -= squares[worst]
         n_w -= counts[worst]
+        if side != worst:
+            s_w -= sums[side]
+            q_w -= squares[side]
+            n_w -= counts[side]
     mean = s_w / n_w
     var = q_w / n_w - mean * mean
     rest = n_w - n_in
