@@ -229,32 +229,24 @@ def _sector_fits(X, sectors, ar, ac, margin, row, col, sign, n_sectors, min_pixe
     if n_in == 0 or n_out == 0:
         return 0.0, 0.0
     mu_in = s_in / n_in
-    worst = -1
-    weakest = np.inf
+    contrast = np.full(n_sectors, np.inf)        # each judged sector's contrast with the inside
     for k in range(n_sectors):
         if counts[k] >= min_pixels:
-            c = sign * (mu_in - sums[k] / counts[k])
-            if c < weakest:
-                weakest, worst = c, k
+            contrast[k] = sign * (mu_in - sums[k] / counts[k])
+    worst = int(np.argmin(contrast))
     whole = sign * (mu_in - sums.sum() / n_out)
     e = 0.0
-    if whole > 0 and worst >= 0:
-        e = min(max(weakest / whole, -1.0), 0.99)
+    if whole > 0 and contrast[worst] < np.inf:
+        e = min(max(contrast[worst] / whole, -1.0), 0.99)
     s_w, q_w, n_w = s_in + sums.sum(), q_in + squares.sum(), n_in + n_out
-    if worst >= 0:      # the open side: the weakest sector and the weaker of its neighbours
-        side = worst
-        for k in ((worst - 1) % n_sectors, (worst + 1) % n_sectors):
-            if counts[k] >= min_pixels:
-                c = sign * (mu_in - sums[k] / counts[k])
-                if side == worst or c < sign * (mu_in - sums[side] / counts[side]):
-                    side = k
-        s_w -= sums[worst]
-        q_w -= squares[worst]
-        n_w -= counts[worst]
-        if side != worst:
-            s_w -= sums[side]
-            q_w -= squares[side]
-            n_w -= counts[side]
+    if contrast[worst] < np.inf:        # the open side: the weakest sector and the weaker of its neighbours
+        before, after = (worst - 1) % n_sectors, (worst + 1) % n_sectors
+        side = before if contrast[before] <= contrast[after] else after
+        for k in (worst, side):
+            if k == worst or (side != worst and contrast[side] < np.inf):
+                s_w -= sums[k]
+                q_w -= squares[k]
+                n_w -= counts[k]
     mean = s_w / n_w
     var = q_w / n_w - mean * mean
     rest = n_w - n_in

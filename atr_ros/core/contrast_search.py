@@ -673,13 +673,11 @@ def _four_products(x0, x1, x2, x3, m0, m1, m2, m3):
     return out
 
 
-def proxy_grid_statistic(img: FrameImage, proxy: Proxy, rect, s_grid: np.ndarray | None = None):
+def proxy_grid_statistic(img: FrameImage, proxy: Proxy, rect):
     """r (evidence-weighted) and Delta of the proxy at every other window centre of rect in
-    each direction, from `s_grid` (`proxy_grid_sums` of rect; computed when not given)."""
-    if s_grid is None:
-        s_grid = proxy_grid_sums(img, proxy, rect)
+    each direction, from its `proxy_grid_sums`."""
     return grid_fits(img, proxy.mask.shape, proxy.anchor, proxy.margin, proxy.inside, proxy.integral, rect, 2,
-                     s_grid, sums_step=1)
+                     proxy_grid_sums(img, proxy, rect), sums_step=1)
 
 
 def proxy_at(img: FrameImage, proxy: Proxy, rect, rows: np.ndarray, cols: np.ndarray):
@@ -1050,8 +1048,9 @@ def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, c
         prep = tiles[int(s1.tile[i])].prep
         a = int(s1.template[i])
         top = _top_mask(prep, a) if prep.layout.full.top_inside[a] > 0 else None
-        inside, surround, frac = contrast.window_pixels(img.X, prep.masks[a], tuple(int(v) for v in prep.centres[a]),
-                                                        int(prep.margins[a]), int(s1.rows[i]), int(s1.cols[i]), top)
+        anchor, margin = tuple(int(v) for v in prep.centres[a]), int(prep.margins[a])
+        row, col = int(s1.rows[i]), int(s1.cols[i])
+        inside, surround, frac = contrast.window_pixels(img.X, prep.masks[a], anchor, margin, row, col, top)
         z2 = contrast.second_metric(inside, surround, dark=polarity == 1, seen=frac)
         z1 = float(s1.z1[i])
         e = float(expected[j])
@@ -1061,8 +1060,7 @@ def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, c
         rec["col"] = s1.cols[i] + prep.offsets[a, 1]
         rec["class_id"], rec["template"], rec["azimuth"] = class_id, a, prep.azimuths[a]
         rec["z1"], rec["z2"] = z1, z2
-        enclosed, open_fit = contrast.sector_fits(img.X, _sector_map(prep, a), tuple(int(v) for v in prep.centres[a]),
-                                                  int(prep.margins[a]), int(s1.rows[i]), int(s1.cols[i]), polarity == 1)
+        enclosed, open_fit = contrast.sector_fits(img.X, _sector_map(prep, a), anchor, margin, row, col, polarity == 1)
         rec["score"] = float(contrast.weight_of_evidence(e)) * (config.a * z1 + (1 - config.a) * z2) \
             * contrast.enclosure_factor(enclosed)
         rec["Z1"], rec["Z2"] = z1, z2
