@@ -22,9 +22,8 @@ band share one background and, in the fast mode, one screen.
   the frame's row-wise cumulative sums, `proxy_at`) and are evaluated exactly,
   every template of their tile at once (the sums inside the silhouettes from the frame's
   row-wise cumulative sums, two reads per run of a silhouette's row; the rest for the whole
-  band). A class of many azimuths evaluates each run's
-  seeds on the every-other-centre grid first and the others only next to a grid seed that
-  nearly fits (`GRID_FIT_SLACK`).
+  band). The seeds on the every-other-centre grid are evaluated first and the others only
+  next to a grid seed that nearly fits (`GRID_FIT_SLACK`).
   Unlike the thesis statistic's screen (`atr_ros.core.search`), this is not a bound: no bound
   on a normalised correlation over unknown azimuths survives sensor noise (the positive part of
   the noise over the union of azimuths outweighs any contrast). The screen's slack is measured
@@ -54,8 +53,10 @@ SIGNIFICANCE_FLOOR = 3.0
 #: The fast screen keeps centres whose proxy contrast reaches this many spreads.
 SCREEN_SIGNIFICANCE = 2.0
 #: ... and whose proxy correlation reaches t1 less this (the proxy, smaller than a box's or a
-#: truck's silhouette, fits a little worse than the best template does).
-SCREEN_FIT_SLACK = 0.25
+#: truck's silhouette, fits a little worse than the best template does, and it has no top region
+#: where the template's two-region fit gains from one). On the suite's tuning seeds 0.10-0.25
+#: sweep the same Pd; below 0.2 a sphere half under a tree is lost (test/test_fusion_sim.py).
+SCREEN_FIT_SLACK = 0.2
 #: Local maxima of the proxy's screened correlation over (2 r + 1)^2 neighbourhoods of the
 #: every-other-centre grid seed the exact evaluation, with the grid points within PEAK_REACH of
 #: them.
@@ -63,13 +64,12 @@ PEAK_RADIUS = 2
 PEAK_REACH = 1
 #: Full-resolution centres within this many pixels of a kept grid point are screened one by one.
 GRID_REACH = 1
-#: A class of many azimuths evaluates each run's seeds on the every-other-centre grid first, then
-#: the others next to (within GRID_REACH of) a grid seed whose best z1 reaches t1 less this: z1
+#: The exact evaluation takes the seeds on the every-other-centre grid first, then the others
+#: next to (within GRID_REACH of) a grid seed whose best z1 reaches t1 less this: z1
 #: moves little over a pixel (the suite's nadir and oblique tuning frames and swarm3's: of the
 #: off-grid centres with z1 >= t1, 99.99 % lie within 0.1 of their best grid neighbour, 99 %
 #: within 0.03).
-#: It evaluates about two fifths of the seeds; a class of few azimuths evaluates all of its seeds
-#: at once, where the second pass would cost more than it saves.
+#: It evaluates about half of the seeds.
 GRID_FIT_SLACK = 0.1
 #: A class with at most this many templates evaluates all of them at every seed; one with more,
 #: each azimuth run's templates at that run's seeds.
@@ -971,8 +971,11 @@ def _evaluate_union(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap,
     rr, cc = np.divmod(np.unique(np.concatenate([r * W + c for r, c in seeds])), W)
     t = screen.index[rr, cc]
     order = np.lexsort((cc, rr, t))
-    rr, cc, t = rr[order] + rect[0], cc[order] + rect[2], t[order]
-    r, delta = evaluate_tiles(img, [tc.prep for tc in tiles], t, rr, cc)
+    rr, cc, t = rr[order], cc[order], t[order]
+    preps = [tc.prep for tc in tiles]
+    at, r, delta = _grid_first(lambda k: evaluate_tiles(img, preps, t[k], rr[k] + rect[0], cc[k] + rect[2]),
+                               rr, cc, t1, polarities)
+    rr, cc, t = rr[at] + rect[0], cc[at] + rect[2], t[at]
     out = {}
     for p in polarities:
         a, z, d = _best(r, delta, p)
