@@ -110,6 +110,7 @@ class DetectorConfig:
     class_temperature: float = SPECS["class_temperature"].default
     dark_class_temperature: float = SPECS["dark_class_temperature"].default
     shading_weight: float = SPECS["shading_weight"].default
+    cast_shadow_factor: float = SPECS["cast_shadow_factor"].default
 
     def __post_init__(self):
         check_weight(self.a)
@@ -135,6 +136,7 @@ class DetectorConfig:
             raise ValueError(f"false_alarm_budget must be a number >= 0, got {b!r}")
         _unit("class_temperature", self.class_temperature)
         _unit("dark_class_temperature", self.dark_class_temperature)
+        _unit("cast_shadow_factor", self.cast_shadow_factor)
         w = self.shading_weight
         if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or not 0 <= w <= 10:
             raise ValueError(f"shading_weight must be a number in [0, 10], got {w!r}")
@@ -382,7 +384,9 @@ def settle_classes(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig
     with the contrast statistic's scores times their class posterior (`class_posterior`); the
     thesis statistic's scores stay its own. With `shaded` (candidate i's shaded fit) and
     config.shading_weight > 0, the contrast statistic's places go to the class of the larger
-    evidence z1 + weight x shaded fit (`shaded_evidence`), which the posterior then weighs."""
+    evidence z1 + weight x shaded fit (`shaded_evidence`), which the posterior then weighs. Dark
+    candidates beside a stronger bright one are then marked as its cast shadow
+    (`mark_cast_shadows`)."""
     keep = compete(cands, gates, config.class_overlap, competition_rank(cands, config.a, config.competition),
                    declared_first=config.competition != "fit")
     if config.statistic != "contrast":
@@ -395,7 +399,39 @@ def settle_classes(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig
     kept = cands[keep]
     kept["score"] *= class_posterior(cands, gates, config.class_overlap, keep, config.class_temperature, evidence,
                                      rivals_of, config.dark_class_temperature)
+    mark_cast_shadows(kept, gates[keep], config.cast_shadow_factor)
     return kept
+
+
+#: A dark candidate is a bright one's cast shadow within this share of their two gates J + K.
+SHADOW_REACH = 0.5
+
+
+def cast_shadows(cands: np.ndarray, gates: np.ndarray) -> np.ndarray:
+    """Mask of the dark-polarity candidates that lie within SHADOW_REACH x (their gate + the
+    other's) of a bright-polarity candidate scoring at least as high. A bright target casts its
+    shadow on the ground beside it, and the dark polarity finds that shadow as a dark blob the
+    size of the target; a dark target rarely stands next to a brighter one."""
+    out = np.zeros(len(cands), bool)
+    dark, bright = np.flatnonzero(cands["polarity"] == 1), np.flatnonzero(cands["polarity"] == 0)
+    if not len(dark) or not len(bright):
+        return out
+    d2 = (cands["row"][dark, None] - cands["row"][None, bright]).astype(np.float64) ** 2 + \
+        (cands["col"][dark, None] - cands["col"][None, bright]).astype(np.float64) ** 2
+    reach = SHADOW_REACH * (gates[dark, None] + gates[None, bright])
+    stronger = cands["score"][None, bright] >= cands["score"][dark, None]
+    out[dark] = ((d2 < reach * reach) & stronger).any(axis=1)
+    return out
+
+
+def mark_cast_shadows(cands: np.ndarray, gates: np.ndarray, factor: float) -> None:
+    """In place: the candidates `cast_shadows` names get their score times `factor` and are not
+    declared (DetectorConfig.cast_shadow_factor; 1 leaves every candidate as it is)."""
+    if factor >= 1 or len(cands) < 2:
+        return
+    shadow = cast_shadows(cands, gates)
+    cands["score"][shadow] *= factor
+    cands["declared"][shadow] = 0
 
 
 def shaded_fits(X: np.ndarray, cands: np.ndarray, preps: list):

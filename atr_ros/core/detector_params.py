@@ -46,6 +46,10 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
               "candidates (a dark target's cast shadow joins it into one dark blob and a dark surface shows "
               "little shading, so its classes' evidence says less about which class it is); 0: scores left "
               "as they are", range=(0.0, 1.0)),
+    ParamSpec("cast_shadow_factor", 0.2, "contrast statistic, polarity both: a dark-polarity candidate next "
+              "to a bright-polarity candidate at least as strong (within half their two gates J + K) is taken "
+              "for that target's cast shadow: its score is multiplied by this and it is not declared; 1: off",
+              range=(0.0, 1.0)),
     ParamSpec("shading_weight", 0.2, "contrast statistic: where classes compete for a place, each class's "
               "evidence is its fit z1 plus this weight times how much of the window its shaded surface "
               "explains (brightness linear in the surface normals: one light, any albedo); the larger "
@@ -177,7 +181,7 @@ def _detector_config(p):
                           min_surround_inside=p.min_surround_inside, dark_t2_allowance=p.dark_t2_allowance,
                           false_alarm_budget=p.false_alarm_budget,
                           class_temperature=p.class_temperature, dark_class_temperature=p.dark_class_temperature,
-                          shading_weight=p.shading_weight)
+                          shading_weight=p.shading_weight, cast_shadow_factor=p.cast_shadow_factor)
 
 
 DetectorParams = params_class(
