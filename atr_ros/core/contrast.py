@@ -399,7 +399,9 @@ def _shaded_fits_at_border(X, regs, anchor, margin, row, col, reach) -> float:
     x, v, n = x[ok], v[ok], n[ok]
     sums = x.sum(axis=1)
     col = v @ A.T                                       # each regressor's sum over the seen pixels
-    G = (v[:, None, :] * A) @ A.T - col[:, :, None] * col[:, None, :] / n[:, None, None]
+    # each window's normal equations as one product with the regressors' pairwise products
+    products = (A[:, None, :] * A[None, :, :]).reshape(k * k, -1)
+    G = (v @ products.T).reshape(-1, k, k) - col[:, :, None] * col[:, None, :] / n[:, None, None]
     b = x @ A.T - col * (sums / n)[:, None]
     return float(_r_squared(G, b, np.square(x).sum(axis=1) - sums * sums / n, n).max())
 
