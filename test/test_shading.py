@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from atr_ros.core import contrast
 from atr_ros.core.camera import CameraPose, PinholeCamera
@@ -234,3 +235,30 @@ def test_rendered_spheres_seen_from_above_are_named_by_their_shading():
         named[weight] = right
     assert named[0.2]["cylinder"] == named[0.0]["cylinder"] == 8
     assert named[0.2]["sphere"] >= 4 and named[0.2]["sphere"] > named[0.0]["sphere"]
+
+
+@pytest.mark.parametrize("blur", [0.6, 1.0, 1.4])
+def test_a_blurred_flat_disk_is_fitted_by_the_flat_top_not_by_a_sphere(blur, monkeypatch):
+    """The optics soften every outline; a sphere's normals (n_z falling to its limb) would explain
+    that softening of a flat disk (a cylinder seen from above) better than the flat top does,
+    unless the fit carries the blur as a term of its own (contrast.OUTLINE_BLUR_PX)."""
+    size = 25
+    yy, xx = np.mgrid[:size, :size] - (size - 1) / 2
+    top = (yy ** 2 + xx ** 2 <= 81).astype(np.float64)             # radius 9 px
+    flat = np.zeros((size, size, 3), np.float32)
+    flat[..., 2] = top
+    sphere = (yy ** 2 + xx ** 2 <= 10.4 ** 2).astype(np.float64)    # a sphere of radius 10.4 px
+    nz = np.sqrt(np.clip(1 - (yy ** 2 + xx ** 2) / 10.4 ** 2, 0, 1))
+    normals = (np.stack([xx / 10.4, yy / 10.4, nz], -1) * sphere[..., None]).astype(np.float32)
+    X = np.full((120, 120), 0.3)
+    X[48:48 + size, 48:48 + size] += 0.5 * top
+    X = (ndimage.gaussian_filter(X, blur) + np.random.default_rng(3).normal(0, 0.01, X.shape)).astype(np.float32)
+
+    def fits():
+        return [contrast.shaded_fit(X, mask, n, (12, 12), 5, 60, 60, 2) for mask, n in ((top, flat), (sphere, normals))]
+    flat_fit, sphere_fit = fits()
+    assert flat_fit > sphere_fit
+    if blur >= 1.0:     # without the blur term the sphere wins
+        monkeypatch.setattr(contrast, "OUTLINE_BLUR_PX", 1e-9)
+        flat_fit, sphere_fit = fits()
+        assert sphere_fit > flat_fit

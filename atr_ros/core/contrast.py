@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 import scipy.fft as sfft
+from scipy import ndimage
 
 #: Variance below which a window is flat (no contrast: r = 0). Pixel values are in [0, 1]; an
 #: 8-bit image's quantisation step alone has a variance of (1/255)^2 / 12 ~ 1.3e-6.
@@ -305,14 +306,16 @@ def shaded_fit(X: np.ndarray, mask: np.ndarray, normals: np.ndarray, anchor: tup
     window) fitted by a surround that is a plane in the window's coordinates and, inside the
     silhouette, brightness linear in the surface normal n (`Template.surface`):
 
-        X = c + S (g_r r + g_c c) + T (b + s . n),   S = 1 - T.
+        X = c + S (g_r r + g_c c) + T (b + s . n) + e (G * T - T),   S = 1 - T.
 
     Inside, that is Lambertian shading under one unknown light s, unclamped, with an unknown
     albedo b: a sphere's bright cap and dark limb, a box's or cylinder's lit top and shaded sides,
     all fitted by one model per class. The surround's plane takes up what is not the target's and
     is not constant either: a cast shadow darkening one side of the window, a light gradient,
     vignetting (on the tuning seeds' contested places the true class wins 634 of 666 with it,
-    629 without). The least-squares fit goes through the normal equations of the centred
+    629 without). The last term is the optics' softening of the outline (G a Gaussian of
+    OUTLINE_BLUR_PX), the same for every class, so that no class's normals are credited with
+    the blur. The least-squares fit goes through the normal equations of the centred
     regressors, solved by eigen-decomposition so that collinear ones (a flat top, where
     T n_z = T) drop out. 0 for a flat window.
 
@@ -324,18 +327,28 @@ def shaded_fit(X: np.ndarray, mask: np.ndarray, normals: np.ndarray, anchor: tup
     return inside if inside is not None else _shaded_fits_at_border(X, regs, anchor, margin, row, col, reach)
 
 
+#: The optics' blur (Gaussian sigma, pixels) whose softening of the silhouette's outline
+#: `shaded_fit` fits as a term of its own: without it a sphere's normals (n_z falling to its
+#: limb) explain the blurred edge of any disk, and a flat cylinder top or a cast shadow's
+#: blurred outline favours the sphere. Chosen on the suite's tuning seeds (0.6 / 1.0 / 1.5 px,
+#: docs/suite.md "The optics' blur in the shaded fit").
+OUTLINE_BLUR_PX = 1.0
+
+
 def _regressors(mask: np.ndarray, normals: np.ndarray, margin: int) -> np.ndarray:
-    """(6, H, W) regressors of `shaded_fit` over the window (the mask's box plus `margin`): T,
-    T n_x, T n_y, T n_z, and the surround's row and column coordinates (centred, in window sides)."""
+    """(7, H, W) regressors of `shaded_fit` over the window (the mask's box plus `margin`): T,
+    T n_x, T n_y, T n_z, the surround's row and column coordinates (centred, in window sides) and
+    the outline's softening by the optics (T blurred by OUTLINE_BLUR_PX, less T)."""
     J, K = mask.shape
     H, W = J + 2 * margin, K + 2 * margin
     t = mask > 0
-    regs = np.zeros((6, H, W))
+    regs = np.zeros((7, H, W))
     regs[0, margin:margin + J, margin:margin + K] = t
     regs[1:4, margin:margin + J, margin:margin + K] = np.moveaxis(normals, -1, 0) * t
     surround = 1.0 - regs[0]
     regs[4] = surround * ((np.arange(H) - (H - 1) / 2) / H)[:, None]
     regs[5] = surround * ((np.arange(W) - (W - 1) / 2) / W)[None, :]
+    regs[6] = ndimage.gaussian_filter(regs[0], OUTLINE_BLUR_PX, mode="constant") - regs[0]
     return regs
 
 

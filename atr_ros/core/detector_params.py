@@ -50,7 +50,7 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
               "to a bright-polarity candidate at least as strong (within half their two gates J + K) is taken "
               "for that target's cast shadow: its score is multiplied by this and it is not declared; 1: off",
               range=(0.0, 1.0)),
-    ParamSpec("shading_weight", 0.2, "contrast statistic: where classes compete for a place, each class's "
+    ParamSpec("shading_weight", 0.7, "contrast statistic: where classes compete for a place, each class's "
               "evidence is its fit z1 plus this weight times how much of the window its shaded surface "
               "explains (brightness linear in the surface normals: one light, any albedo); the larger "
               "evidence takes the place and the class posterior weighs it; 0: z1 alone",
