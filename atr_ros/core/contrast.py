@@ -243,11 +243,13 @@ def _sector_fits(X, sectors, ar, ac, margin, row, col, sign, n_sectors, min_pixe
     if contrast[worst] < np.inf:        # the open side: the weakest sector and the weaker of its neighbours
         before, after = (worst - 1) % n_sectors, (worst + 1) % n_sectors
         side = before if contrast[before] <= contrast[after] else after
-        for k in (worst, side):
-            if k == worst or (side != worst and contrast[side] < np.inf):
-                s_w -= sums[k]
-                q_w -= squares[k]
-                n_w -= counts[k]
+        s_w -= sums[worst]
+        q_w -= squares[worst]
+        n_w -= counts[worst]
+        if side != worst and contrast[side] < np.inf:
+            s_w -= sums[side]
+            q_w -= squares[side]
+            n_w -= counts[side]
     mean = s_w / n_w
     var = q_w / n_w - mean * mean
     rest = n_w - n_in
