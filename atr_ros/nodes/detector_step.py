@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 from visualization_msgs.msg import MarkerArray
 
 from atr_ros.core.bands import NoGroundInView
@@ -37,6 +37,13 @@ from atr_ros.paths import config_path
 
 #: BLAS threads while a frame is processed (see DetectorFrameStep.process_image)
 BLAS_THREADS = 1
+
+
+@functools.cache
+def blas_controller() -> ThreadpoolController:
+    """The process's thread pools (BLAS, OpenMP), found once: threadpoolctl's
+    threadpool_limits looks them up again on every call, some 2.5 ms per frame."""
+    return ThreadpoolController()
 
 #: parameters whose new value is applied to a running pipeline (the others are read_only)
 RUNTIME_PIPELINE_FIELDS = tuple(s.name for s in DETECTOR_PARAMS if not s.read_only)
@@ -240,7 +247,7 @@ class DetectorFrameStep:
             # one BLAS thread: the search's small matrix products gain nothing from OpenBLAS'
             # threads, whose busy-waiting on a shared CPU (several detectors, a recorder, other
             # nodes) cost up to 4x the CPU time and made first frames take 10-30 s instead of 2
-            with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
+            with blas_controller().limit(limits=BLAS_THREADS, user_api="blas"):
                 detections = self.pipeline.process(gray, camera, pose)
         except NoGroundInView as e:
             raise SkipFrame(e.reason, str(e)) from None
