@@ -9,6 +9,7 @@ import pytest
 
 from atr_ros.core.bands import NoGroundInView
 from atr_ros.core.camera import CameraPose, PinholeCamera, euler_to_matrix, project_world
+from atr_ros.core import search
 from atr_ros.core.models import build_model, load_targets
 from atr_ros.core.pipeline import DetectorParams, DetectorPipeline, dedupe_across_tiles
 from atr_ros.core.records import DETECTION_DTYPE
@@ -170,6 +171,31 @@ def test_noisy_poses_keep_their_templates(models):
             misses = pipe.bank.stats.misses
     assert pipe.bank.stats.misses == misses
     assert pipe.held_views == 4 * len(pipe.last_report.tiles)
+
+
+def test_held_views_prepare_their_classes_once_and_turn_only_the_azimuths(models):
+    # the search's prepared classes of a held view are made once; a yawed pose relabels their
+    # azimuths exactly as preparing the relabelled templates would
+    pose = CameraPose.looking_down([0.0, 0.0, 40.0], 60.0)
+    pipe = DetectorPipeline(models[:2], DetectorParams())
+    params = pipe.params
+    gray = synthetic_frame(models[:2], CAM, pose, [(0, 1.0, 25.0, 0.2)], seed=5)
+    pipe.process(gray, CAM, pose)
+    tile = pipe.last_report.tiles[0]
+    first = pipe._tile_prepared(CAM, pose, tile, params, params.template_margin)
+    assert all(a is b for a, b in zip(first, pipe._tile_prepared(CAM, pose, tile, params, params.template_margin)))
+    yawed = CameraPose(pose.R @ euler_to_matrix(0.0, 0.0, math.radians(0.4)), pose.t)
+    turned = pipe._tile_prepared(CAM, yawed, tile, params, params.template_margin)
+    fresh = [search.prepare(c, params.template_margin) for c in
+             pipe._tile_classes(CAM, yawed, tile, pipe.class_thresholds(), params)]
+    assert pipe.bank.stats.misses == len(pipe.last_report.tiles)        # the view was held
+    changed = False
+    for p, q, base in zip(turned, fresh, first):
+        assert p.layout is q.layout is base.layout
+        np.testing.assert_array_equal(p.azimuths, q.azimuths)
+        np.testing.assert_array_equal(p.offsets, q.offsets)
+        changed |= not np.array_equal(p.azimuths, base.azimuths)
+    assert changed
 
 
 def test_thresholds_and_weight_change_at_run_time(models):

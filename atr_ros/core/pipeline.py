@@ -38,7 +38,7 @@ from atr_ros.core.detect import cluster_s1, contrast_pad, detect, settle_classes
 from atr_ros.core.detector_params import BANK_FIELDS, SPECS, DetectorParams, class_thresholds
 from atr_ros.core.models import TargetModel
 from atr_ros.core.records import DETECTION_DTYPE, empty
-from atr_ros.core.templates import TemplateBank, ViewGeometry, view_geometry, wrap_azimuth
+from atr_ros.core.templates import TemplateBank, ViewGeometry, view_geometry, wrap_azimuth, wrap_azimuths
 from atr_ros.core.types import CANDIDATE_DTYPE, ClassTemplates, Template
 
 #: view keys the template bank keeps (a frame uses one per search tile; several frames' worth)
@@ -115,7 +115,7 @@ class DetectorPipeline:
         self.last_report: FrameReport | None = None
         self._tile_views: OrderedDict[tuple, _HeldView] = OrderedDict()
         self._layout = None        # (camera, params, up, height, tiles) of the last tiling
-        self.held_views = 0        # tile lookups served by a held view (see _tile_classes)
+        self.held_views = 0        # tile lookups served by a held view (see _held_view)
         self.workers, self._pool = 1, None
         self.set_workers(params.threads)
 
@@ -183,8 +183,8 @@ class DetectorPipeline:
         thresholds = self.class_thresholds(params)
         clock.lap("planning")
         if config.statistic == "contrast":
-            tile_classes = [self._tile_classes(camera, pose, tile, thresholds, params) for tile in tiles]
-            cands, gate, shaded = self._contrast_frame(gray, tiles, tile_classes, config, clock)
+            prepared = [self._tile_prepared(camera, pose, tile, params, config.margin) for tile in tiles]
+            cands, gate, shaded = self._contrast_frame(gray, tiles, prepared, thresholds, config, clock)
             kept = settle_classes(cands, gate, config, shaded)
             clock.lap("competition")
             out = self.register(kept, camera, pose if geo else None, params.ground_height)
@@ -217,15 +217,14 @@ class DetectorPipeline:
                                        stage_s=clock.seconds)
         return out
 
-    def _contrast_frame(self, gray, tiles, tile_classes, config, clock: _StageClock):
+    def _contrast_frame(self, gray, tiles, prepared, thresholds, config, clock: _StageClock):
         """Candidates of the contrast statistic over the frame (`atr_ros.core.contrast_search`):
         per class, each range band's tiles searched together (one background, one screen), the
-        window centres clustered frame-wide, z2 at the kept ones; with their J + K gates."""
+        window centres clustered frame-wide, z2 at the kept ones; with their J + K gates.
+        `prepared`: per tile, its classes (`_tile_prepared`); `thresholds`: (t1, t2) per class."""
         pol = config.polarity_codes
         n_classes = len(self.models)
         share = config.false_alarm_budget / (n_classes * len(pol))
-        prepared = [[search.prepare(c, config.margin) if c.templates else None for c in classes]
-                    for classes in tile_classes]
         preps = [p for row in prepared for p in row if p is not None]
         clock.lap("templates")
         if not preps:
@@ -242,7 +241,7 @@ class DetectorPipeline:
             spent in the first stage and the second metric."""
             t_first = t_second = 0.0
             t0 = time.perf_counter()
-            t1, t2 = tile_classes[0][cid].t1, tile_classes[0][cid].t2
+            t1, t2 = thresholds[cid]
             members: list[cs.TileClass] = []
             parts: dict[int, list] = {p: [] for p in pol}
             expected: dict[int, list] = {p: [] for p in pol}
@@ -328,35 +327,54 @@ class DetectorPipeline:
         self._layout = (camera, params, up, height, tiles)
         return tiles
 
-    def _tile_classes(self, camera, pose, tile: SearchTile, thresholds, params) -> list[ClassTemplates]:
-        """The templates for the tile's ground point, with the current thresholds.
+    def _held_view(self, camera, pose, tile: SearchTile, params) -> tuple["_HeldView", float]:
+        """The tile's templates and how far (radians) the image's "up" direction turned since
+        they were made.
 
         The bank caches templates by quantised view geometry (1 degree, 2 % bins); noisy poses
         flip views across bin edges and would re-render every tile frame after frame. So each
         tile holds the view it last got templates for and keeps them while the view stays close
-        (`_close`: well inside the spread a tile's templates already cover), relabelling only
-        the azimuths when the image's "up" direction turned (exact, as the bank does). The
-        bank's objects are shared: copied, never edited.
+        (`_close`: well inside the spread a tile's templates already cover); only the azimuth
+        labels follow the turn (exact, as the bank does). The bank's objects are shared: copied,
+        never edited.
         """
         geo = view_geometry(camera, pose, tile.ground_point)
         key = (tile.row0, tile.row1, tile.col0, tile.col1)
         held = self._tile_views.get(key)
         if held is not None and held.camera == camera and _close(held.geo, geo, params):
             self._tile_views.move_to_end(key)
-            classes = held.classes
-            turn = geo.beta - held.geo.beta
-            if turn:
-                classes = [replace(c, templates=[t.with_azimuth(wrap_azimuth(t.azimuth + turn,
-                                                                             self.models[c.class_id].symmetry))
-                                                 for t in c.templates]) for c in classes]
             self.held_views += 1
-        else:
-            classes = self.bank.for_view(camera, pose, tile.ground_point)
-            self._tile_views[key] = _HeldView(camera, geo, classes)
-            self._tile_views.move_to_end(key)
-            while len(self._tile_views) > BANK_CACHE_SIZE:
-                self._tile_views.popitem(last=False)
+            return held, geo.beta - held.geo.beta
+        held = self._tile_views[key] = _HeldView(camera, geo, self.bank.for_view(camera, pose, tile.ground_point))
+        self._tile_views.move_to_end(key)
+        while len(self._tile_views) > BANK_CACHE_SIZE:
+            self._tile_views.popitem(last=False)
+        return held, 0.0
+
+    def _tile_classes(self, camera, pose, tile: SearchTile, thresholds, params) -> list[ClassTemplates]:
+        """The templates for the tile's ground point (`_held_view`), labelled with this view's
+        azimuths, with the current thresholds."""
+        held, turn = self._held_view(camera, pose, tile, params)
+        classes = held.classes
+        if turn:
+            classes = [replace(c, templates=[t.with_azimuth(wrap_azimuth(t.azimuth + turn,
+                                                                         self.models[c.class_id].symmetry))
+                                             for t in c.templates]) for c in classes]
         return [replace(c, t1=thresholds[c.class_id][0], t2=thresholds[c.class_id][1]) for c in classes]
+
+    def _tile_prepared(self, camera, pose, tile: SearchTile, params, margin: float) -> list:
+        """`search.prepare` of the tile's classes (`_tile_classes` without the thresholds; None
+        for a class without templates here): prepared once per held view, only the azimuth
+        labels turned each frame."""
+        held, turn = self._held_view(camera, pose, tile, params)
+        base = held.prepared.get(margin)
+        if base is None:
+            base = held.prepared[margin] = [search.prepare(c, margin) if c.templates else None for c in held.classes]
+        if not turn:
+            return base
+        return [None if p is None else
+                replace(p, azimuths=wrap_azimuths(p.azimuths + turn, self.models[c.class_id].symmetry))
+                for c, p in zip(held.classes, base)]
 
     @staticmethod
     def register(cands: np.ndarray, camera, pose, ground_height) -> np.ndarray:
@@ -380,11 +398,13 @@ class DetectorPipeline:
 
 @dataclass
 class _HeldView:
-    """The view a tile last got templates for (see DetectorPipeline._tile_classes)."""
+    """The view a tile last got templates for (see DetectorPipeline._held_view), and its classes
+    prepared for the search by template margin (`_tile_prepared`)."""
 
     camera: PinholeCamera
     geo: ViewGeometry
     classes: list[ClassTemplates]
+    prepared: dict = field(default_factory=dict)
 
 
 def _close(a: ViewGeometry, b: ViewGeometry, params: DetectorParams) -> bool:

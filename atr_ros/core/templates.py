@@ -175,6 +175,12 @@ def wrap_azimuth(angle: float, period: float) -> float:
     return float(angle % period) if period > 0 else 0.0
 
 
+def wrap_azimuths(angles: np.ndarray, period: float) -> np.ndarray:
+    """`wrap_azimuth` of each of an array of azimuths (the same values: numpy's float remainder
+    is Python's)."""
+    return np.mod(angles, period) if period > 0 else np.zeros_like(angles)
+
+
 class TemplateBank:
     """Templates of every target class for a view, cached by quantised view geometry.
 
