@@ -108,6 +108,11 @@ def test_a_lit_sphere_is_explained_by_its_shading_and_not_by_its_silhouette_alon
     assert 0.0 <= part <= 1.0
     # a flat window explains nothing
     assert contrast.shaded_fit(np.full((60, 60), 0.5), t.mask, t.surface.normals, anchor, 3, 30, 30) == 0.0
+    # one template's regressors serve all its windows, inside the image and cut by its border
+    model = contrast.shaded_model(t.mask, t.surface.normals, 3)
+    for col in (56, 30, 58, 31):
+        assert contrast.shaded_fit_of(X, model, anchor, 3, 30, col, 2) == \
+            contrast.shaded_fit(X, t.mask, t.surface.normals, anchor, 3, 30, col, 2)
 
 
 

@@ -324,9 +324,15 @@ def shaded_fit(X: np.ndarray, mask: np.ndarray, normals: np.ndarray, anchor: tup
     With `reach` > 0, the best R^2 of the window centred anywhere within `reach` pixels (rows and
     columns) of (row, col) (SHADED_REACH). Windows wholly inside the image share their normal
     equations; at the border each centre is fitted on its own pixels inside the image."""
-    regs = _regressors(mask, normals, margin)
-    inside = _shaded_fits_inside(X, regs, anchor, margin, row, col, reach)
-    return inside if inside is not None else _shaded_fits_at_border(X, regs, anchor, margin, row, col, reach)
+    return shaded_fit_of(X, shaded_model(mask, normals, margin), anchor, margin, row, col, reach)
+
+
+def shaded_fit_of(X: np.ndarray, model: "ShadedModel", anchor: tuple[int, int], margin: int, row: int, col: int,
+                  reach: int = 0) -> float:
+    """`shaded_fit` with the template's regressors made beforehand (`shaded_model`): a
+    template's candidates in frame after frame share them."""
+    inside = _shaded_fits_inside(X, model, anchor, margin, row, col, reach)
+    return inside if inside is not None else _shaded_fits_at_border(X, model, anchor, margin, row, col, reach)
 
 
 #: The optics' blur (Gaussian sigma, pixels) whose softening of the silhouette's outline
@@ -354,6 +360,35 @@ def _regressors(mask: np.ndarray, normals: np.ndarray, margin: int) -> np.ndarra
     return regs
 
 
+class ShadedModel:
+    """One template's regressors for `shaded_fit` ((k, H, W), `_regressors`) as its fits use them:
+    flattened (k, H*W), their means and centred normal equations over the whole window (the same
+    at every window inside the image), and their pairwise products (k*k, H*W) for the windows
+    the border cuts (made on first use)."""
+
+    def __init__(self, regs: np.ndarray):
+        k = regs.shape[0]
+        self.shape = regs.shape
+        self.A = regs.reshape(k, -1)
+        n = self.A.shape[1]
+        self.col_mean = self.A.sum(axis=1) / n
+        self.G = self.A @ self.A.T - n * (self.col_mean[:, None] * self.col_mean)
+        self.empty = not regs[0].any()
+        self._products = None
+
+    @property
+    def products(self) -> np.ndarray:
+        if self._products is None:
+            k = self.A.shape[0]
+            self._products = (self.A[:, None, :] * self.A[None, :, :]).reshape(k * k, -1)
+        return self._products
+
+
+def shaded_model(mask: np.ndarray, normals: np.ndarray, margin: int) -> ShadedModel:
+    """The ShadedModel of a silhouette, its surface normals and the window's margin."""
+    return ShadedModel(_regressors(mask, normals, margin))
+
+
 def _r_squared(G: np.ndarray, b: np.ndarray, totals: np.ndarray, n) -> np.ndarray:
     """R^2 = b' G^+ b / total of fits whose centred normal equations are G ((k, k), or one per
     fit (..., k, k)) and right-hand sides b (..., k); eigen-directions under 1e-10 of G's largest
@@ -366,35 +401,32 @@ def _r_squared(G: np.ndarray, b: np.ndarray, totals: np.ndarray, n) -> np.ndarra
     return np.where(flat, 0.0, np.clip(explained / np.where(flat, 1.0, totals), 0.0, 1.0))
 
 
-def _shaded_fits_inside(X, regs, anchor, margin, row, col, reach):
+def _shaded_fits_inside(X, model: ShadedModel, anchor, margin, row, col, reach):
     """`shaded_fit`'s best R^2 over the centres within `reach` of (row, col), where every such
     window lies inside the image (else None): the regressors and their normal equations are the
     same at every centre, so only the window's sums and the regressors' correlations with it
     change, all from one patch."""
     M, N = X.shape
-    k, H, W = regs.shape
+    k, H, W = model.shape
     r0, c0 = row - anchor[0] - margin - reach, col - anchor[1] - margin - reach
     if r0 < 0 or c0 < 0 or r0 + H + 2 * reach > M or c0 + W + 2 * reach > N:
         return None
-    if not regs[0].any():
+    if model.empty:
         return 0.0
     patch = X[r0:r0 + H + 2 * reach, c0:c0 + W + 2 * reach].astype(np.float64)
     x = np.lib.stride_tricks.sliding_window_view(patch, (H, W)).reshape(-1, H * W)
-    A = regs.reshape(k, -1)
     n = H * W
-    col_mean = A.sum(axis=1) / n
-    G = A @ A.T - n * (col_mean[:, None] * col_mean)
     sums = x.sum(axis=1)
     means = sums / n
-    b = x @ A.T - n * means[:, None] * col_mean
-    return float(_r_squared(G, b, np.square(x).sum(axis=1) - sums * means, n).max())
+    b = x @ model.A.T - n * means[:, None] * model.col_mean
+    return float(_r_squared(model.G, b, np.square(x).sum(axis=1) - sums * means, n).max())
 
 
-def _shaded_fits_at_border(X, regs, anchor, margin, row, col, reach) -> float:
+def _shaded_fits_at_border(X, model: ShadedModel, anchor, margin, row, col, reach) -> float:
     """`_shaded_fits_inside` where some of the windows reach past the image: each centre's fit
     on its own pixels inside the image, their normal equations stacked."""
     M, N = X.shape
-    k, H, W = regs.shape
+    k, H, W = model.shape
     r0, c0 = row - anchor[0] - margin - reach, col - anchor[1] - margin - reach
     PH, PW = H + 2 * reach, W + 2 * reach
     patch = np.zeros((PH, PW))
@@ -406,7 +438,7 @@ def _shaded_fits_at_border(X, regs, anchor, margin, row, col, reach) -> float:
     view = np.lib.stride_tricks.sliding_window_view
     x = view(patch, (H, W)).reshape(-1, H * W)          # zero where unseen
     v = view(seen, (H, W)).reshape(-1, H * W)
-    A = regs.reshape(k, -1)
+    A = model.A
     n = v.sum(axis=1)
     ok = (n > 0) & (v @ A[0] > 0)                      # some of the window and of the silhouette seen
     if not ok.any():
@@ -415,8 +447,7 @@ def _shaded_fits_at_border(X, regs, anchor, margin, row, col, reach) -> float:
     sums = x.sum(axis=1)
     col = v @ A.T                                       # each regressor's sum over the seen pixels
     # each window's normal equations as one product with the regressors' pairwise products
-    products = (A[:, None, :] * A[None, :, :]).reshape(k * k, -1)
-    G = (v @ products.T).reshape(-1, k, k) - col[:, :, None] * col[:, None, :] / n[:, None, None]
+    G = (v @ model.products.T).reshape(-1, k, k) - col[:, :, None] * col[:, None, :] / n[:, None, None]
     b = x @ A.T - col * (sums / n)[:, None]
     return float(_r_squared(G, b, np.square(x).sum(axis=1) - sums * sums / n, n).max())
 

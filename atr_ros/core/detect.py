@@ -445,11 +445,21 @@ def shaded_fits(X: np.ndarray, cands: np.ndarray, preps: list):
         if i not in memo:
             prep, a = preps[i], int(cands["template"][i])
             surface = prep.surfaces[a] if a < len(prep.surfaces) else None
-            memo[i] = float("nan") if surface is None else contrast.shaded_fit(
-                X, prep.masks[a], surface.normals, tuple(int(v) for v in prep.centres[a]), int(prep.margins[a]),
+            memo[i] = float("nan") if surface is None else contrast.shaded_fit_of(
+                X, _shaded_model(prep, a, surface), tuple(int(v) for v in prep.centres[a]), int(prep.margins[a]),
                 int(cands["wrow"][i]), int(cands["wcol"][i]), contrast.SHADED_REACH)
         return memo[i]
     return shaded
+
+
+def _shaded_model(prep, a: int, surface) -> contrast.ShadedModel:
+    """Template a's contrast.ShadedModel, kept with the class's layout (one rendering: its
+    masks and surfaces) for every frame that view recurs."""
+    key = ("shaded", a, int(prep.margins[a]))
+    hit = prep.layout.derived.get(key)
+    if hit is None:
+        hit = prep.layout.derived[key] = contrast.shaded_model(prep.masks[a], surface.normals, int(prep.margins[a]))
+    return hit
 
 
 def _records(img, prep, ct, polarity, flat, a_idx, z1, config) -> tuple[np.ndarray, np.ndarray]:
