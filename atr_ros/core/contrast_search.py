@@ -320,6 +320,39 @@ def _gathered_sums(img: FrameImage, prep: PreparedClass, templates: tuple[int, .
         _run_sums(C, rows, cols, img.pad, img.pad, *tops, s_top, at)
 
 
+def _tiles_runs(preps: list[PreparedClass], idx: list[tuple[int, ...]]) -> tuple:
+    """The runs along rows (`_template_runs`) of each tile's templates idx[t], all tiles in one
+    table: (row, first, stop, bounds), bounds (T, A + 1) giving tile t's template a runs
+    bounds[t, a]:bounds[t, a + 1]; the same for the top regions (None where no tile has them; a
+    tile without them has none to sum)."""
+    out = []
+    for which in (0, 1):
+        parts = [_template_runs(p, i)[which] for p, i in zip(preps, idx)]
+        if all(x is None for x in parts):
+            out.append(None)
+            continue
+        none = np.zeros(0, np.int64)
+        parts = [(none, none, none, np.zeros(len(i) + 1, np.int64)) if x is None else x for x, i in zip(parts, idx)]
+        offsets = np.cumsum([0] + [len(x[0]) for x in parts[:-1]])
+        out.append(tuple(np.concatenate([x[k] for x in parts]) for k in range(3)) +
+                   (np.stack([x[3] + o for x, o in zip(parts, offsets)]).astype(np.int64),))
+    return tuple(out)
+
+
+@numba.njit(cache=True, nogil=True)
+def _tile_run_sums(C, rows, cols, tile, dr, dc, run_row, run_first, run_stop, bounds, out):
+    """`_run_sums` of every centre p with its own tile's runs (bounds[tile[p]]) into out[p]."""
+    for p in range(len(rows)):
+        r0, c0 = rows[p] + dr, cols[p] + dc
+        b = bounds[tile[p]]
+        for a in range(len(b) - 1):
+            s = 0.0
+            for k in range(b[a], b[a + 1]):
+                i = r0 + run_row[k]
+                s += C[i, c0 + run_stop[k]] - C[i, c0 + run_first[k]]
+            out[p, a] = s
+
+
 @numba.njit(cache=True, nogil=True)
 def _run_sums(C, rows, cols, dr, dc, run_row, run_first, run_stop, bounds, out, at):
     for p in range(len(rows)):
@@ -440,7 +473,7 @@ def evaluate_tiles(img: FrameImage, preps: list[PreparedClass], tile: np.ndarray
     the tiles' classes; `templates`: each tile's template indices, all of one length, or every
     template of tiles with as many), the tiles evaluated together: the same values as one
     `evaluate_at` per tile."""
-    idx = [tuple(range(p.count)) if templates is None else tuple(int(a) for a in templates[t])
+    idx = [tuple(range(p.count)) if templates is None else tuple(templates[t])
            for t, p in enumerate(preps)]
     top_inside = np.stack([p.layout.full.top_inside[list(i)] for p, i in zip(preps, idx)])
     with_top = top_inside.any(axis=1)
@@ -457,21 +490,23 @@ def evaluate_tiles(img: FrameImage, preps: list[PreparedClass], tile: np.ndarray
 
 def _evaluate_tiles(img, preps, idx, top_inside, tile, rows, cols, has_top: bool):
     n, A = len(rows), len(idx[0])
-    s_in = np.zeros((n, A), np.float64)
-    s_top = np.zeros((n, A), np.float64) if has_top else None
-    order = np.argsort(tile, kind="stable")
-    bounds = np.searchsorted(tile[order], np.arange(len(preps) + 1))
-    for t, prep in enumerate(preps):
-        at = order[bounds[t]:bounds[t + 1]]
-        if len(at):
-            _gathered_sums(img, prep, idx[t], rows[at], cols[at], s_in, s_top, at)
-
-    # the tiles' (T, A, ...) tables: the same for every evaluation of these templates in the frame
+    s_in = np.empty((n, A), np.float64)
+    s_top = np.empty((n, A), np.float64) if has_top else None
+    # the tiles' (T, A, ...) tables and their silhouettes' runs along rows, all tiles in one: the
+    # same for every evaluation of these templates in the frame
     key = (tuple(id(p) for p in preps), tuple(idx))
     tables = img.tables.get(key)
     if tables is None:
         tables = img.tables[key] = tuple(np.stack([get(p)[list(i)] for p, i in zip(preps, idx)]) for get in (
             lambda p: p.margins, lambda p: p.shapes, lambda p: p.centres, lambda p: p.inside))
+    runs = img.tables.get(("runs",) + key)
+    if runs is None:
+        runs = img.tables[("runs",) + key] = _tiles_runs(preps, idx)
+    C = img.row_sums()
+    rows, cols, tile = (np.asarray(x, np.int64) for x in (rows, cols, tile))
+    _tile_run_sums(C, rows, cols, tile, img.pad, img.pad, *runs[0], s_in)
+    if has_top:
+        _tile_run_sums(C, rows, cols, tile, img.pad, img.pad, *runs[1], s_top)
 
     def cut_counts(clipped):
         out = np.zeros((len(clipped), A))
