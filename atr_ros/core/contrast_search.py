@@ -637,10 +637,18 @@ def _proxy(full, members, margin: int) -> Proxy:
 
 def azimuth_runs(prep: PreparedClass) -> list[list[int]]:
     """The class's azimuths (in order, the period wrapping round) cut into runs whose
-    silhouettes' intersection keeps at least PROXY_OVERLAP of the largest of them."""
-    full = prep.layout.full
+    silhouettes' intersection keeps at least PROXY_OVERLAP of the largest of them; kept on the
+    class's layout (they depend on its silhouettes alone)."""
+    cache = prep.layout.derived
+    key = ("azimuth_runs", PROXY_OVERLAP)
+    hit = cache.get(key)
+    if hit is None:
+        hit = cache[key] = _azimuth_runs(prep.layout.full, prep.count)
+    return [list(run) for run in hit]
+
+
+def _azimuth_runs(full, A: int) -> tuple[tuple[int, ...], ...]:
     inside = full.matrix > 0
-    A = prep.count
     runs, start = [], 0
     while start < A:
         stop = start + 1
@@ -656,7 +664,7 @@ def azimuth_runs(prep: PreparedClass) -> list[list[int]]:
         joined = runs[-1] + runs[0]
         if inside[:, joined].all(axis=1).sum() >= PROXY_OVERLAP * full.inside[joined].max():
             runs = [joined] + runs[1:-1]
-    return runs
+    return tuple(tuple(run) for run in runs)
 
 
 def proxies_of(prep: PreparedClass) -> list[Proxy]:
