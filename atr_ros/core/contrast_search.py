@@ -436,6 +436,21 @@ def _cut_counts(img: FrameImage, prep: PreparedClass, idx, rows, cols):
 
 
 @numba.njit(cache=True, nogil=True)
+def _tile_run_counts(rows, cols, tile, M, N, run_row, run_first, run_stop, bounds):
+    """`_run_counts` of every centre p with its own tile's runs (bounds[tile[p]], `_tiles_runs`)."""
+    out = np.zeros((len(rows), bounds.shape[1] - 1), np.int64)
+    for p in range(len(rows)):
+        b = bounds[tile[p]]
+        for a in range(len(b) - 1):
+            n = 0
+            for k in range(b[a], b[a + 1]):
+                if 0 <= rows[p] + run_row[k] < M:
+                    n += max(min(cols[p] + run_stop[k], N) - max(cols[p] + run_first[k], 0), 0)
+            out[p, a] = n
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
 def _run_counts(rows, cols, M, N, run_row, run_first, run_stop, bounds):
     out = np.zeros((len(rows), len(bounds) - 1), np.int64)
     for p in range(len(rows)):
@@ -509,11 +524,7 @@ def _evaluate_tiles(img, preps, idx, top_inside, tile, rows, cols, has_top: bool
         _tile_run_sums(C, rows, cols, tile, img.pad, img.pad, *runs[1], s_top)
 
     def cut_counts(clipped):
-        out = np.zeros((len(clipped), A))
-        for t in np.unique(tile[clipped]):
-            k = clipped[tile[clipped] == t]
-            out[np.searchsorted(clipped, k)] = _cut_counts(img, preps[t], idx[t], rows[k], cols[k])
-        return out
+        return _tile_run_counts(rows[clipped], cols[clipped], tile[clipped], img.shape[0], img.shape[1], *runs[0])
 
     return _statistic_at(img, rows, cols, tile, s_in, s_top, *tables, top_inside, cut_counts)
 
