@@ -142,6 +142,13 @@ def test_tiles_evaluated_together_give_each_tile_s_own_values_bit_for_bit():
         sel = tile == t
         want_r, want_d = cs.evaluate_at(img, prep, rows[sel], cols[sel])
         assert np.array_equal(r[sel], want_r) and np.array_equal(d[sel], want_d)
+    # each tile its own subset of its templates, a shorter one repeating its last (the runs' way)
+    subsets = [(0, 2, 2), (1, 1, 1), (2, 0, 1)]
+    r, d = cs.evaluate_tiles(img, preps, tile, rows, cols, subsets)
+    for t, prep in enumerate(preps):
+        sel = tile == t
+        want_r, want_d = cs.evaluate_at(img, prep, rows[sel], cols[sel], subsets[t])
+        assert np.array_equal(r[sel], want_r) and np.array_equal(d[sel], want_d)
 
 
 def _direct_sums(X, mask, anchor, rect):
