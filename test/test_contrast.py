@@ -203,6 +203,34 @@ def test_the_proxy_at_single_centres_equals_the_proxy_over_the_rectangle():
     assert np.allclose(grid_d, dense_d[::2, ::2], rtol=0, atol=1e-5)
 
 
+def test_a_screened_grid_keeps_exactly_the_centres_that_reach_its_fit():
+    """`grid_fits` with a screen's fit: the centres whose |r| reaches it keep their values bit for
+    bit, borders included; the others keep theirs or are 0, most of them 0; two-region fits are
+    refused."""
+    from atr_ros.core import contrast_search as cs
+    rng = np.random.default_rng(5)
+    X = rng.random((70, 90)).astype(np.float32)
+    X[20:60, 10:50] = 0.5                               # flat: no fit at all
+    for r0, c0 in ((30, 20), (3, 80), (62, 4)):        # targets inside and cut by the border
+        paste(X, disk_mask(5), r0, c0, 0.95)
+    proxy = cs.Proxy(disk_mask(5), (5, 5), 3)
+    img = cs.FrameImage(X, 20)
+    rect = (0, 70, 0, 90)
+    s_in = _direct_sums(X.astype(np.float64), proxy.mask, proxy.anchor, rect)
+    args = (img, proxy.mask.shape, proxy.anchor, proxy.margin, proxy.inside, proxy.integral, rect, 1, s_in)
+    dense_r, dense_d = cs.grid_fits(*args)
+    for fit in (0.3, 0.6, 0.9):
+        r, d = cs.grid_fits(*args, screen_fit=fit)
+        keep = np.abs(dense_r) >= fit
+        assert keep.any() and not keep.all()
+        assert np.array_equal(r[keep], dense_r[keep]) and np.array_equal(d[keep], dense_d[keep])
+        cut = ~keep & (r == 0) & (d == 0)
+        assert np.all(cut | ((r == dense_r) & (d == dense_d)))
+        assert cut.sum() > 0.9 * (~keep).sum()
+    with pytest.raises(ValueError, match="one-region"):
+        cs.grid_fits(*args, s_top=s_in, top_inside=10.0, screen_fit=0.5)
+
+
 def test_the_grid_first_evaluation_keeps_the_grid_and_the_neighbours_of_good_fits_only():
     """`_grid_first`: every seed on the every-other-centre grid is evaluated; an off-grid seed only
     when a grid seed within a pixel fits within GRID_FIT_SLACK of t1 (either polarity asked);

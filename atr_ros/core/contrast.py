@@ -89,12 +89,7 @@ def window_fit(s_in, n_in, s_w, q_w, n_w, full, s_top, n_top, two_region):
 
     Scalars in float64; `two_region` says whether a top region is given (else s_top and n_top
     are not read). Every compiled search loop calls this one."""
-    mean = s_w / n_w
-    var = q_w / n_w
-    var -= mean * mean                  # the window's variance (float64: a difference)
-    n_out = n_w - n_in
-    d = s_in - n_in * mean
-    inside_out = n_in * n_out
+    var, n_out, d, inside_out = _moments(s_in, n_in, s_w, q_w, n_w)
     r = 0.0
     delta = 0.0
     if inside_out > 0 and var > FLAT_VARIANCE:
@@ -116,6 +111,32 @@ def window_fit(s_in, n_in, s_w, q_w, n_w, full, s_top, n_top, two_region):
     if n_w < full:      # the weight is exactly 1 elsewhere
         r *= evidence_weight(n_w / full)
     return r, delta
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _moments(s_in, n_in, s_w, q_w, n_w):
+    """`window_fit`'s window variance, n_out, d = s_in - n_in mean_W and n_in n_out."""
+    mean = s_w / n_w
+    var = q_w / n_w
+    var -= mean * mean                  # the window's variance (float64: a difference)
+    n_out = n_w - n_in
+    return var, n_out, s_in - n_in * mean, n_in * n_out
+
+
+#: How far below a screen's fit `may_reach` lets |r| fall before it rules a window out: its
+#: squared test rounds differently from window_fit's division and square root.
+REACH_SLACK = 1e-9
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def may_reach(s_in, n_in, s_w, q_w, n_w, fit):
+    """Whether `window_fit`'s one-region |r| of a window can reach `fit` > 0, without its
+    divisions and square root: |r| <= |d| / sqrt(n_in n_out var) (the evidence weight is at
+    most 1), so d^2 >= fit^2 n_in n_out var is necessary (to REACH_SLACK)."""
+    var, n_out, d, inside_out = _moments(s_in, n_in, s_w, q_w, n_w)
+    if not (inside_out > 0 and var > FLAT_VARIANCE):
+        return False
+    return d * d >= (fit * fit) * (1.0 - REACH_SLACK) * (inside_out * var)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

@@ -205,21 +205,25 @@ def _row_sums(X):
 
 def grid_fits(img: FrameImage, mask_shape, anchor, margin: int, inside: float, mask_integral: np.ndarray, rect,
               step: int, s_in: np.ndarray, s_top: np.ndarray | None = None, top_inside: float = 0.0,
-              sums_step: int | None = None):
+              sums_step: int | None = None, screen_fit: float = 0.0):
     """r (evidence-weighted) and Delta of one silhouette (its box `mask_shape`, centre element
     `anchor`, surround ring `margin`, `inside` pixels, its integral image) at every `step`-th
     window centre of rect, from the sums inside it (`s_in`, and `s_top` of its top region of
     `top_inside` pixels: rect's full-resolution grids, or with `sums_step` 1 the step's grid
     itself) and the frame's integral images. Windows past the frame's border count their pixels
-    inside it; a silhouette cut by the border is one region."""
+    inside it; a silhouette cut by the border is one region. With `screen_fit` > 0 (one region
+    only) a centre whose |r| cannot reach it (`contrast.may_reach`) gets r = Delta = 0: a screen
+    that keeps |r| >= screen_fit keeps the same centres with the same values."""
     r0, r1, c0, c1 = rect
     nr, nc = -(-(r1 - r0) // step), -(-(c1 - c0) // step)
     I1, I2 = img.padded_integrals()
     two = s_top is not None
+    if two and screen_fit > 0:
+        raise ValueError("grid_fits screens one-region fits only")
     r, delta = np.empty((nr, nc)), np.empty((nr, nc))
     _grid_fits(I1, I2, img.pad, img.shape[0], img.shape[1], r0, c0, step, step if sums_step is None else sums_step,
                int(mask_shape[0]), int(mask_shape[1]), int(anchor[0]), int(anchor[1]), int(margin), float(inside),
-               mask_integral, s_in, s_top if two else s_in, float(top_inside), two, r, delta)
+               mask_integral, s_in, s_top if two else s_in, float(top_inside), two, float(screen_fit), r, delta)
     return r, delta
 
 
@@ -253,8 +257,8 @@ def _masks_inside(Im, M, N, J, K, ar, ac, rows, cols):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _grid_fits(I1, I2, pad, M, N, r0, c0, step, s_step, J, K, ar, ac, m, inside, Im, s_in, s_top, top_inside, two, r,
-               delta):
+def _grid_fits(I1, I2, pad, M, N, r0, c0, step, s_step, J, K, ar, ac, m, inside, Im, s_in, s_top, top_inside, two,
+               screen_fit, r, delta):
     h, w = J + 2 * m, K + 2 * m
     full = float(h * w)
     for i in range(r.shape[0]):
@@ -272,6 +276,9 @@ def _grid_fits(I1, I2, pad, M, N, r0, c0, step, s_step, J, K, ar, ac, m, inside,
             if row_cut or col - ac < 0 or col - ac + K > N:
                 n_in = _mask_inside(Im, M, N, J, K, ar, ac, row, col)
             n_top = top_inside if n_in == inside else 0.0
+            if screen_fit > 0 and not contrast.may_reach(s_in[i * s_step, j * s_step], n_in, s_w, q_w, n_w, screen_fit):
+                r[i, j] = delta[i, j] = 0.0
+                continue
             r[i, j], delta[i, j] = contrast.window_fit(s_in[i * s_step, j * s_step], n_in, s_w, q_w, n_w, full,
                                                        s_top[i * s_step, j * s_step], n_top, two)
 
@@ -727,11 +734,12 @@ def _four_products(x0, x1, x2, x3, m0, m1, m2, m3):
     return out
 
 
-def proxy_grid_statistic(img: FrameImage, proxy: Proxy, rect):
+def proxy_grid_statistic(img: FrameImage, proxy: Proxy, rect, screen_fit: float = 0.0):
     """r (evidence-weighted) and Delta of the proxy at every other window centre of rect in
-    each direction, from its `proxy_grid_sums`."""
+    each direction, from its `proxy_grid_sums`; with `screen_fit` > 0, only where |r| may reach
+    it (elsewhere 0: `grid_fits`)."""
     return grid_fits(img, proxy.mask.shape, proxy.anchor, proxy.margin, proxy.inside, proxy.integral, rect, 2,
-                     proxy_grid_sums(img, proxy, rect), sums_step=1)
+                     proxy_grid_sums(img, proxy, rect), sums_step=1, screen_fit=screen_fit)
 
 
 def proxy_at(img: FrameImage, proxy: Proxy, rect, rows: np.ndarray, cols: np.ndarray):
@@ -949,7 +957,8 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
         screen = _ScreenMap(img, tiles, backgrounds, rect)
         fit = t1 - SCREEN_FIT_SLACK
         for ri, run in enumerate(runs):
-            pr, pd = first_stat if ri == 0 else proxy_grid_statistic(img, proxies[ri], rect)
+            # the other runs' proxies matter only where they pass the screen's fit
+            pr, pd = first_stat if ri == 0 else proxy_grid_statistic(img, proxies[ri], rect, fit)
             at = np.flatnonzero(np.abs(pr) >= fit)         # either polarity's fit (judged below)
             gi, gj = np.divmod(at, pr.shape[1])
             r_at, d_at = pr.ravel()[at], pd.ravel()[at]
