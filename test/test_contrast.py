@@ -204,9 +204,9 @@ def test_the_proxy_at_single_centres_equals_the_proxy_over_the_rectangle():
 
 
 def test_a_screened_grid_keeps_exactly_the_centres_that_reach_its_fit():
-    """`grid_fits` with a screen's fit: the centres whose |r| reaches it keep their values bit for
-    bit, borders included; the others keep theirs or are 0, most of them 0; two-region fits are
-    refused."""
+    """`grid_fits` with a screen's fit: Delta everywhere and r at the centres whose |r| reaches
+    the fit bit for bit, borders included; elsewhere r is its own or 0, mostly 0; two-region fits
+    are refused."""
     from atr_ros.core import contrast_search as cs
     rng = np.random.default_rng(5)
     X = rng.random((70, 90)).astype(np.float32)
@@ -223,9 +223,10 @@ def test_a_screened_grid_keeps_exactly_the_centres_that_reach_its_fit():
         r, d = cs.grid_fits(*args, screen_fit=fit)
         keep = np.abs(dense_r) >= fit
         assert keep.any() and not keep.all()
-        assert np.array_equal(r[keep], dense_r[keep]) and np.array_equal(d[keep], dense_d[keep])
-        cut = ~keep & (r == 0) & (d == 0)
-        assert np.all(cut | ((r == dense_r) & (d == dense_d)))
+        assert np.array_equal(r[keep], dense_r[keep])
+        assert np.array_equal(d, dense_d)
+        cut = ~keep & (r == 0)
+        assert np.all(cut | (r == dense_r))
         assert cut.sum() > 0.9 * (~keep).sum()
     with pytest.raises(ValueError, match="one-region"):
         cs.grid_fits(*args, s_top=s_in, top_inside=10.0, screen_fit=0.5)

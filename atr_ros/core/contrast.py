@@ -93,8 +93,7 @@ def window_fit(s_in, n_in, s_w, q_w, n_w, full, s_top, n_top, two_region):
     r = 0.0
     delta = 0.0
     if inside_out > 0 and var > FLAT_VARIANCE:
-        delta = d * n_w
-        delta /= inside_out
+        delta = _contrast(d, n_w, inside_out)
         n_rest = n_in - n_top
         if two_region and n_top > 0 and n_rest > 0:
             mu_top = s_top / n_top
@@ -123,20 +122,30 @@ def _moments(s_in, n_in, s_w, q_w, n_w):
     return var, n_out, s_in - n_in * mean, n_in * n_out
 
 
-#: How far below a screen's fit `may_reach` lets |r| fall before it rules a window out: its
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _contrast(d, n_w, inside_out):
+    """`window_fit`'s Delta = d n_W / (n_in n_out)."""
+    delta = d * n_w
+    delta /= inside_out
+    return delta
+
+
+#: How far below a screen's fit `screened_window_fit` lets |r| fall before it leaves r at 0: its
 #: squared test rounds differently from window_fit's division and square root.
 REACH_SLACK = 1e-9
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def may_reach(s_in, n_in, s_w, q_w, n_w, fit):
-    """Whether `window_fit`'s one-region |r| of a window can reach `fit` > 0, without its
-    divisions and square root: |r| <= |d| / sqrt(n_in n_out var) (the evidence weight is at
-    most 1), so d^2 >= fit^2 n_in n_out var is necessary (to REACH_SLACK)."""
+def screened_window_fit(s_in, n_in, s_w, q_w, n_w, full, fit):
+    """`window_fit`'s one-region (r, Delta), with r left at 0 where |r| cannot reach `fit` > 0,
+    found without r's division and square root: |r| <= |d| / sqrt(n_in n_out var) (the evidence
+    weight is at most 1), so it needs d^2 >= fit^2 n_in n_out var (to REACH_SLACK)."""
     var, n_out, d, inside_out = _moments(s_in, n_in, s_w, q_w, n_w)
     if not (inside_out > 0 and var > FLAT_VARIANCE):
-        return False
-    return d * d >= (fit * fit) * (1.0 - REACH_SLACK) * (inside_out * var)
+        return 0.0, 0.0
+    if d * d < (fit * fit) * (1.0 - REACH_SLACK) * (inside_out * var):
+        return 0.0, _contrast(d, n_w, inside_out)
+    return window_fit(s_in, n_in, s_w, q_w, n_w, full, 0.0, 0.0, False)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

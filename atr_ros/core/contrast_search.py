@@ -212,8 +212,9 @@ def grid_fits(img: FrameImage, mask_shape, anchor, margin: int, inside: float, m
     `top_inside` pixels: rect's full-resolution grids, or with `sums_step` 1 the step's grid
     itself) and the frame's integral images. Windows past the frame's border count their pixels
     inside it; a silhouette cut by the border is one region. With `screen_fit` > 0 (one region
-    only) a centre whose |r| cannot reach it (`contrast.may_reach`) gets r = Delta = 0: a screen
-    that keeps |r| >= screen_fit keeps the same centres with the same values."""
+    only) a centre whose |r| cannot reach it gets r = 0 (`contrast.screened_window_fit`; Delta
+    everywhere): a screen that keeps |r| >= screen_fit keeps the same centres with the same
+    values."""
     r0, r1, c0, c1 = rect
     nr, nc = -(-(r1 - r0) // step), -(-(c1 - c0) // step)
     I1, I2 = img.padded_integrals()
@@ -276,8 +277,9 @@ def _grid_fits(I1, I2, pad, M, N, r0, c0, step, s_step, J, K, ar, ac, m, inside,
             if row_cut or col - ac < 0 or col - ac + K > N:
                 n_in = _mask_inside(Im, M, N, J, K, ar, ac, row, col)
             n_top = top_inside if n_in == inside else 0.0
-            if screen_fit > 0 and not contrast.may_reach(s_in[i * s_step, j * s_step], n_in, s_w, q_w, n_w, screen_fit):
-                r[i, j] = delta[i, j] = 0.0
+            if screen_fit > 0:
+                r[i, j], delta[i, j] = contrast.screened_window_fit(s_in[i * s_step, j * s_step], n_in, s_w, q_w,
+                                                                    n_w, full, screen_fit)
                 continue
             r[i, j], delta[i, j] = contrast.window_fit(s_in[i * s_step, j * s_step], n_in, s_w, q_w, n_w, full,
                                                        s_top[i * s_step, j * s_step], n_top, two)
@@ -736,8 +738,8 @@ def _four_products(x0, x1, x2, x3, m0, m1, m2, m3):
 
 def proxy_grid_statistic(img: FrameImage, proxy: Proxy, rect, screen_fit: float = 0.0):
     """r (evidence-weighted) and Delta of the proxy at every other window centre of rect in
-    each direction, from its `proxy_grid_sums`; with `screen_fit` > 0, only where |r| may reach
-    it (elsewhere 0: `grid_fits`)."""
+    each direction, from its `proxy_grid_sums`; with `screen_fit` > 0, r only where |r| may
+    reach it (elsewhere 0: `grid_fits`)."""
     return grid_fits(img, proxy.mask.shape, proxy.anchor, proxy.margin, proxy.inside, proxy.integral, rect, 2,
                      proxy_grid_sums(img, proxy, rect), sums_step=1, screen_fit=screen_fit)
 
@@ -949,15 +951,15 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
     runs = azimuth_runs(cprep)
     margin = int(cprep.margins.max())
     proxies = [class_proxy(cprep, run, margin) for run in runs]
-    # the background: the first run's proxy at every other centre, in both modes
-    first_stat = proxy_grid_statistic(img, proxies[0], rect)
+    fit = t1 - SCREEN_FIT_SLACK
+    # the background: the first run's proxy contrast at every other centre, in both modes (the
+    # fast mode needs its fits only where they pass the screen's)
+    first_stat = proxy_grid_statistic(img, proxies[0], rect, fit if mode == "fast" else 0.0)
     backgrounds = tile_backgrounds([first_stat[1]], rect, tiles, trials)
     seeds = []
     if mode == "fast":          # per run, the centres near the peaks of its proxy's screened fit
         screen = _ScreenMap(img, tiles, backgrounds, rect)
-        fit = t1 - SCREEN_FIT_SLACK
         for ri, run in enumerate(runs):
-            # the other runs' proxies matter only where they pass the screen's fit
             pr, pd = first_stat if ri == 0 else proxy_grid_statistic(img, proxies[ri], rect, fit)
             at = np.flatnonzero(np.abs(pr) >= fit)         # either polarity's fit (judged below)
             gi, gj = np.divmod(at, pr.shape[1])
