@@ -198,6 +198,12 @@ def test_the_proxy_at_single_centres_equals_the_proxy_over_the_rectangle():
     r, d = cs.proxy_at(img, proxy, rect, rows, cols)
     assert np.allclose(r, dense_r[rows, cols], rtol=0, atol=1e-9)
     assert np.allclose(d, dense_d[rows, cols], rtol=0, atol=1e-9)
+    # screened for a fit: Delta everywhere, r where it reaches the fit, bit for bit
+    fit = float(np.quantile(np.abs(r), 0.9))
+    sr, sd = cs.proxy_at(img, proxy, rect, rows, cols, screen_fit=fit)
+    reach = np.abs(r) >= fit
+    assert reach.any() and np.array_equal(sd, d) and np.array_equal(sr[reach], r[reach])
+    assert np.all((sr == 0) | (sr == r)) and (sr[~reach] == 0).mean() > 0.9
     grid_r, grid_d = cs.proxy_grid_statistic(img, proxy, rect)
     assert np.allclose(grid_r, dense_r[::2, ::2], rtol=0, atol=1e-5)
     assert np.allclose(grid_d, dense_d[::2, ::2], rtol=0, atol=1e-5)

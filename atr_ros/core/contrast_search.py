@@ -744,20 +744,44 @@ def proxy_grid_statistic(img: FrameImage, proxy: Proxy, rect, screen_fit: float 
                      proxy_grid_sums(img, proxy, rect), sums_step=1, screen_fit=screen_fit)
 
 
-def proxy_at(img: FrameImage, proxy: Proxy, rect, rows: np.ndarray, cols: np.ndarray):
+def proxy_at(img: FrameImage, proxy: Proxy, rect, rows: np.ndarray, cols: np.ndarray, screen_fit: float = 0.0):
     """r (evidence-weighted) and Delta of the proxy at window centres (rows, cols) of rect
     (rect-relative), the sums inside it from the frame's row-wise cumulative sums and its runs,
-    the window sums from the integral images."""
-    fr, fc = rows + rect[0], cols + rect[2]
-    s_in = np.zeros((len(fr), 1))
-    _run_sums(img.row_sums(), np.asarray(fr, np.int64), np.asarray(fc, np.int64), img.pad, img.pad, *proxy.runs,
-              s_in, np.arange(len(fr), dtype=np.int64))
-    r, delta = _statistic_at(img, fr, fc, np.zeros(len(fr), np.int64), s_in, None,
-                             np.array([[proxy.margin]]),
-                             np.array([[proxy.mask.shape]]), np.array([[proxy.anchor]]), np.array([[proxy.inside]]),
-                             None, lambda k: _masks_inside(proxy.integral, img.shape[0], img.shape[1],
-                                                           *proxy.mask.shape, *proxy.anchor, fr[k], fc[k])[:, None])
-    return r[:, 0], delta[:, 0]
+    the window sums from the integral images (`evaluate_at`'s values); with `screen_fit` > 0, r
+    only where |r| may reach it (elsewhere 0: `contrast.screened_window_fit`)."""
+    fr, fc = (np.asarray(rows, np.int64) + rect[0]), (np.asarray(cols, np.int64) + rect[2])
+    I1, I2 = img.padded_integrals()
+    r, delta = np.empty(len(fr)), np.empty(len(fr))
+    _proxy_fits_at(img.row_sums(), I1, I2, img.pad, img.shape[0], img.shape[1], fr, fc, *proxy.runs[:3],
+                   *proxy.mask.shape, *proxy.anchor, int(proxy.margin), float(proxy.inside), proxy.integral,
+                   float(screen_fit), r, delta)
+    return r, delta
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _proxy_fits_at(C, I1, I2, pad, M, N, rows, cols, run_row, run_first, run_stop, J, K, ar, ac, m, inside, Im,
+                   screen_fit, r, delta):
+    """`_run_sums` and `_fits_at` of one template at each centre in one pass (the same
+    operations in the same order)."""
+    h, w = J + 2 * m, K + 2 * m
+    full = float(h * w)
+    for p in range(len(rows)):
+        row, col = rows[p], cols[p]
+        s_in = 0.0
+        for k in range(len(run_row)):
+            i = row + pad + run_row[k]
+            s_in += C[i, col + pad + run_stop[k]] - C[i, col + pad + run_first[k]]
+        top, left = row - (ar + m), col - (ac + m)
+        s_w = _box(I1, top + pad, top + h + pad, left + pad, left + w + pad)
+        q_w = _box(I2, top + pad, top + h + pad, left + pad, left + w + pad)
+        n_w = float(_span(M, top, h) * _span(N, left, w))
+        n_in = inside
+        if top < 0 or left < 0 or top + h > M or left + w > N:
+            n_in = _mask_inside(Im, M, N, J, K, ar, ac, row, col)
+        if screen_fit > 0:
+            r[p], delta[p] = contrast.screened_window_fit(s_in, n_in, s_w, q_w, n_w, full, screen_fit)
+        else:
+            r[p], delta[p] = contrast.window_fit(s_in, n_in, s_w, q_w, n_w, full, 0.0, 0.0, False)
 
 
 # --- one class over one band -----------------------------------------------------------------
@@ -971,7 +995,7 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
             rr, cc = _grid_seeds(np.concatenate([k[0] for k in kept]), np.concatenate([k[1] for k in kept]),
                                  (rect[1] - rect[0], rect[3] - rect[2]))
             if len(rr):
-                r, d = proxy_at(img, proxies[ri], rect, rr, cc)
+                r, d = proxy_at(img, proxies[ri], rect, rr, cc, fit)
                 passed = screen.passes(r, d, rr, cc, fit, polarities)
                 rr, cc = rr[passed], cc[passed]
             seeds.append((rr, cc))
