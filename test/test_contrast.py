@@ -151,6 +151,28 @@ def test_tiles_evaluated_together_give_each_tile_s_own_values_bit_for_bit():
         assert np.array_equal(r[sel], want_r) and np.array_equal(d[sel], want_d)
 
 
+def test_a_band_s_tables_are_kept_while_its_tiles_layouts_and_margins_are():
+    """`band_tables` serves frame after frame from the first tile's layout: the same tables for the
+    same layouts and margins (a turned view relabels only azimuths), new ones for other margins,
+    other templates or another layout."""
+    from dataclasses import replace
+    from atr_ros.core import contrast_search as cs
+    from atr_ros.core.search import prepare
+    cts = [ClassTemplates(0, "t", [Template(rectangle_mask(a, b, 0.4 * j), 0.4 * j, (0.0, 0.0)) for j in range(3)],
+                          meta={"layout_key": ("band tables test", a, b)}) for a, b in [(5, 9), (7, 7)]]
+    preps = [prepare(ct, 0.2) for ct in cts]
+    idx = ((0, 1, 2), (2, 1, 0))
+    band = cs.band_tables(preps, idx)
+    assert cs.band_tables(preps, idx) is band
+    turned = [replace(p, azimuths=p.azimuths + 0.1) for p in preps]
+    assert cs.band_tables(turned, idx) is band
+    assert np.array_equal(band.margins, np.stack([p.margins[list(i)] for p, i in zip(preps, idx)]))
+    wider = [prepare(cts[0], 0.5), preps[1]]                 # new margins, the same layouts
+    assert wider[0].layout is preps[0].layout and cs.band_tables(wider, idx) is not band
+    assert cs.band_tables(preps, ((0, 1, 1), (2, 1, 0))) is not band
+    assert cs.band_tables(preps, idx) is band
+
+
 def _direct_sums(X, mask, anchor, rect):
     """The sum of X (zero beyond the frame) inside `mask` at every window centre of rect."""
     r0, r1, c0, c1 = rect

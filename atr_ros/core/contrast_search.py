@@ -126,7 +126,6 @@ class FrameImage:
         self._row_sums = None
         self._spectra: dict = {}
         self.tile_index: dict = {}          # a band's tiles -> each centre's tile (_ScreenMap)
-        self.tables: dict = {}              # the frame's tiles and templates -> their geometry (_evaluate_tiles)
 
     def crop(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
         M, N = self.shape
@@ -497,45 +496,73 @@ def evaluate_tiles(img: FrameImage, preps: list[PreparedClass], tile: np.ndarray
     the tiles' classes; `templates`: each tile's template indices, all of one length, or every
     template of tiles with as many), the tiles evaluated together: the same values as one
     `evaluate_at` per tile."""
-    idx = [tuple(range(p.count)) if templates is None else tuple(templates[t])
-           for t, p in enumerate(preps)]
-    top_inside = np.stack([p.layout.full.top_inside[list(i)] for p, i in zip(preps, idx)])
-    with_top = top_inside.any(axis=1)
+    idx = tuple(tuple(range(p.count)) if templates is None else tuple(templates[t]) for t, p in enumerate(preps))
+    band = band_tables(preps, idx)
+    with_top = band.top_inside.any(axis=1)
     if with_top.any() and not with_top.all():      # tiles with and without top regions: each its own fit
         A = len(idx[0])
         r, delta = np.zeros((len(rows), A)), np.zeros((len(rows), A))
         for top in (False, True):
             sel = np.flatnonzero(with_top[tile] == top)
             if len(sel):
-                r[sel], delta[sel] = _evaluate_tiles(img, preps, idx, top_inside, tile[sel], rows[sel], cols[sel], top)
+                r[sel], delta[sel] = _evaluate_tiles(img, band, tile[sel], rows[sel], cols[sel], top)
         return r, delta
-    return _evaluate_tiles(img, preps, idx, top_inside, tile, rows, cols, bool(with_top.any()))
+    return _evaluate_tiles(img, band, tile, rows, cols, bool(with_top.any()))
 
 
-def _evaluate_tiles(img, preps, idx, top_inside, tile, rows, cols, has_top: bool):
-    n, A = len(rows), len(idx[0])
+@dataclass(frozen=True)
+class BandTables:
+    """Some templates of each tile of a band (idx[t] of tile t) as the band's evaluation reads
+    them: (T, A) margins, inside and top counts, (T, A, 2) shapes and centres, and their
+    silhouettes' and top regions' runs along rows in one table each (`_tiles_runs`)."""
+
+    margins: np.ndarray
+    shapes: np.ndarray
+    centres: np.ndarray
+    inside: np.ndarray
+    top_inside: np.ndarray
+    runs: tuple
+
+
+#: BandTables kept with each band's central layout, at most this many (a band's runs and
+#: neighbouring views; more are made anew).
+BAND_TABLES_KEPT = 256
+
+
+def band_tables(preps: list[PreparedClass], idx: tuple) -> BandTables:
+    """The BandTables of templates idx[t] of each tile's class preps[t]. They depend only on the
+    tiles' layouts and margins, which a held view keeps frame after frame, so they are kept with
+    the first tile's layout (checked by identity: a layout or margins made anew make them anew)."""
+    cache = preps[0].layout.derived.setdefault("band_tables", {})
+    key = (tuple((id(p.layout), id(p.margins)) for p in preps), idx)
+    hit = cache.get(key)
+    if hit is not None and all(a is p.layout and b is p.margins for (a, b), p in zip(hit[0], preps)):
+        return hit[1]
+    rows = [list(i) for i in idx]
+    band = BandTables(*(np.stack([get(p)[i] for p, i in zip(preps, rows)]) for get in (
+        lambda p: p.margins, lambda p: p.shapes, lambda p: p.centres, lambda p: p.inside,
+        lambda p: p.layout.full.top_inside)), runs=_tiles_runs(preps, idx))
+    if len(cache) >= BAND_TABLES_KEPT:
+        cache.clear()
+    cache[key] = (tuple((p.layout, p.margins) for p in preps), band)
+    return band
+
+
+def _evaluate_tiles(img, band: BandTables, tile, rows, cols, has_top: bool):
+    n, A = len(rows), band.margins.shape[1]
     s_in = np.empty((n, A), np.float64)
     s_top = np.empty((n, A), np.float64) if has_top else None
-    # the tiles' (T, A, ...) tables and their silhouettes' runs along rows, all tiles in one: the
-    # same for every evaluation of these templates in the frame
-    key = (tuple(id(p) for p in preps), tuple(idx))
-    tables = img.tables.get(key)
-    if tables is None:
-        tables = img.tables[key] = tuple(np.stack([get(p)[list(i)] for p, i in zip(preps, idx)]) for get in (
-            lambda p: p.margins, lambda p: p.shapes, lambda p: p.centres, lambda p: p.inside))
-    runs = img.tables.get(("runs",) + key)
-    if runs is None:
-        runs = img.tables[("runs",) + key] = _tiles_runs(preps, idx)
     C = img.row_sums()
     rows, cols, tile = (np.asarray(x, np.int64) for x in (rows, cols, tile))
-    _tile_run_sums(C, rows, cols, tile, img.pad, img.pad, *runs[0], s_in)
+    _tile_run_sums(C, rows, cols, tile, img.pad, img.pad, *band.runs[0], s_in)
     if has_top:
-        _tile_run_sums(C, rows, cols, tile, img.pad, img.pad, *runs[1], s_top)
+        _tile_run_sums(C, rows, cols, tile, img.pad, img.pad, *band.runs[1], s_top)
 
     def cut_counts(clipped):
-        return _tile_run_counts(rows[clipped], cols[clipped], tile[clipped], img.shape[0], img.shape[1], *runs[0])
+        return _tile_run_counts(rows[clipped], cols[clipped], tile[clipped], img.shape[0], img.shape[1], *band.runs[0])
 
-    return _statistic_at(img, rows, cols, tile, s_in, s_top, *tables, top_inside, cut_counts)
+    return _statistic_at(img, rows, cols, tile, s_in, s_top, band.margins, band.shapes, band.centres, band.inside,
+                         band.top_inside, cut_counts)
 
 
 def dense_tile(img: FrameImage, prep: PreparedClass, rect):
@@ -694,13 +721,15 @@ def proxies_of(prep: PreparedClass) -> list[Proxy]:
     return [_proxy(prep.layout.full, run, margin) for run in azimuth_runs(prep)]
 
 
-def run_templates(prep: PreparedClass, run_azimuths: np.ndarray, period: float, tolerance: float) -> tuple:
-    """The templates of `prep` (another tile's) whose azimuth lies within `tolerance` of one of
-    a run's azimuths, modulo the class's symmetry period (0: every template)."""
+def run_templates(prep: PreparedClass, azimuths: np.ndarray, runs: list, period: float, tolerance: float) -> list:
+    """Per run (indices into `azimuths`, the central tile's), the templates of `prep` (another
+    tile's) whose azimuth lies within `tolerance` of one of the run's azimuths, modulo the
+    class's symmetry period (0: every template)."""
     if period <= 0 or prep.count == 1:
-        return tuple(range(prep.count))
-    diff = np.abs(np.remainder(prep.azimuths[:, None] - run_azimuths[None, :] + period / 2, period) - period / 2)
-    return tuple(int(a) for a in np.flatnonzero((diff <= tolerance).any(axis=1)))
+        return [tuple(range(prep.count))] * len(runs)
+    diff = np.abs(np.remainder(prep.azimuths[:, None] - azimuths[None, :] + period / 2, period) - period / 2)
+    near = diff <= tolerance
+    return [tuple(int(a) for a in np.flatnonzero(near[:, run].any(axis=1))) for run in runs]
 
 
 def proxy_grid_sums(img: FrameImage, proxy: Proxy, rect) -> np.ndarray:
@@ -1004,8 +1033,9 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
             # a class of few azimuths: every template of each tile at the union of the runs' seeds
             found = _evaluate_union(img, tiles, screen, seeds, rect, t1, polarities)
         else:       # each run's templates (in each tile, those of its azimuths) at that run's seeds
-            own = [[tuple(run) if ti == central else run_templates(tc.prep, cprep.azimuths[run], period, tolerance)
-                    for ti, tc in enumerate(tiles)] for run in runs]
+            per_tile = [[tuple(run) for run in runs] if ti == central else
+                        run_templates(tc.prep, cprep.azimuths, runs, period, tolerance) for ti, tc in enumerate(tiles)]
+            own = [[templates[k] for templates in per_tile] for k in range(len(runs))]
             found = _evaluate_runs(img, tiles, screen, seeds, own, rect, t1, polarities)
         return found, backgrounds
     for ti, tile in enumerate(tiles):
