@@ -320,6 +320,22 @@ def test_the_background_s_median_and_spread_are_numpy_s():
         assert cs._median_and_spread(x) == (centre, spread)
 
 
+def test_a_tile_s_background_is_measured_on_every_fourth_centre_or_every_other_in_a_small_tile():
+    from atr_ros.core import contrast_search as cs
+    rng = np.random.default_rng(8)
+    rect = (0, 200, 0, 300)
+    delta = rng.normal(0.1, 0.02, (100, 150))           # the every-other-centre grid of rect
+    tiles = [cs.TileClass((0, 120, 0, 300), None), cs.TileClass((120, 140, 0, 40), None),
+             cs.TileClass((140, 150, 0, 20), None)]
+    big, small, tiny = cs.tile_backgrounds([delta], rect, tiles, 10.0)
+    centre, spread = cs._median_and_spread(delta[0:60, :][::2, ::2].ravel())
+    assert (big.centre, big.scale) == (centre, spread)
+    # 10 x 20 grid centres: 50 on every fourth centre, too few; all 200 of the grid
+    centre, spread = cs._median_and_spread(delta[60:70, 0:20].ravel())
+    assert (small.centre, small.scale) == (centre, spread)
+    assert tiny is None                                 # 5 x 10 grid centres: no background
+
+
 def test_gain_and_offset_change_nothing():
     rng = np.random.default_rng(4)
     X = (0.3 + 0.05 * rng.standard_normal((90, 110))).clip(0.1, 0.9).astype(np.float32)

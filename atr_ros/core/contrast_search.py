@@ -973,16 +973,28 @@ def _median_and_spread(x: np.ndarray) -> tuple[float, float]:
     return centre, q / SPREAD_NORMAL
 
 
+#: A tile's background is measured on every BACKGROUND_STRIDE-th point of the every-other-centre
+#: grid in each direction (every fourth window centre), where a tile has at least
+#: BACKGROUND_MIN_CENTRES of them, else on the whole grid: a median and a quartile of a thousand
+#: or more contrasts are as good as of four times as many (the suite's tuning seeds, docs/suite.md
+#: "The background's sample"), and their selection is a fifth of a frame's search.
+BACKGROUND_STRIDE = 2
+BACKGROUND_MIN_CENTRES = 64
+
+
 def tile_backgrounds(deltas: list[np.ndarray], rect, tiles: list[TileClass], trials: float
                      ) -> list[contrast.Background | None]:
     """Each tile's Background of a class: the median and a robust spread (SPREAD_QUANTILE) of
     the class's proxy contrasts over the tile's window centres (`deltas`: on every other row and
-    column of rect), the proxies pooled. None for a tile with too few centres."""
+    column of rect; BACKGROUND_STRIDE of them), the proxies pooled. None for a tile with fewer
+    than BACKGROUND_MIN_CENTRES centres."""
     out = []
     for tile in tiles:
         grid = _grid_sub(tile.rect, rect)
-        sub = np.concatenate([d[grid].ravel() for d in deltas])
-        if sub.size < 64:
+        sub = np.concatenate([d[grid][::BACKGROUND_STRIDE, ::BACKGROUND_STRIDE].ravel() for d in deltas])
+        if sub.size < BACKGROUND_MIN_CENTRES:
+            sub = np.concatenate([d[grid].ravel() for d in deltas])
+        if sub.size < BACKGROUND_MIN_CENTRES:
             out.append(None)
             continue
         centre, scale = _median_and_spread(sub)
