@@ -248,15 +248,6 @@ def _mask_inside(Im, M, N, J, K, ar, ac, row, col):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _masks_inside(Im, M, N, J, K, ar, ac, rows, cols):
-    """`_mask_inside` at each window centre (rows[k], cols[k])."""
-    out = np.empty(len(rows))
-    for k in range(len(rows)):
-        out[k] = _mask_inside(Im, M, N, J, K, ar, ac, rows[k], cols[k])
-    return out
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _grid_fits(I1, I2, pad, M, N, r0, c0, step, s_step, J, K, ar, ac, m, inside, Im, s_in, s_top, top_inside, two,
                screen_fit, r, delta):
     h, w = J + 2 * m, K + 2 * m
@@ -315,19 +306,6 @@ def _select_runs(runs, templates):
     return row[at], first[at], stop[at], np.cumsum([0] + [len(t) for t in take]).astype(np.int64)
 
 
-def _gathered_sums(img: FrameImage, prep: PreparedClass, templates: tuple[int, ...], rows: np.ndarray,
-                   cols: np.ndarray, s_in, s_top, at):
-    """The sums of X inside some of a class's silhouettes (and top regions) at window centres
-    (rows, cols), from the zero-padded frame's row-wise cumulative sums and the silhouettes'
-    runs along rows (`_template_runs`), written into s_in[at] (and s_top[at])."""
-    C = img.row_sums()
-    rows, cols, at = (np.asarray(x, np.int64) for x in (rows, cols, at))
-    masks, tops = _template_runs(prep, templates)
-    _run_sums(C, rows, cols, img.pad, img.pad, *masks, s_in, at)
-    if s_top is not None:
-        _run_sums(C, rows, cols, img.pad, img.pad, *tops, s_top, at)
-
-
 def _tiles_runs(preps: list[PreparedClass], idx: list[tuple[int, ...]]) -> tuple:
     """The runs along rows (`_template_runs`) of each tile's templates idx[t], all tiles in one
     table: (row, first, stop, bounds), bounds (T, A + 1) giving tile t's template a runs
@@ -349,7 +327,9 @@ def _tiles_runs(preps: list[PreparedClass], idx: list[tuple[int, ...]]) -> tuple
 
 @numba.njit(cache=True, nogil=True)
 def _tile_run_sums(C, rows, cols, tile, dr, dc, run_row, run_first, run_stop, bounds, out):
-    """`_run_sums` of every centre p with its own tile's runs (bounds[tile[p]]) into out[p]."""
+    """The sums of X (C: the zero-padded frame's row-wise cumulative sums, padded by dr, dc) inside
+    the silhouettes of each centre p's own tile (their runs along rows: `_tiles_runs`, tile
+    tile[p]'s template a the runs bounds[tile[p], a]:bounds[tile[p], a + 1]) into out[p, a]."""
     for p in range(len(rows)):
         r0, c0 = rows[p] + dr, cols[p] + dc
         b = bounds[tile[p]]
@@ -359,18 +339,6 @@ def _tile_run_sums(C, rows, cols, tile, dr, dc, run_row, run_first, run_stop, bo
                 i = r0 + run_row[k]
                 s += C[i, c0 + run_stop[k]] - C[i, c0 + run_first[k]]
             out[p, a] = s
-
-
-@numba.njit(cache=True, nogil=True)
-def _run_sums(C, rows, cols, dr, dc, run_row, run_first, run_stop, bounds, out, at):
-    for p in range(len(rows)):
-        r0, c0 = rows[p] + dr, cols[p] + dc
-        for a in range(len(bounds) - 1):
-            s = 0.0
-            for k in range(bounds[a], bounds[a + 1]):
-                i = r0 + run_row[k]
-                s += C[i, c0 + run_stop[k]] - C[i, c0 + run_first[k]]
-            out[at[p], a] = s
 
 
 def _statistic_at(img: FrameImage, rows, cols, tile, s_in, s_top, margins, shapes, centres, inside, top_inside,
@@ -436,16 +404,10 @@ def _fits_at(I1, I2, pad, M, N, rows, cols, tile, margins, shapes, centres, insi
                                                        s_top[p, a], n_top, two)
 
 
-def _cut_counts(img: FrameImage, prep: PreparedClass, idx, rows, cols):
-    """The silhouettes' (templates idx) pixels inside the frame at window centres (rows, cols),
-    from their runs along rows."""
-    masks, _ = _template_runs(prep, tuple(int(a) for a in idx))
-    return _run_counts(np.asarray(rows, np.int64), np.asarray(cols, np.int64), img.shape[0], img.shape[1], *masks)
-
-
 @numba.njit(cache=True, nogil=True)
 def _tile_run_counts(rows, cols, tile, M, N, run_row, run_first, run_stop, bounds):
-    """`_run_counts` of every centre p with its own tile's runs (bounds[tile[p]], `_tiles_runs`)."""
+    """The silhouettes' pixels inside the M x N frame at each centre p, its own tile's runs
+    (`_tile_run_sums`)."""
     out = np.zeros((len(rows), bounds.shape[1] - 1), np.int64)
     for p in range(len(rows)):
         b = bounds[tile[p]]
@@ -458,36 +420,14 @@ def _tile_run_counts(rows, cols, tile, M, N, run_row, run_first, run_stop, bound
     return out
 
 
-@numba.njit(cache=True, nogil=True)
-def _run_counts(rows, cols, M, N, run_row, run_first, run_stop, bounds):
-    out = np.zeros((len(rows), len(bounds) - 1), np.int64)
-    for p in range(len(rows)):
-        for a in range(len(bounds) - 1):
-            n = 0
-            for k in range(bounds[a], bounds[a + 1]):
-                if 0 <= rows[p] + run_row[k] < M:
-                    n += max(min(cols[p] + run_stop[k], N) - max(cols[p] + run_first[k], 0), 0)
-            out[p, a] = n
-    return out
-
-
 def evaluate_at(img: FrameImage, prep: PreparedClass, rows: np.ndarray, cols: np.ndarray,
                 templates: tuple[int, ...] | None = None):
     """r (evidence-weighted) and Delta of the class's templates (all, or those indexed by
     `templates`) at window centres (rows, cols): two (n, len) arrays. The sums inside the
-    silhouettes come from the zero-padded frame's row-wise cumulative sums (`_gathered_sums`),
-    the window sums from the integral images."""
-    idx = np.arange(prep.count) if templates is None else np.asarray(templates, np.int64)
-    top_inside = prep.layout.full.top_inside[idx]
-    n, A = len(rows), len(idx)
-    has_top = bool(top_inside.any())
-    s_in = np.zeros((n, A), np.float64)
-    s_top = np.zeros((n, A), np.float64) if has_top else None
-    _gathered_sums(img, prep, tuple(int(a) for a in idx), rows, cols, s_in, s_top, np.arange(n))
-    return _statistic_at(img, rows, cols, np.zeros(n, np.int64), s_in, s_top, prep.margins[idx][None, :],
-                         prep.shapes[idx][None], prep.centres[idx][None], prep.inside[idx][None, :],
-                         top_inside[None, :],
-                         lambda k: _cut_counts(img, prep, idx, rows[k], cols[k]))
+    silhouettes come from the zero-padded frame's row-wise cumulative sums and the silhouettes'
+    runs along rows, the window sums from the integral images (`evaluate_tiles` of one tile)."""
+    return evaluate_tiles(img, [prep], np.zeros(len(rows), np.int64), rows, cols,
+                          None if templates is None else [tuple(int(a) for a in templates)])
 
 
 def evaluate_tiles(img: FrameImage, preps: list[PreparedClass], tile: np.ndarray, rows: np.ndarray,
@@ -790,7 +730,7 @@ def proxy_at(img: FrameImage, proxy: Proxy, rect, rows: np.ndarray, cols: np.nda
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _proxy_fits_at(C, I1, I2, pad, M, N, rows, cols, run_row, run_first, run_stop, J, K, ar, ac, m, inside, Im,
                    screen_fit, r, delta):
-    """`_run_sums` and `_fits_at` of one template at each centre in one pass (the same
+    """`_tile_run_sums` and `_fits_at` of one template at each centre in one pass (the same
     operations in the same order)."""
     h, w = J + 2 * m, K + 2 * m
     full = float(h * w)
