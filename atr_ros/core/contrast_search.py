@@ -334,11 +334,18 @@ def _tile_run_sums(C, rows, cols, tile, dr, dc, run_row, run_first, run_stop, bo
         r0, c0 = rows[p] + dr, cols[p] + dc
         b = bounds[tile[p]]
         for a in range(len(b) - 1):
-            s = 0.0
-            for k in range(b[a], b[a + 1]):
-                i = r0 + run_row[k]
-                s += C[i, c0 + run_stop[k]] - C[i, c0 + run_first[k]]
-            out[p, a] = s
+            out[p, a] = _run_sum(C, r0, c0, run_row, run_first, run_stop, b[a], b[a + 1])
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _run_sum(C, r0, c0, run_row, run_first, run_stop, k0, k1):
+    """The sum of X over runs k0:k1 (along rows, relative to padded element (r0, c0) of C, the
+    row-wise cumulative sums)."""
+    s = 0.0
+    for k in range(k0, k1):
+        i = r0 + run_row[k]
+        s += C[i, c0 + run_stop[k]] - C[i, c0 + run_first[k]]
+    return s
 
 
 def _statistic_at(img: FrameImage, rows, cols, tile, s_in, s_top, margins, shapes, centres, inside, top_inside,
@@ -391,9 +398,7 @@ def _fits_at(I1, I2, pad, M, N, rows, cols, tile, margins, shapes, centres, insi
             m = margins[t, a]
             h, w = shapes[t, a, 0] + 2 * m, shapes[t, a, 1] + 2 * m
             top, left = rows[p] - (centres[t, a, 0] + m), cols[p] - (centres[t, a, 1] + m)
-            s_w = _box(I1, top + pad, top + h + pad, left + pad, left + w + pad)
-            q_w = _box(I2, top + pad, top + h + pad, left + pad, left + w + pad)
-            n_w = float(_span(M, top, h) * _span(N, left, w))
+            s_w, q_w, n_w = _window_sums(I1, I2, pad, M, N, top, left, h, w)
             n_in = inside[t, a]
             n_top = top_inside[t, a]
             if cut[p] >= 0:
@@ -402,6 +407,15 @@ def _fits_at(I1, I2, pad, M, N, rows, cols, tile, margins, shapes, centres, insi
                     n_top = 0.0      # a silhouette cut by the border: one region
             r[p, a], delta[p, a] = contrast.window_fit(s_in[p, a], n_in, s_w, q_w, n_w, float(h * w),
                                                        s_top[p, a], n_top, two)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _window_sums(I1, I2, pad, M, N, top, left, h, w):
+    """The sums of X and X^2 over the h x w window at (top, left) (frame pixels; the integral
+    images of the frame padded by `pad`) and its pixels inside the M x N frame."""
+    s_w = _box(I1, top + pad, top + h + pad, left + pad, left + w + pad)
+    q_w = _box(I2, top + pad, top + h + pad, left + pad, left + w + pad)
+    return s_w, q_w, float(_span(M, top, h) * _span(N, left, w))
 
 
 @numba.njit(cache=True, nogil=True)
@@ -464,8 +478,8 @@ class BandTables:
     runs: tuple
 
 
-#: BandTables kept with each band's central layout, at most this many (a band's runs and
-#: neighbouring views; more are made anew).
+#: BandTables kept with a band's first tile's layout, at most this many (a band's runs and
+#: neighbouring views; the lot is dropped when full and made anew).
 BAND_TABLES_KEPT = 256
 
 
@@ -736,14 +750,9 @@ def _proxy_fits_at(C, I1, I2, pad, M, N, rows, cols, run_row, run_first, run_sto
     full = float(h * w)
     for p in range(len(rows)):
         row, col = rows[p], cols[p]
-        s_in = 0.0
-        for k in range(len(run_row)):
-            i = row + pad + run_row[k]
-            s_in += C[i, col + pad + run_stop[k]] - C[i, col + pad + run_first[k]]
+        s_in = _run_sum(C, row + pad, col + pad, run_row, run_first, run_stop, 0, len(run_row))
         top, left = row - (ar + m), col - (ac + m)
-        s_w = _box(I1, top + pad, top + h + pad, left + pad, left + w + pad)
-        q_w = _box(I2, top + pad, top + h + pad, left + pad, left + w + pad)
-        n_w = float(_span(M, top, h) * _span(N, left, w))
+        s_w, q_w, n_w = _window_sums(I1, I2, pad, M, N, top, left, h, w)
         n_in = inside
         if top < 0 or left < 0 or top + h > M or left + w > N:
             n_in = _mask_inside(Im, M, N, J, K, ar, ac, row, col)

@@ -45,6 +45,7 @@ def blas_controller() -> ThreadpoolController:
     threadpool_limits looks them up again on every call, some 2.5 ms per frame."""
     return ThreadpoolController()
 
+
 #: parameters whose new value is applied to a running pipeline (the others are read_only)
 RUNTIME_PIPELINE_FIELDS = tuple(s.name for s in DETECTOR_PARAMS if not s.read_only)
 
