@@ -103,9 +103,9 @@ def test_a_bad_temperature_is_refused_with_its_name():
         assert getattr(DetectorParams().detector_config(), name) == getattr(DetectorParams(), name)
 
 
-@pytest.mark.parametrize("bag, classes, rivals", [("ch5_four_frames", ["box", "sphere"], True),
-                                                  ("dark_targets", ["box", "sphere", "tractor"], False)])
-def test_the_pipeline_scores_carry_the_doubt_and_nothing_else_changes(tmp_path, bag, classes, rivals):
+@pytest.mark.parametrize("bag, classes, tau, rivals", [("ch5_four_frames", ["box", "sphere"], 0.02, True),
+                                                       ("dark_targets", ["box", "sphere", "tractor"], 0.005, False)])
+def test_the_pipeline_scores_carry_the_doubt_and_nothing_else_changes(tmp_path, bag, classes, tau, rivals):
     """Sample bags' frames through the detector as `atr detect` builds it, the posterior on and
     off: the same candidates, z1, z2, classes and declarations; no score higher; where another
     class fitted the place nearly as well (chapter 5's box, a sphere candidate too), lower."""
@@ -121,11 +121,11 @@ def test_the_pipeline_scores_carry_the_doubt_and_nothing_else_changes(tmp_path, 
         step.add_camera_info(info)
         step.add_pose(pose)
         out = {}
-        for tau in (0.005, 0.0):
-            step.pipeline.update(class_temperature=tau, dark_class_temperature=2 * tau)
+        for t in (tau, 0.0):
+            step.pipeline.update(class_temperature=t, dark_class_temperature=2 * t)
             d = step.process_image(image).detections
-            out[tau] = d[np.lexsort((d["v"], d["u"], d["class_id"]))]
-        on, off = out[0.005], out[0.0]
+            out[t] = d[np.lexsort((d["v"], d["u"], d["class_id"]))]
+        on, off = out[tau], out[0.0]
         assert len(on) == len(off) > 0
         for f in ("u", "v", "z1", "z2", "class_id", "declared"):
             assert np.array_equal(on[f], off[f]), f

@@ -267,3 +267,42 @@ def test_a_blurred_flat_disk_is_fitted_by_the_flat_top_not_by_a_sphere(blur, mon
         monkeypatch.setattr(contrast, "OUTLINE_BLUR_PX", 1e-9)
         flat_fit, sphere_fit = fits()
         assert sphere_fit > flat_fit
+
+
+@pytest.mark.parametrize("shift", [5, 7, 9])
+def test_a_dark_disk_s_joined_shadow_is_left_out_of_the_shaded_fit(shift):
+    """A dark flat disk (an upright cylinder's top from above) with its cast shadow joined to
+    one side: a larger sphere's silhouette takes in part of the shadow, and over the whole window
+    its fit is the better one. The second pass without the surround's worst-explained pixels
+    (contrast.SHADED_TRIM) leaves the shadow out, and the flat top fits best."""
+    size, radius = 25, 10.4
+    yy, xx = np.mgrid[:size, :size] - (size - 1) / 2
+    top = (yy ** 2 + xx ** 2 <= 81).astype(np.float64)             # radius 9 px
+    flat = np.zeros((size, size, 3), np.float32)
+    flat[..., 2] = top
+    sphere = (yy ** 2 + xx ** 2 <= radius ** 2).astype(np.float64)
+    nz = np.sqrt(np.clip(1 - (yy ** 2 + xx ** 2) / radius ** 2, 0, 1))
+    normals = (np.stack([xx / radius, yy / radius, nz], -1) * sphere[..., None]).astype(np.float32)
+    rr, cc = np.mgrid[:120, :120]
+    X = np.full((120, 120), 0.7)
+    X[(rr - 60) ** 2 + (cc - 60 - shift) ** 2 <= 81] -= 0.25       # the shadow, offset to the right
+    X[(rr - 60) ** 2 + (cc - 60) ** 2 <= 81] = 0.15                 # the dark top over it
+    X = (ndimage.gaussian_filter(X, 1.0) + np.random.default_rng(3).normal(0, 0.01, X.shape)).astype(np.float32)
+
+    def fits(trim):
+        return [contrast.shaded_fit(X, mask, n, (12, 12), 5, 60, 60, 2, trim) for mask, n in ((top, flat), (sphere, normals))]
+    flat_fit, sphere_fit = fits(0.0)
+    assert sphere_fit > flat_fit
+    flat_fit, sphere_fit = fits(contrast.SHADED_TRIM)
+    assert flat_fit > sphere_fit > 0.9
+    # without the shadow the trimmed fit is about the plain one: it drops noise, not the target
+    clean = np.where((rr - 60) ** 2 + (cc - 60) ** 2 <= 81, 0.15, 0.7)
+    clean = (ndimage.gaussian_filter(clean, 1.0) + np.random.default_rng(3).normal(0, 0.01, X.shape)).astype(np.float32)
+    plain = contrast.shaded_fit(clean, top, flat, (12, 12), 5, 60, 60, 2)
+    assert contrast.shaded_fit(clean, top, flat, (12, 12), 5, 60, 60, 2, contrast.SHADED_TRIM) == \
+        pytest.approx(plain, abs=2e-3)
+    # at the image's border the second pass fits the seen pixels only
+    cut = contrast.shaded_fit(X[:, :70], top, flat, (12, 12), 5, 60, 60, 2, contrast.SHADED_TRIM)
+    assert 0.9 < cut <= 1.0
+    # a flat window explains nothing, trimmed or not
+    assert contrast.shaded_fit(np.full((120, 120), 0.5), top, flat, (12, 12), 5, 60, 60, 2, 0.25) == 0.0

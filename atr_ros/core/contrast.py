@@ -332,7 +332,7 @@ SHADED_REACH = 2
 
 
 def shaded_fit(X: np.ndarray, mask: np.ndarray, normals: np.ndarray, anchor: tuple[int, int], margin: int,
-               row: int, col: int, reach: int = 0) -> float:
+               row: int, col: int, reach: int = 0, trim: float = 0.0) -> float:
     """How much of a candidate's window the class's shaded surface explains: R^2 of the window's
     pixels (those inside the image; the silhouette's box plus `margin`, the second metric's
     window) fitted by a surround that is a plane in the window's coordinates and, inside the
@@ -353,16 +353,34 @@ def shaded_fit(X: np.ndarray, mask: np.ndarray, normals: np.ndarray, anchor: tup
 
     With `reach` > 0, the best R^2 of the window centred anywhere within `reach` pixels (rows and
     columns) of (row, col) (SHADED_REACH). Windows wholly inside the image share their normal
-    equations; at the border each centre is fitted on its own pixels inside the image."""
-    return shaded_fit_of(X, shaded_model(mask, normals, margin), anchor, margin, row, col, reach)
+    equations; at the border each centre is fitted on its own pixels inside the image.
+
+    With `trim` > 0 (SHADED_TRIM), the window at that best centre is fitted once more without the
+    `trim` share of its surround's pixels that the first fit explains worst, and that R^2 is
+    returned: what lies beside a target and is not ground (its own cast shadow, a neighbour's
+    edge, a stripe's) is no class's to explain, and a larger silhouette that covers some of it
+    would otherwise be credited."""
+    return shaded_fit_of(X, shaded_model(mask, normals, margin), anchor, margin, row, col, reach, trim)
 
 
 def shaded_fit_of(X: np.ndarray, model: "ShadedModel", anchor: tuple[int, int], margin: int, row: int, col: int,
-                  reach: int = 0) -> float:
+                  reach: int = 0, trim: float = 0.0) -> float:
     """`shaded_fit` with the template's regressors made beforehand (`shaded_model`): a
     template's candidates in frame after frame share them."""
-    inside = _shaded_fits_inside(X, model, anchor, margin, row, col, reach)
-    return inside if inside is not None else _shaded_fits_at_border(X, model, anchor, margin, row, col, reach)
+    found = _shaded_fits_inside(X, model, anchor, margin, row, col, reach)
+    if found is None:
+        found = _shaded_fits_at_border(X, model, anchor, margin, row, col, reach)
+    r2, (dr, dc) = found
+    if trim <= 0 or r2 <= 0:
+        return r2
+    return _trimmed_fit(X, model, anchor, margin, row + dr, col + dc, trim)
+
+
+#: The share of a window's surround pixels the shaded fit's second pass leaves out
+#: (`shaded_fit`'s `trim`): on the tuning seeds' contested sphere/cylinder places the class of
+#: the larger evidence is wrong at 20 of 638 with it, 27 without, none worse (docs/suite.md
+#: "The shaded fit without the surround's outliers").
+SHADED_TRIM = 0.25
 
 
 #: The optics' blur (Gaussian sigma, pixels) whose softening of the silhouette's outline
@@ -442,14 +460,22 @@ def _shaded_fits_inside(X, model: ShadedModel, anchor, margin, row, col, reach):
     if r0 < 0 or c0 < 0 or r0 + H + 2 * reach > M or c0 + W + 2 * reach > N:
         return None
     if model.empty:
-        return 0.0
+        return 0.0, (0, 0)
     patch = X[r0:r0 + H + 2 * reach, c0:c0 + W + 2 * reach].astype(np.float64)
     x = np.lib.stride_tricks.sliding_window_view(patch, (H, W)).reshape(-1, H * W)
     n = H * W
     sums = x.sum(axis=1)
     means = sums / n
     b = x @ model.A.T - n * means[:, None] * model.col_mean
-    return float(_r_squared(model.G, b, np.square(x).sum(axis=1) - sums * means, n).max())
+    return _best_centre(_r_squared(model.G, b, np.square(x).sum(axis=1) - sums * means, n), np.arange(len(x)), reach)
+
+
+def _best_centre(r2: np.ndarray, index: np.ndarray, reach: int) -> tuple[float, tuple[int, int]]:
+    """The best of the fits `r2` at the centres `index` (row-major in the (2 reach + 1)^2
+    square) and its (row, col) offset from the square's middle."""
+    k = int(np.argmax(r2))
+    dr, dc = divmod(int(index[k]), 2 * reach + 1)
+    return float(r2[k]), (dr - reach, dc - reach)
 
 
 def _shaded_fits_at_border(X, model: ShadedModel, anchor, margin, row, col, reach) -> float:
@@ -472,14 +498,48 @@ def _shaded_fits_at_border(X, model: ShadedModel, anchor, margin, row, col, reac
     n = v.sum(axis=1)
     ok = (n > 0) & (v @ A[0] > 0)                      # some of the window and of the silhouette seen
     if not ok.any():
-        return 0.0
+        return 0.0, (0, 0)
+    index = np.flatnonzero(ok)
     x, v, n = x[ok], v[ok], n[ok]
     sums = x.sum(axis=1)
     col = v @ A.T                                       # each regressor's sum over the seen pixels
     # each window's normal equations as one product with the regressors' pairwise products
     G = (v @ model.products.T).reshape(-1, k, k) - col[:, :, None] * col[:, None, :] / n[:, None, None]
     b = x @ A.T - col * (sums / n)[:, None]
-    return float(_r_squared(G, b, np.square(x).sum(axis=1) - sums * sums / n, n).max())
+    return _best_centre(_r_squared(G, b, np.square(x).sum(axis=1) - sums * sums / n, n), index, reach)
+
+
+def _trimmed_fit(X, model: ShadedModel, anchor, margin, row, col, trim: float) -> float:
+    """`shaded_fit`'s second pass at one centre: the window's seen pixels fitted, then fitted
+    again without the `trim` share of the surround's seen pixels of the largest residuals."""
+    M, N = X.shape
+    k, H, W = model.shape
+    r0, c0 = row - anchor[0] - margin, col - anchor[1] - margin
+    a0, b0, a1, b1 = max(r0, 0), max(c0, 0), min(r0 + H, M), min(c0 + W, N)
+    seen = np.zeros((H, W), bool)
+    seen[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = True
+    x = X[a0:a1, b0:b1].astype(np.float64).reshape(-1)
+    seen = seen.reshape(-1)
+    A = model.A[:, seen]
+    residual = _least_squares_residual(x, A)
+    surround = np.flatnonzero(A[0] == 0)
+    drop = surround[np.argsort(np.abs(residual[surround]))[len(surround) - int(trim * len(surround)):]]
+    used = np.ones(len(x), bool)
+    used[drop] = False
+    x, A = x[used], A[:, used]
+    n = len(x)
+    total = float(np.square(x - x.mean()).sum())
+    if total <= FLAT_VARIANCE * n:
+        return 0.0
+    return float(np.clip(1.0 - np.square(_least_squares_residual(x, A)).sum() / total, 0.0, 1.0))
+
+
+def _least_squares_residual(x: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """x less its least-squares fit by a constant and the regressors A ((k, n)); collinear ones
+    are left out (lstsq's rank cut)."""
+    D = np.column_stack([np.ones(len(x)), A.T])
+    coef = np.linalg.lstsq(D, x, rcond=None)[0]
+    return x - D @ coef
 
 
 # --- the background's contrast distribution (false-alarm budget) ------------------------------

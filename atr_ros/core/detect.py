@@ -447,7 +447,7 @@ def shaded_fits(X: np.ndarray, cands: np.ndarray, preps: list):
             surface = prep.surfaces[a] if a < len(prep.surfaces) else None
             memo[i] = float("nan") if surface is None else contrast.shaded_fit_of(
                 X, _shaded_model(prep, a, surface), tuple(int(v) for v in prep.centres[a]), int(prep.margins[a]),
-                int(cands["wrow"][i]), int(cands["wcol"][i]), contrast.SHADED_REACH)
+                int(cands["wrow"][i]), int(cands["wcol"][i]), contrast.SHADED_REACH, contrast.SHADED_TRIM)
         return memo[i]
     return shaded
 
