@@ -512,34 +512,105 @@ def _shaded_fits_at_border(X, model: ShadedModel, anchor, margin, row, col, reac
 def _trimmed_fit(X, model: ShadedModel, anchor, margin, row, col, trim: float) -> float:
     """`shaded_fit`'s second pass at one centre: the window's seen pixels fitted, then fitted
     again without the `trim` share of the surround's seen pixels of the largest residuals."""
+    return float(_trimmed_r_squared(X, model.A, model.shape[1], model.shape[2], int(row - anchor[0] - margin),
+                                    int(col - anchor[1] - margin), float(trim), FLAT_VARIANCE))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _trimmed_r_squared(X, A, H, W, r0, c0, trim, flat_variance):
     M, N = X.shape
-    k, H, W = model.shape
-    r0, c0 = row - anchor[0] - margin, col - anchor[1] - margin
-    a0, b0, a1, b1 = max(r0, 0), max(c0, 0), min(r0 + H, M), min(c0 + W, N)
-    seen = np.zeros((H, W), bool)
-    seen[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = True
-    x = X[a0:a1, b0:b1].astype(np.float64).reshape(-1)
-    seen = seen.reshape(-1)
-    A = model.A[:, seen]
-    residual = _least_squares_residual(x, A)
-    surround = np.flatnonzero(A[0] == 0)
-    drop = surround[np.argsort(np.abs(residual[surround]))[len(surround) - int(trim * len(surround)):]]
-    used = np.ones(len(x), bool)
-    used[drop] = False
-    x, A = x[used], A[:, used]
-    n = len(x)
-    total = float(np.square(x - x.mean()).sum())
-    if total <= FLAT_VARIANCE * n:
-        return 0.0
-    return float(np.clip(1.0 - np.square(_least_squares_residual(x, A)).sum() / total, 0.0, 1.0))
-
-
-def _least_squares_residual(x: np.ndarray, A: np.ndarray) -> np.ndarray:
-    """x less its least-squares fit by a constant and the regressors A ((k, n)); collinear ones
-    are left out (lstsq's rank cut)."""
-    D = np.column_stack([np.ones(len(x)), A.T])
-    coef = np.linalg.lstsq(D, x, rcond=None)[0]
-    return x - D @ coef
+    k = A.shape[0]
+    idx = np.empty(H * W, np.int64)                    # the window's seen pixels (flat window index)
+    x = np.empty(H * W)
+    n = 0
+    for i in range(max(r0, 0), min(r0 + H, M)):
+        for j in range(max(c0, 0), min(c0 + W, N)):
+            idx[n] = (i - r0) * W + (j - c0)
+            x[n] = X[i, j]
+            n += 1
+    used = np.ones(n, np.bool_)
+    r2 = 0.0
+    for rnd in range(2):
+        # centred normal equations of the used pixels, solved by eigen-decomposition
+        m = 0.0
+        xm = 0.0
+        am = np.zeros(k)
+        for q in range(n):
+            if used[q]:
+                m += 1.0
+                xm += x[q]
+                for a in range(k):
+                    am[a] += A[a, idx[q]]
+        if m == 0:
+            return 0.0
+        xm /= m
+        am /= m
+        G = np.zeros((k, k))
+        bv = np.zeros(k)
+        total = 0.0
+        d = np.empty(k)
+        for q in range(n):
+            if used[q]:
+                xc = x[q] - xm
+                total += xc * xc
+                for a in range(k):
+                    d[a] = A[a, idx[q]] - am[a]
+                    bv[a] += d[a] * xc
+                for a in range(k):
+                    for c in range(a, k):
+                        G[a, c] += d[a] * d[c]
+        for a in range(k):
+            for c in range(a):
+                G[a, c] = G[c, a]
+        w, V = np.linalg.eigh(G)
+        proj = V.T @ bv
+        explained = 0.0
+        coef = np.zeros(k)
+        for a in range(k):
+            if w[a] > 1e-10 * max(w[k - 1], 1e-300):
+                explained += proj[a] * proj[a] / w[a]
+                for c in range(k):
+                    coef[c] += V[c, a] * proj[a] / w[a]
+        if total <= flat_variance * m:
+            return 0.0
+        r2 = min(max(explained / total, 0.0), 1.0)
+        if rnd == 1:
+            break
+        # the surround's pixels of the largest residuals left out
+        res = np.empty(n)
+        ns = 0
+        for q in range(n):
+            if A[0, idx[q]] == 0:
+                e = x[q] - xm
+                for a in range(k):
+                    e -= coef[a] * (A[a, idx[q]] - am[a])
+                res[ns] = abs(e)
+                ns += 1
+        dropped = int(trim * ns)
+        if dropped == 0:
+            break
+        cut = np.sort(res[:ns])[ns - dropped]
+        left = dropped
+        # the largest `dropped` residuals; ties at the cut are taken in pixel order
+        for q in range(n):
+            if A[0, idx[q]] == 0:
+                e = x[q] - xm
+                for a in range(k):
+                    e -= coef[a] * (A[a, idx[q]] - am[a])
+                if abs(e) > cut and left > 0:
+                    used[q] = False
+                    left -= 1
+        for q in range(n):
+            if left == 0:
+                break
+            if A[0, idx[q]] == 0 and used[q]:
+                e = x[q] - xm
+                for a in range(k):
+                    e -= coef[a] * (A[a, idx[q]] - am[a])
+                if abs(e) == cut:
+                    used[q] = False
+                    left -= 1
+    return r2
 
 
 # --- the background's contrast distribution (false-alarm budget) ------------------------------
