@@ -10,7 +10,7 @@
     dark_t2_allowance: 0.25     # run time; dark-polarity candidates are declared with T2 lowered by this (their cast shadow is in their surround)
     false_alarm_budget: 0.05    # run time; expected false alarms per frame the decision may make (0: thresholds alone)
     min_surround_inside: 0.5    # run time; a candidate cut by the image border is declared with this much of its surround seen
-    class_temperature: 0.005    # run time; a candidate another class fits about as well is unsure of its class: score x posterior (0: off)
+    class_temperature: 0.01     # run time; a candidate another class fits about as well is unsure of its class: score x posterior (0: off)
     dark_class_temperature: 0.01  # run time; the same for dark-polarity candidates (their shadow joins them: less sure evidence)
     cast_shadow_factor: 0.2     # run time; a dark candidate beside a stronger bright one is its shadow: score x this, not declared (1: off)
     shading_weight: 0.7         # run time; a class's evidence at a contested place: z1 + this x its shaded surface's fit (0: z1 alone)

@@ -576,40 +576,22 @@ def _trimmed_r_squared(X, A, H, W, r0, c0, trim, flat_variance):
         r2 = min(max(explained / total, 0.0), 1.0)
         if rnd == 1:
             break
-        # the surround's pixels of the largest residuals left out
-        res = np.empty(n)
+        # the surround's pixels of the largest residuals left out (ties in pixel order)
+        worst = np.full(n, -1.0)                       # |residual| in the surround, -1 inside
         ns = 0
         for q in range(n):
             if A[0, idx[q]] == 0:
                 e = x[q] - xm
                 for a in range(k):
                     e -= coef[a] * (A[a, idx[q]] - am[a])
-                res[ns] = abs(e)
+                worst[q] = abs(e)
                 ns += 1
         dropped = int(trim * ns)
         if dropped == 0:
             break
-        cut = np.sort(res[:ns])[ns - dropped]
-        left = dropped
-        # the largest `dropped` residuals; ties at the cut are taken in pixel order
-        for q in range(n):
-            if A[0, idx[q]] == 0:
-                e = x[q] - xm
-                for a in range(k):
-                    e -= coef[a] * (A[a, idx[q]] - am[a])
-                if abs(e) > cut and left > 0:
-                    used[q] = False
-                    left -= 1
-        for q in range(n):
-            if left == 0:
-                break
-            if A[0, idx[q]] == 0 and used[q]:
-                e = x[q] - xm
-                for a in range(k):
-                    e -= coef[a] * (A[a, idx[q]] - am[a])
-                if abs(e) == cut:
-                    used[q] = False
-                    left -= 1
+        order = np.argsort(-worst, kind="mergesort")
+        for t in range(dropped):
+            used[order[t]] = False
     return r2
 
 

@@ -37,7 +37,7 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("false_alarm_budget", 0.05, "contrast statistic: expected false alarms per frame the decision "
               "may make (shared by the classes and polarities), judged against each image's own background "
               "contrast; 0: declare by the thresholds alone", range=(0.0, 100.0)),
-    ParamSpec("class_temperature", 0.005, "contrast statistic: how close another class's evidence at the same "
+    ParamSpec("class_temperature", 0.01, "contrast statistic: how close another class's evidence at the same "
               "place (its fit z1, plus its shading: shading_weight) makes a candidate unsure of its class: "
               "its score is multiplied by its class posterior exp(e / tau) over the sum of it and each "
               "competing class's exp(e / tau); 0: scores left as they are (z1, z2 and the decision never "
