@@ -450,10 +450,10 @@ def _r_squared(G: np.ndarray, b: np.ndarray, totals: np.ndarray, n) -> np.ndarra
 
 
 def _shaded_fits_inside(X, model: ShadedModel, anchor, margin, row, col, reach):
-    """`shaded_fit`'s best R^2 over the centres within `reach` of (row, col), where every such
-    window lies inside the image (else None): the regressors and their normal equations are the
-    same at every centre, so only the window's sums and the regressors' correlations with it
-    change, all from one patch."""
+    """`shaded_fit`'s best R^2 over the centres within `reach` of (row, col) and that centre's
+    offset (`_best_centre`), where every such window lies inside the image (else None): the
+    regressors and their normal equations are the same at every centre, so only the window's
+    sums and the regressors' correlations with it change, all from one patch."""
     M, N = X.shape
     k, H, W = model.shape
     r0, c0 = row - anchor[0] - margin - reach, col - anchor[1] - margin - reach
@@ -478,7 +478,7 @@ def _best_centre(r2: np.ndarray, index: np.ndarray, reach: int) -> tuple[float, 
     return float(r2[k]), (dr - reach, dc - reach)
 
 
-def _shaded_fits_at_border(X, model: ShadedModel, anchor, margin, row, col, reach) -> float:
+def _shaded_fits_at_border(X, model: ShadedModel, anchor, margin, row, col, reach) -> tuple[float, tuple[int, int]]:
     """`_shaded_fits_inside` where some of the windows reach past the image: each centre's fit
     on its own pixels inside the image, their normal equations stacked."""
     M, N = X.shape
@@ -518,6 +518,9 @@ def _trimmed_fit(X, model: ShadedModel, anchor, margin, row, col, trim: float) -
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _trimmed_r_squared(X, A, H, W, r0, c0, trim, flat_variance):
+    """`_trimmed_fit` on the window of top-left (r0, c0) and the regressors A ((k, H*W)): R^2 as
+    `_r_squared` gives it (the same rank cut of collinear regressors and flatness test), after
+    the second pass."""
     M, N = X.shape
     k = A.shape[0]
     idx = np.empty(H * W, np.int64)                    # the window's seen pixels (flat window index)
