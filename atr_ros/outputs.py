@@ -25,6 +25,7 @@ import shutil
 import signal
 import stat
 import tempfile
+import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 
@@ -253,6 +254,36 @@ class Stopped(BaseException):
 STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGHUP", "SIGINT", "SIGQUIT", "SIGTERM", "SIGUSR1", "SIGUSR2",
                                                  "SIGALRM", "SIGVTALRM", "SIGPROF", "SIGXCPU", "SIGXFSZ")
                      if hasattr(signal, n))
+
+
+class StopFlag:
+    """A stop request that a signal handler sets and the main thread waits on. threading.Event
+    cannot be both: a handler runs on the main thread between bytecodes, and a signal landing
+    while that thread is inside Event.wait (which holds the event's lock between its timed waits)
+    makes the handler's set() wait for a lock its own thread holds: the process hangs, deaf to
+    every later signal. Here set() only stores a bool and wait() sleeps in short steps."""
+
+    #: longest sleep between two looks at the flag, seconds
+    POLL_S = 0.01
+
+    def __init__(self) -> None:
+        self._set = False
+
+    def set(self) -> None:
+        self._set = True
+
+    def is_set(self) -> bool:
+        return self._set
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Sleep until the flag is set or `timeout` seconds have passed; the flag."""
+        end = None if timeout is None else time.monotonic() + timeout
+        while not self._set:
+            step = self.POLL_S if end is None else min(self.POLL_S, end - time.monotonic())
+            if step <= 0:
+                break
+            time.sleep(step)
+        return self._set
 
 
 #: The signal that fired in the running `signals_raise` block (empty: none, or no block).

@@ -9,7 +9,7 @@ import threading
 from contextlib import contextmanager
 from typing import Iterator
 
-from atr_ros.outputs import STOP_SIGNALS
+from atr_ros.outputs import STOP_SIGNALS, StopFlag
 
 
 def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
@@ -21,12 +21,12 @@ def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
 
 
 @contextmanager
-def stop_on_signals() -> Iterator[threading.Event]:
-    """An Event set by SIGINT, SIGTERM or any other catchable signal that would end the process
+def stop_on_signals() -> Iterator[StopFlag]:
+    """A StopFlag set by SIGINT, SIGTERM or any other catchable signal that would end the process
     (`atr_ros.outputs.STOP_SIGNALS`: SIGHUP when the terminal closes, SIGQUIT, ...) while the
     block runs; the previous handlers come back afterwards. Only the main thread can install
-    handlers; elsewhere the event is just returned."""
-    stop = threading.Event()
+    handlers; elsewhere the flag is just returned."""
+    stop = StopFlag()
     if threading.current_thread() is not threading.main_thread():
         yield stop
         return

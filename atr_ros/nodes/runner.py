@@ -17,9 +17,10 @@ from __future__ import annotations
 import os
 import signal
 import sys
-import threading
 from dataclasses import dataclass, field
 from typing import Callable
+
+from atr_ros.outputs import StopFlag
 
 #: start-up errors that mean "the configuration is wrong" (exit 2), not a bug
 CONFIG_EXIT = 2
@@ -101,7 +102,7 @@ def run_node(name: str, make_node: Callable[[], object], argv: list[str] | None 
     except rcl_error as e:
         print(f"{name}: cannot start ROS: {_first_line(e)}", file=sys.stderr)
         return CONFIG_EXIT
-    stop = threading.Event()
+    stop = StopFlag()
     old_handlers = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     node = None
     abandoned = False

@@ -569,11 +569,12 @@ def main(argv: list[str]) -> int:
 
 
 def run(launch: Launch, log_dir: str | None) -> int:
+    from atr_ros.outputs import StopFlag
     from atr_ros.tools.procs import ProcessGroup
     if log_dir is None:
         base = os.environ.get("ROS_LOG_DIR") or os.path.join(os.path.expanduser("~"), ".ros", "log")
         log_dir = os.path.join(base, time.strftime("atr_launch_%Y%m%d-%H%M%S"))
-    stop = threading.Event()
+    stop = StopFlag()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     followers, done = [], threading.Event()
     try:
