@@ -17,10 +17,9 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import threading
 from dataclasses import dataclass, field
 from typing import Callable
-
-from atr_ros.outputs import StopFlag
 
 #: start-up errors that mean "the configuration is wrong" (exit 2), not a bug
 CONFIG_EXIT = 2
@@ -102,7 +101,7 @@ def run_node(name: str, make_node: Callable[[], object], argv: list[str] | None 
     except rcl_error as e:
         print(f"{name}: cannot start ROS: {_first_line(e)}", file=sys.stderr)
         return CONFIG_EXIT
-    stop = StopFlag()
+    stop = threading.Event()       # only set by the handlers and read with is_set(): never waited on
     old_handlers = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     node = None
     abandoned = False
