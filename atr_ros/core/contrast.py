@@ -45,6 +45,9 @@ from scipy import ndimage
 #: Variance below which a window is flat (no contrast: r = 0). Pixel values are in [0, 1]; an
 #: 8-bit image's quantisation step alone has a variance of (1/255)^2 / 12 ~ 1.3e-6.
 FLAT_VARIANCE = 1e-7
+#: The shaded fits' eigen-directions under this share of their normal equations' largest are
+#: left out: collinear regressors (a flat top, where T n_z = T).
+COLLINEAR_CUT = 1e-10
 
 
 def integral(X: np.ndarray) -> np.ndarray:
@@ -439,10 +442,10 @@ def shaded_model(mask: np.ndarray, normals: np.ndarray, margin: int) -> ShadedMo
 
 def _r_squared(G: np.ndarray, b: np.ndarray, totals: np.ndarray, n) -> np.ndarray:
     """R^2 = b' G^+ b / total of fits whose centred normal equations are G ((k, k), or one per
-    fit (..., k, k)) and right-hand sides b (..., k); eigen-directions under 1e-10 of G's largest
-    (collinear regressors) are left out; 0 for a flat window (total <= FLAT_VARIANCE n)."""
+    fit (..., k, k)) and right-hand sides b (..., k); eigen-directions under COLLINEAR_CUT of G's
+    largest (collinear regressors) are left out; 0 for a flat window (total <= FLAT_VARIANCE n)."""
     w, V = np.linalg.eigh(G)
-    keep = w > 1e-10 * np.maximum(w[..., -1:], 1e-300)
+    keep = w > COLLINEAR_CUT * np.maximum(w[..., -1:], 1e-300)
     proj = (np.swapaxes(V, -1, -2) @ b[..., None])[..., 0]
     explained = np.sum(np.where(keep, proj * proj / np.where(keep, w, 1.0), 0.0), axis=-1)
     flat = totals <= FLAT_VARIANCE * n
@@ -570,7 +573,7 @@ def _trimmed_r_squared(X, A, H, W, r0, c0, trim, flat_variance):
         explained = 0.0
         coef = np.zeros(k)
         for a in range(k):
-            if w[a] > 1e-10 * max(w[k - 1], 1e-300):
+            if w[a] > COLLINEAR_CUT * max(w[k - 1], 1e-300):
                 explained += proj[a] * proj[a] / w[a]
                 for c in range(k):
                     coef[c] += V[c, a] * proj[a] / w[a]
