@@ -336,6 +336,88 @@ def test_a_tile_s_background_is_measured_on_every_fourth_centre_or_every_other_i
     assert tiny is None                                 # 5 x 10 grid centres: no background
 
 
+def _striped_band(rng, target=True, stripes=True):
+    """A band's every-other-centre grid of proxy contrasts (rect 240 x 480 px, two tiles side by
+    side): clean ground, a runway's stripes over the first 180 px of columns (three quarters of the
+    left tile) and a target on the left tile's clean quarter, at (120, 224) px."""
+    from atr_ros.core import contrast_search as cs
+    rect = (0, 240, 0, 480)
+    delta = rng.normal(0.0, 0.01, (120, 240))
+    if stripes:
+        delta[:, :90] += np.where((np.arange(120) // 6) % 2 == 0, 0.3, -0.3)[:, None]
+    if target:
+        yy, xx = np.mgrid[0:120, 0:240]
+        delta += 0.25 * ((np.abs(yy - 60) <= 8) & (np.abs(xx - 112) <= 8))
+    tiles = [cs.TileClass((0, 240, 0, 240), None), cs.TileClass((0, 240, 240, 480), None)]
+    img = cs.FrameImage(np.zeros((240, 480), np.float32), 4)
+    return cs.BackgroundMap(img, delta, rect, tiles, 100.0, 20.0), delta
+
+
+def test_a_centre_is_judged_by_its_neighbourhood_as_well_as_its_tile():
+    from atr_ros.core import contrast_search as cs
+    bm, delta = _striped_band(np.random.default_rng(5))
+    at = {"target": (120, 224), "stripe": (120, 90), "clean": (120, 400)}
+
+    def significance(name, local: bool):
+        r, c = at[name]
+        bg = bm.tiles[c // 240]
+        if local:
+            _, centre, scale = bm.at_rel(np.array([r]), np.array([c]))
+            bg = contrast.Background(centre, scale, bm.trials)
+        return float(np.squeeze(bg.significance(delta[r // 2, c // 2], 0)))
+    # the stripes hold the left tile's spread: the target is lost there by its tile alone
+    assert significance("target", local=False) < 1.0
+    assert significance("target", local=True) > 2 * cs.SIGNIFICANCE_FLOOR
+    # a stripe is not judged by the clean ground beside it, nor clean ground by the stripes
+    assert significance("stripe", local=True) <= significance("stripe", local=False) * 1.05
+    _, _, clean = bm.at_rel(np.array([at["clean"][0]]), np.array([at["clean"][1]]))
+    assert clean[0] == pytest.approx(bm.tiles[1].scale, rel=0.1)
+    r, c = at["target"]
+    assert bm.significant(np.array([r]), np.array([c]), np.array([delta[r // 2, c // 2]]), 0,
+                          cs.SIGNIFICANCE_FLOOR)[0]
+    d = np.array([delta[r // 2, c // 2]])
+    assert bm.expected_false_alarms(np.array([r]), np.array([c]), d, 0)[0] < 0.01 * bm.tiles[0].expected_false_alarms(d, 0)[0]
+
+
+def test_a_target_does_not_raise_its_own_local_spread():
+    rng_seed = 6
+    with_target, _ = _striped_band(np.random.default_rng(rng_seed), target=True, stripes=False)
+    without, _ = _striped_band(np.random.default_rng(rng_seed), target=False, stripes=False)
+    for r, c in ((120, 224), (110, 214), (130, 236)):
+        a = with_target.at_rel(np.array([r]), np.array([c]))[2][0]
+        b = without.at_rel(np.array([r]), np.array([c]))[2][0]
+        assert a == pytest.approx(b, rel=0.05)
+
+
+def test_local_spreads_are_numpy_s():
+    from atr_ros.core import contrast_search as cs
+    rng = np.random.default_rng(7)
+    dev = np.abs(rng.normal(size=(37, 52)))
+    b, ring, guard = 5, 3, 1
+    got = cs._local_spreads(dev, b, cs.SPREAD_QUANTILE, ring, guard)
+    nbr, nbc = -(-37 // b), -(-52 // b)
+    blocks = np.array([[np.quantile(dev[i * b:(i + 1) * b, j * b:(j + 1) * b], cs.SPREAD_QUANTILE)
+                        for j in range(nbc)] for i in range(nbr)])
+    for i in range(nbr):
+        for j in range(nbc):
+            near = [blocks[a, c] for a in range(max(i - ring, 0), min(i + ring + 1, nbr))
+                    for c in range(max(j - ring, 0), min(j + ring + 1, nbc)) if max(abs(a - i), abs(c - j)) > guard]
+            assert got[i, j] == pytest.approx(np.median(near), rel=1e-12)
+    # a band too small for any ring beyond the guard has none: its tiles' spreads alone
+    assert np.isnan(cs._local_spreads(dev[:8, :8], b, cs.SPREAD_QUANTILE, ring, guard)).all()
+
+
+def test_a_tile_without_a_background_judges_nothing():
+    from atr_ros.core import contrast_search as cs
+    rng = np.random.default_rng(9)
+    tiles = [cs.TileClass((0, 10, 0, 20), None)]               # 5 x 10 grid centres: too few
+    img = cs.FrameImage(np.zeros((10, 20), np.float32), 4)
+    bm = cs.BackgroundMap(img, rng.normal(size=(5, 10)), (0, 10, 0, 20), tiles, 10.0, 6.0)
+    rows, cols, delta = np.array([2, 7]), np.array([3, 15]), np.array([0.0, -5.0])
+    assert bm.significant(rows, cols, delta, 0, cs.SIGNIFICANCE_FLOOR).all()
+    assert (bm.expected_false_alarms(rows, cols, delta, 1) == 0).all()
+
+
 def test_gain_and_offset_change_nothing():
     rng = np.random.default_rng(4)
     X = (0.3 + 0.05 * rng.standard_normal((90, 110))).clip(0.1, 0.9).astype(np.float32)

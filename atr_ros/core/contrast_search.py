@@ -4,7 +4,8 @@ S1 of a class is every window centre whose best template has z1 >= t1 and a cont
 `SIGNIFICANCE_FLOOR` spreads above the image's background (`contrast.Background`; below that a
 candidate's score is under a tenth of its dual statistic and it can never be declared). A window
 centre is searched with the templates of the search tile that holds it; tiles that share a range
-band share one background and, in the fast mode, one screen.
+band share one screen in the fast mode. The background a centre is judged against is its tile's
+and its neighbourhood's (`BackgroundMap`).
 
 - exhaustive (the reference): z1 of every template of the tile at every window centre of the
   tile, by frequency-domain correlation (one inverse FFT per template per tile), honest at the
@@ -871,36 +872,39 @@ def _near_grid_marks(gi, gj, H, W, reach):
     return seen, out[:n]
 
 
+def _tile_index(img: FrameImage, tiles: list[TileClass], rect) -> np.ndarray:
+    """Which tile each window centre of rect belongs to (rect-relative), kept for the frame:
+    the same for every class of the band."""
+    key = (tuple(rect), tuple(t.rect for t in tiles))
+    index = img.tile_index.get(key)
+    if index is None:
+        index = np.zeros((rect[1] - rect[0], rect[3] - rect[2]), np.int64)
+        for ti, t in enumerate(tiles):
+            index[t.rect[0] - rect[0]:t.rect[1] - rect[0], t.rect[2] - rect[2]:t.rect[3] - rect[2]] = ti
+        img.tile_index[key] = index
+    return index
+
+
 class _ScreenMap:
-    """Which tile (and so which Background) each window centre of rect belongs to, for screening
-    single centres against their own tile's background."""
+    """Which tile each window centre of rect belongs to, and its background, for screening
+    single centres (rect-relative rows, cols)."""
 
-    def __init__(self, img: FrameImage, tiles: list[TileClass], backgrounds, rect):
-        key = (tuple(rect), tuple(t.rect for t in tiles))
-        self.index = img.tile_index.get(key)
-        if self.index is None:      # the same for every class of the band
-            self.index = np.zeros((rect[1] - rect[0], rect[3] - rect[2]), np.int64)
-            for ti, t in enumerate(tiles):
-                self.index[t.rect[0] - rect[0]:t.rect[1] - rect[0], t.rect[2] - rect[2]:t.rect[3] - rect[2]] = ti
-            img.tile_index[key] = self.index
-        self.centre = np.array([bg.centre if bg is not None else 0.0 for bg in backgrounds])
-        self.scale = np.array([bg.scale if bg is not None else np.inf for bg in backgrounds])
-        self.judged = np.array([bg is not None for bg in backgrounds])
+    def __init__(self, img: FrameImage, tiles: list[TileClass], background: "BackgroundMap", rect):
+        self.index = background.tile_index
+        self.background = background
 
-    def significant(self, delta, tile, polarity: int, spreads: float) -> np.ndarray:
-        """Contrasts reaching `spreads` spreads of their tile's background for a polarity (every
-        one in a tile without a background)."""
-        k = (np.asarray(delta, np.float64) - self.centre[tile]) / self.scale[tile]
-        return ~self.judged[tile] | ((k if polarity == 0 else -k) >= spreads)
+    def significant(self, delta, rows, cols, polarity: int, spreads: float) -> np.ndarray:
+        """Contrasts reaching `spreads` spreads of their background for a polarity (every one in
+        a tile without a background)."""
+        return self.background.significant_rel(rows, cols, delta, polarity, spreads)
 
     def passes(self, r, delta, rows, cols, fit: float, polarities) -> np.ndarray:
         """Centres whose proxy fit reaches `fit` and whose proxy contrast reaches
-        SCREEN_SIGNIFICANCE spreads of their tile's background, for one of the polarities, at
-        window centres (rows, cols) of rect."""
-        t = self.index[rows, cols]
+        SCREEN_SIGNIFICANCE spreads of their background, for one of the polarities, at window
+        centres (rows, cols) of rect."""
         out = np.zeros(r.shape, bool)
         for p in polarities:
-            out |= ((r if p == 0 else -r) >= fit) & self.significant(delta, t, p, SCREEN_SIGNIFICANCE)
+            out |= ((r if p == 0 else -r) >= fit) & self.significant(delta, rows, cols, p, SCREEN_SIGNIFICANCE)
         return out
 
 
@@ -951,10 +955,189 @@ def tile_backgrounds(deltas: list[np.ndarray], rect, tiles: list[TileClass], tri
     return out
 
 
+#: A centre's background spread is its tile's and its neighbourhood's (a CFAR's training cells
+#: around guard cells): the frame's every-other-centre grid of the class's proxy contrast is cut
+#: into blocks of about one template side, each block's spread measured as a tile's is
+#: (SPREAD_QUANTILE of |Delta - its tile's median|, on every BACKGROUND_STRIDE-th grid point
+#: where a block holds LOCAL_MIN_CENTRES of them, else on all); a centre's local spread is the median of
+#: the blocks' spreads within LOCAL_RING blocks of its own, the LOCAL_GUARD nearest rings left
+#: out (a target lights up the blocks around it, not the ring); its spread is the local one
+#: ** LOCAL_WEIGHT x the tile's ** (1 - LOCAL_WEIGHT). A tile that holds a runway's stripes
+#: and clean ground no longer judges a target on the clean part by the stripes, nor a stripe
+#: by the clean part. Chosen on the suite's tuning seeds (docs/suite.md "The local background"):
+#: rings of 2-4 blocks, guards of 0-1 and weights 0.3-1 sweep within 0.002 of each other; blocks
+#: of 1.5 sides, or a guard of 2, lose half the gain; a tile cut into blocks of 2 sides judged
+#: by their own spreads, no guard, loses (a target lights up its own block); blocks measured on
+#: every grid point sweep the same (0.8398 against 0.8408) at three times the cost.
+LOCAL_RING = 3
+LOCAL_GUARD = 1
+LOCAL_WEIGHT = 0.7
+LOCAL_MIN_CENTRES = 16
+
+
+class BackgroundMap:
+    """The background of one class over one band (rect: the band's tiles' bounding box): each
+    tile's (`tile_backgrounds`) and the local spread around every window centre
+    (`LOCAL_RING`), from the class's proxy contrast `delta` on rect's every-other-centre grid,
+    its templates `side` pixels across. A centre in a tile without a background is not
+    judged: every contrast is significant there and expects no false alarm."""
+
+    def __init__(self, img: FrameImage, delta: np.ndarray, rect, tiles: list[TileClass], trials: float,
+                 side: float):
+        self.rect, self.trials = rect, float(trials)
+        self.tiles = tile_backgrounds([delta], rect, tiles, trials)
+        self.tile_index = _tile_index(img, tiles, rect)
+        self.judged = np.array([bg is not None for bg in self.tiles])
+        self.tile_centre = np.array([bg.centre if bg is not None else 0.0 for bg in self.tiles])
+        self.tile_scale = np.array([bg.scale if bg is not None else 1.0 for bg in self.tiles])
+        # on every BACKGROUND_STRIDE-th grid point where a block holds LOCAL_MIN_CENTRES of them
+        # (its side a whole number of strides), else on all
+        block = max(2, int(round(side / 2)))                     # grid points across a block
+        stride = BACKGROUND_STRIDE if round(block / BACKGROUND_STRIDE) ** 2 >= LOCAL_MIN_CENTRES else 1
+        self.block = stride * max(1, int(round(block / stride)))
+        self.scales = _block_scales(delta, self.tile_index, self.tile_centre, self.tile_scale, stride, self.block,
+                                    LOCAL_RING, LOCAL_GUARD, SPREAD_QUANTILE, SPREAD_NORMAL, LOCAL_WEIGHT)
+
+    def at_rel(self, rows, cols):
+        """(judged, centre, scale) of the window centres (rect-relative rows, cols)."""
+        return _background_at(self.tile_index, self.scales, self.judged, self.tile_centre, 2 * self.block,
+                              np.asarray(rows, np.int64), np.asarray(cols, np.int64))
+
+    def significant_rel(self, rows, cols, delta, polarity: int, spreads: float) -> np.ndarray:
+        """Contrasts at (rect-relative) centres reaching `spreads` spreads for a polarity."""
+        judged, centre, scale = self.at_rel(rows, cols)
+        return ~judged | (contrast.Background(centre, scale, self.trials).significance(delta, polarity) >= spreads)
+
+    def significant(self, rows, cols, delta, polarity: int, spreads: float) -> np.ndarray:
+        """`significant_rel` at window centres in frame pixels."""
+        return self.significant_rel(np.asarray(rows) - self.rect[0], np.asarray(cols) - self.rect[2], delta,
+                                    polarity, spreads)
+
+    def expected_false_alarms(self, rows, cols, delta, polarity: int) -> np.ndarray:
+        """`contrast.Background.expected_false_alarms` at window centres in frame pixels (0 in a
+        tile without a background)."""
+        judged, centre, scale = self.at_rel(np.asarray(rows) - self.rect[0], np.asarray(cols) - self.rect[2])
+        e = contrast.Background(centre, scale, self.trials).expected_false_alarms(delta, polarity)
+        return np.where(judged, e, 0.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _block_scales(delta, tile_index, tile_centre, tile_scale, stride, block, ring, guard, q, normal, weight):
+    """BackgroundMap's spreads per tile and block: the blocks' `_local_spreads` of |delta -
+    its tile's centre| on every stride-th grid point (/ normal), ** weight x the tile's **
+    (1 - weight); the tile's where a block has none."""
+    gh, gw = delta.shape
+    sh, sw = -(-gh // stride), -(-gw // stride)
+    dev = np.empty((sh, sw))
+    for i in range(sh):
+        for j in range(sw):
+            dev[i, j] = abs(delta[stride * i, stride * j] - tile_centre[tile_index[2 * stride * i, 2 * stride * j]])
+    local = _local_spreads(dev, block // stride, q, ring, guard)
+    nbr, nbc = local.shape
+    own = (local / normal) ** weight
+    out = np.empty((len(tile_scale), nbr, nbc))
+    for t in range(len(tile_scale)):
+        share = tile_scale[t] ** (1.0 - weight)
+        for bi in range(nbr):
+            for bj in range(nbc):
+                s = own[bi, bj] * share if np.isfinite(own[bi, bj]) else tile_scale[t]
+                out[t, bi, bj] = max(s, 1e-4)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _background_at(tile_index, scales, judged, tile_centre, span, rows, cols):
+    """BackgroundMap.at_rel: per centre its tile's judged flag and centre, and its tile's and
+    block's spread (blocks `span` pixels across; the last ones take the band's remainder)."""
+    n = len(rows)
+    nbr, nbc = scales.shape[1], scales.shape[2]
+    ok = np.empty(n, np.bool_)
+    centre = np.empty(n)
+    scale = np.empty(n)
+    for p in range(n):
+        t = tile_index[rows[p], cols[p]]
+        ok[p] = judged[t]
+        centre[p] = tile_centre[t]
+        scale[p] = scales[t, min(rows[p] // span, nbr - 1), min(cols[p] // span, nbc - 1)]
+    return ok, centre, scale
+
+
+@numba.njit(cache=True, nogil=True)
+def _select(a, n, k):
+    """a[:n] rearranged in place so that a[k] is its k-th smallest value, none before it larger
+    and none after it smaller (Hoare's selection); returns a[k]."""
+    lo, hi = 0, n - 1
+    while lo < hi:
+        pivot = a[(lo + hi) // 2]
+        i, j = lo, hi
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while a[j] > pivot:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return a[k]
+
+
+@numba.njit(cache=True, nogil=True)
+def _quantile(a, n, q):
+    """numpy's quantile (linear interpolation) of a[:n], which it rearranges."""
+    h = q * (n - 1)
+    lo = int(h)
+    v = _select(a, n, lo)
+    if lo + 1 >= n:
+        return v
+    w = a[lo + 1]
+    for i in range(lo + 2, n):
+        w = min(w, a[i])
+    return v + (w - v) * (h - lo)
+
+
+@numba.njit(cache=True, nogil=True)
+def _local_spreads(dev, b, q, ring, guard):
+    """Per b x b block of dev: the q-quantile (numpy's linear interpolation) of its values; then
+    per block the median of those of the blocks within `ring` blocks (Chebyshev distance) beyond
+    `guard`; NaN where there are none."""
+    gh, gw = dev.shape
+    nbr, nbc = -(-gh // b), -(-gw // b)
+    spread = np.empty((nbr, nbc))
+    buf = np.empty(b * b)
+    for bi in range(nbr):
+        for bj in range(nbc):
+            n = 0
+            for i in range(bi * b, min(bi * b + b, gh)):
+                for j in range(bj * b, min(bj * b + b, gw)):
+                    buf[n] = dev[i, j]
+                    n += 1
+            spread[bi, bj] = _quantile(buf, n, q)
+    out = np.full((nbr, nbc), np.nan)
+    vals = np.empty((2 * ring + 1) ** 2)
+    for bi in range(nbr):
+        for bj in range(nbc):
+            n = 0
+            for i in range(max(bi - ring, 0), min(bi + ring + 1, nbr)):
+                for j in range(max(bj - ring, 0), min(bj + ring + 1, nbc)):
+                    if max(abs(i - bi), abs(j - bj)) > guard:
+                        vals[n] = spread[i, j]
+                        n += 1
+            if n:
+                out[bi, bj] = _quantile(vals, n, 0.5)
+    return out
+
+
 def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: float, polarities,
                  mode: str, trials: float, period: float = 0.0, tolerance: float = 0.0):
-    """S1 of one class in the tiles of one band, per polarity (module docstring), and each tile's
-    Background (`tile_backgrounds`, from the class's proxies in both modes). `period` is the
+    """S1 of one class in the tiles of one band, per polarity (module docstring), and the band's
+    BackgroundMap (from the class's first proxy in both modes). `period` is the
     class's yaw symmetry and `tolerance` how far apart (radians) a tile's template azimuths may
     lie from the central tile's and still belong to the same run (the fast mode evaluates each
     survivor with the templates of the runs whose proxy passed it)."""
@@ -969,10 +1152,10 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
     # the background: the first run's proxy contrast at every other centre, in both modes (the
     # fast mode needs its fits only where they pass the screen's)
     first_stat = proxy_grid_statistic(img, proxies[0], rect, fit if mode == "fast" else 0.0)
-    backgrounds = tile_backgrounds([first_stat[1]], rect, tiles, trials)
+    background = BackgroundMap(img, first_stat[1], rect, tiles, trials, float(np.mean(cprep.shapes[0])))
     seeds = []
     if mode == "fast":          # per run, the centres near the peaks of its proxy's screened fit
-        screen = _ScreenMap(img, tiles, backgrounds, rect)
+        screen = _ScreenMap(img, tiles, background, rect)
         for ri, run in enumerate(runs):
             pr, pd = first_stat if ri == 0 else proxy_grid_statistic(img, proxies[ri], rect, fit)
             at = np.flatnonzero(np.abs(pr) >= fit)         # either polarity's fit (judged below)
@@ -998,23 +1181,20 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
                         run_templates(tc.prep, cprep.azimuths, runs, period, tolerance) for ti, tc in enumerate(tiles)]
             own = [[templates[k] for templates in per_tile] for k in range(len(runs))]
             found = _evaluate_runs(img, tiles, screen, seeds, own, rect, t1, polarities)
-        return found, backgrounds
+        return found, background
     for ti, tile in enumerate(tiles):
         r0, r1, c0, c1 = tile.rect
-        bg = backgrounds[ti]
         r, delta = dense_tile(img, tile.prep, tile.rect)
         A = tile.prep.count
         r, delta = np.moveaxis(r, 0, -1).reshape(-1, A), np.moveaxis(delta, 0, -1).reshape(-1, A)
         rr, cc = np.divmod(np.arange((r1 - r0) * (c1 - c0)), c1 - c0)
         for p in polarities:
             a, z1, d = _best(r, delta, p)
-            ok = z1 >= t1
-            if bg is not None:
-                ok &= bg.significance(d, p) >= SIGNIFICANCE_FLOOR
+            ok = (z1 >= t1) & background.significant(rr + r0, cc + c0, d, p, SIGNIFICANCE_FLOOR)
             idx = np.flatnonzero(ok)
             parts[p].append(S1(rr[idx] + r0, cc[idx] + c0, np.full(len(idx), ti), a[idx], z1[idx].astype(np.float32),
                                d[idx]))
-    return {p: S1.concat(v) for p, v in parts.items()}, backgrounds
+    return {p: S1.concat(v) for p, v in parts.items()}, background
 
 
 def _grid_first(evaluate, rows: np.ndarray, cols: np.ndarray, t1: float, polarities):
@@ -1059,7 +1239,7 @@ def _evaluate_union(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap,
     out = {}
     for p in polarities:
         a, z, d = _best(r, delta, p)
-        ok = (z >= t1) & screen.significant(d, t, p, SIGNIFICANCE_FLOOR)
+        ok = (z >= t1) & screen.significant(d, rr - rect[0], cc - rect[2], p, SIGNIFICANCE_FLOOR)
         out[p] = S1(rr[ok], cc[ok], t[ok], a[ok], z[ok].astype(np.float32), d[ok])
     return out
 
@@ -1100,7 +1280,7 @@ def _evaluate_runs(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap, 
         first = np.ones(len(order), bool)
         first[1:] = pixel[order][1:] != pixel[order][:-1]
         best = order[first]
-        ok = (z[best] >= t1) & screen.significant(d[best], t[best], p, SIGNIFICANCE_FLOOR)
+        ok = (z[best] >= t1) & screen.significant(d[best], rr[best], cc[best], p, SIGNIFICANCE_FLOOR)
         best = best[ok]
         best = best[np.lexsort((cc[best], rr[best], t[best]))]
         out[p] = S1(rr[best] + rect[0], cc[best] + rect[2], t[best], a[best], z[best].astype(np.float32), d[best])

@@ -583,11 +583,10 @@ def _contrast_candidates(X, classes, preps, config, frame_pixels):
     for ct, prep in zip(classes, preps):
         tiles = [cs.TileClass((0, M, 0, N), prep)]
         trials = len(prep.layout.group_indices) * frame_pixels / float(prep.shapes[0].prod())
-        s1, (background,) = cs.search_class(img, tiles, 0, ct.t1, config.polarity_codes, config.mode, trials)
+        s1, background = cs.search_class(img, tiles, 0, ct.t1, config.polarity_codes, config.mode, trials)
         for polarity, s in s1.items():
             keep = cluster_s1(s, tiles, config.cluster_factor)
-            expected = background.expected_false_alarms(s.delta[keep], polarity) if background is not None \
-                else np.zeros(len(keep))
+            expected = background.expected_false_alarms(s.rows[keep], s.cols[keep], s.delta[keep], polarity)
             recs, gate = cs.records(img, tiles, s, keep, ct.class_id, ct.t2, polarity, config, expected, share)
             found.append(recs)
             gates.append(gate)

@@ -255,14 +255,10 @@ class DetectorPipeline:
                                          abs((t.rect[2] + t.rect[3]) / 2 - gray.shape[1] / 2) for t in tcs]))
                 prep0 = tcs[central].prep
                 trials = len(prep0.layout.group_indices) * gray.size / float(prep0.shapes[0].prod())
-                found_band, backgrounds = cs.search_class(img, tcs, central, t1, pol, config.mode, trials,
-                                                          self.models[cid].symmetry, self.bank.azimuth_step)
+                found_band, background = cs.search_class(img, tcs, central, t1, pol, config.mode, trials,
+                                                         self.models[cid].symmetry, self.bank.azimuth_step)
                 for p, s1 in found_band.items():
-                    exp = np.zeros(len(s1.rows))
-                    for ti, bg in enumerate(backgrounds):
-                        here = s1.tile == ti
-                        if bg is not None and here.any():
-                            exp[here] = bg.expected_false_alarms(s1.delta[here], p)
+                    exp = background.expected_false_alarms(s1.rows, s1.cols, s1.delta, p)
                     s1.tile = s1.tile + len(members)
                     parts[p].append(s1)
                     expected[p].append(exp)
