@@ -889,7 +889,7 @@ class _ScreenMap:
     """Which tile each window centre of rect belongs to, and its background, for screening
     single centres (rect-relative rows, cols)."""
 
-    def __init__(self, img: FrameImage, tiles: list[TileClass], background: "BackgroundMap", rect):
+    def __init__(self, background: "BackgroundMap"):
         self.index = background.tile_index
         self.background = background
 
@@ -1048,7 +1048,8 @@ def _block_scales(delta, tile_index, tile_centre, tile_scale, stride, block, rin
 @numba.njit(cache=True, nogil=True)
 def _background_at(tile_index, scales, judged, tile_centre, span, rows, cols):
     """BackgroundMap.at_rel: per centre its tile's judged flag and centre, and its tile's and
-    block's spread (blocks `span` pixels across; the last ones take the band's remainder)."""
+    block's spread (blocks `span` pixels across, the last row and column of blocks also holding
+    any centre past the grid's last block)."""
     n = len(rows)
     nbr, nbc = scales.shape[1], scales.shape[2]
     ok = np.empty(n, np.bool_)
@@ -1155,7 +1156,7 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
     background = BackgroundMap(img, first_stat[1], rect, tiles, trials, float(np.mean(cprep.shapes[0])))
     seeds = []
     if mode == "fast":          # per run, the centres near the peaks of its proxy's screened fit
-        screen = _ScreenMap(img, tiles, background, rect)
+        screen = _ScreenMap(background)
         for ri, run in enumerate(runs):
             pr, pd = first_stat if ri == 0 else proxy_grid_statistic(img, proxies[ri], rect, fit)
             at = np.flatnonzero(np.abs(pr) >= fit)         # either polarity's fit (judged below)
