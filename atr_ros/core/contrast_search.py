@@ -51,8 +51,13 @@ from atr_ros.core.types import CANDIDATE_DTYPE
 
 #: A centre's contrast must reach this many background spreads to be in S1.
 SIGNIFICANCE_FLOOR = 3.0
-#: The fast screen keeps centres whose proxy contrast reaches this many spreads.
-SCREEN_SIGNIFICANCE = 2.0
+#: The fast screen keeps centres whose proxy contrast reaches this many spreads (a box's proxy,
+#: the disk all its azimuths cover, sees some of the box in its surround: its contrast a little
+#: under the template's). No candidate under about 7 spreads can be declared within the default
+#: false-alarm budget; on the suite's tuning seeds 1.5, 2.0, 2.5 and 3.0 sweep the same Pd and
+#: ROC areas to two and three decimals, and 2.5 against 2.0 takes a tenth off a nadir frame's
+#: first stage (fewer centres evaluated exactly); half a spread of slack stays.
+SCREEN_SIGNIFICANCE = 2.5
 #: ... and whose proxy correlation reaches t1 less this (the proxy, smaller than a box's or a
 #: truck's silhouette, fits a little worse than the best template does, and it has no top region
 #: where the template's two-region fit gains from one). On the suite's tuning seeds 0.10-0.25
