@@ -104,12 +104,13 @@ def test_a_bad_temperature_is_refused_with_its_name():
 
 
 @pytest.mark.parametrize("bag, classes, tau, rivals", [("ch5_four_frames", ["box", "sphere"], 0.02, True),
-                                                       ("dark_targets", ["box", "sphere", "tractor"], 0.005, True)])
+                                                       ("dark_targets", ["box", "sphere", "tractor"], 0.005, True),
+                                                       ("dark_targets", ["box"], 0.005, False)])
 def test_the_pipeline_scores_carry_the_doubt_and_nothing_else_changes(tmp_path, bag, classes, tau, rivals):
     """Sample bags' frames through the detector as `atr detect` builds it, the posterior on and
     off: the same candidates, z1, z2, classes and declarations; no score higher; where another
     class fitted the place nearly as well (chapter 5's box, a sphere candidate too; a faint dark
-    sphere of dark_targets, undeclared), lower."""
+    sphere of dark_targets, undeclared), lower; with one class, nowhere."""
     from atr_ros.core.params import load_params_file
     from atr_ros.nodes.detector_step import step_from_params_file_values
     from atr_ros.paths import config_path
