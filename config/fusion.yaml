@@ -64,9 +64,9 @@
     # detector's output (the default contrast statistic, no params file) on scenarios the tests do
     # not score it on: the sample bags single_box, boxes_stripe, spheres_truck, tank_tree,
     # ch5_four_frames and dark_targets (all five classes searched) and swarm3 with seed 12 (the
-    # swarm test uses seed 11): 113 frames, 1573 candidates labelled against the ground truth with
-    # the evaluation's matching (388 hits, 1185 false alarms; don't-care left out), 410 present
-    # targets: a logistic fit of the detector's score (atr_ros.core.fusion.calibrate.fit_score_llr)
+    # swarm test uses seed 11): 113 frames, 1282 candidates labelled against the ground truth with
+    # the evaluation's matching (389 hits, 893 false alarms; don't-care left out), 410 present
+    # targets (refitted 24 December after the detector's local background; before: 0.795, 23.8): a logistic fit of the detector's score (atr_ros.core.fusion.calibrate.fit_score_llr)
     # and the fraction of present targets with a candidate. z1_weight serves statistic: pair only
     # (the thesis detector's (z1, z2) fit). Refit after a detector change with (bags from atr
     # simulate + atr detect):
@@ -74,8 +74,8 @@
     evidence:                   # log-odds existence (default)
       statistic: score          # hit LLR = slope * (score - offset) (score), or from w z1 + (1 - w) z2 (pair)
       z1_weight: 0.239          # w of statistic: pair
-      score_offset: 0.795       # the score at which a candidate is as likely a target as clutter
-      score_slope: 23.8         # LLR per unit of score
+      score_offset: 0.789       # the score at which a candidate is as likely a target as clutter
+      score_slope: 21.0         # LLR per unit of score
       max_llr: 4.0              # clip of one frame's LLR
       p_detect: 0.95            # a miss in view adds log(1 - p_d), p_d = p_detect / (1 + (resolution_px / a)^resolution_slope)
       # a = the target's apparent size (f * longer side / slant range, px). NOT fitted: on the 113

@@ -106,11 +106,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     P("evidence.statistic", "score", "what a hit's log-likelihood ratio is computed from: score (the "
       "detector's own score, which weighs each candidate by its significance against its background) or "
       "pair (w * z1 + (1 - w) * z2 with w = z1_weight)", choices=("score", "pair")),
-    P("evidence.score_offset", 0.795, "dual score s0 at which a candidate is as likely a target as not "
+    P("evidence.score_offset", 0.789, "dual score s0 at which a candidate is as likely a target as not "
       "(its log-likelihood ratio is slope * (score - s0))", 0.0, 1.0),
     P("evidence.z1_weight", 0.239, "weight w of z1 in the calibrated score w * z1 + (1 - w) * z2 that a hit's "
       "log-likelihood ratio is computed from (0.5: the detector's default dual score)", 0.0, 1.0),
-    P("evidence.score_slope", 23.8, "log-likelihood ratio per unit of score", 0.0, 1000.0),
+    P("evidence.score_slope", 21.0, "log-likelihood ratio per unit of score", 0.0, 1000.0),
     P("evidence.max_llr", 4.0, "clip of one frame's log-likelihood ratio (hit or miss)", 0.01, 100.0),
     P("evidence.p_detect", 0.95, "probability that a frame whose view covers a target yields a "
       "candidate on it when well resolved (a miss adds log(1 - p_d), p_d = p_detect / (1 + "
