@@ -131,7 +131,7 @@ class FrameImage:
         self._padded_integrals = None
         self._row_sums = None
         self._spectra: dict = {}
-        self.tile_index: dict = {}          # a band's tiles -> each centre's tile (_ScreenMap)
+        self.tile_index: dict = {}          # a band's tiles -> each centre's tile (_tile_index)
 
     def crop(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
         M, N = self.shape
@@ -890,29 +890,6 @@ def _tile_index(img: FrameImage, tiles: list[TileClass], rect) -> np.ndarray:
     return index
 
 
-class _ScreenMap:
-    """Which tile each window centre of rect belongs to, and its background, for screening
-    single centres (rect-relative rows, cols)."""
-
-    def __init__(self, background: "BackgroundMap"):
-        self.index = background.tile_index
-        self.background = background
-
-    def significant(self, delta, rows, cols, polarity: int, spreads: float) -> np.ndarray:
-        """Contrasts reaching `spreads` spreads of their background for a polarity (every one in
-        a tile without a background)."""
-        return self.background.significant_rel(rows, cols, delta, polarity, spreads)
-
-    def passes(self, r, delta, rows, cols, fit: float, polarities) -> np.ndarray:
-        """Centres whose proxy fit reaches `fit` and whose proxy contrast reaches
-        SCREEN_SIGNIFICANCE spreads of their background, for one of the polarities, at window
-        centres (rows, cols) of rect."""
-        out = np.zeros(r.shape, bool)
-        for p in polarities:
-            out |= ((r if p == 0 else -r) >= fit) & self.significant(delta, rows, cols, p, SCREEN_SIGNIFICANCE)
-        return out
-
-
 def _median_and_spread(x: np.ndarray) -> tuple[float, float]:
     """np.median(x) and np.quantile(|x - median|, SPREAD_QUANTILE) / SPREAD_NORMAL, the same
     values (numpy's linear interpolation) from two partitions instead of two sorts' worth of
@@ -1000,18 +977,27 @@ class BackgroundMap:
         block = max(2, int(round(side / 2)))                     # grid points across a block
         stride = BACKGROUND_STRIDE if round(block / BACKGROUND_STRIDE) ** 2 >= LOCAL_MIN_CENTRES else 1
         self.block = stride * max(1, int(round(block / stride)))
-        self.scales = _block_scales(delta, self.tile_index, self.tile_centre, self.tile_scale, stride, self.block,
-                                    LOCAL_RING, LOCAL_GUARD, SPREAD_QUANTILE, SPREAD_NORMAL, LOCAL_WEIGHT)
+        self.local, self.tile_share = _block_scales(delta, self.tile_index, self.tile_centre, self.tile_scale, stride,
+                                                    self.block, LOCAL_RING, LOCAL_GUARD, SPREAD_QUANTILE,
+                                                    SPREAD_NORMAL, LOCAL_WEIGHT)
 
     def at_rel(self, rows, cols):
         """(judged, centre, scale) of the window centres (rect-relative rows, cols)."""
-        return _background_at(self.tile_index, self.scales, self.judged, self.tile_centre, 2 * self.block,
-                              np.asarray(rows, np.int64), np.asarray(cols, np.int64))
+        return _background_at(self.tile_index, self.local, self.tile_share, self.tile_scale, self.judged,
+                              self.tile_centre, 2 * self.block, np.asarray(rows, np.int64), np.asarray(cols, np.int64))
 
     def significant_rel(self, rows, cols, delta, polarity: int, spreads: float) -> np.ndarray:
         """Contrasts at (rect-relative) centres reaching `spreads` spreads for a polarity."""
         judged, centre, scale = self.at_rel(rows, cols)
         return ~judged | (contrast.Background(centre, scale, self.trials).significance(delta, polarity) >= spreads)
+
+    def passes(self, r, delta, rows, cols, fit: float, polarities) -> np.ndarray:
+        """The fast screen at window centres (rows, cols) of rect: a proxy fit r reaching `fit`
+        and a proxy contrast reaching SCREEN_SIGNIFICANCE spreads, for one of the polarities."""
+        out = np.zeros(r.shape, bool)
+        for p in polarities:
+            out |= ((r if p == 0 else -r) >= fit) & self.significant_rel(rows, cols, delta, p, SCREEN_SIGNIFICANCE)
+        return out
 
     def significant(self, rows, cols, delta, polarity: int, spreads: float) -> np.ndarray:
         """`significant_rel` at window centres in frame pixels."""
@@ -1028,9 +1014,9 @@ class BackgroundMap:
 
 @numba.njit(cache=True, nogil=True)
 def _block_scales(delta, tile_index, tile_centre, tile_scale, stride, block, ring, guard, q, normal, weight):
-    """BackgroundMap's spreads per tile and block: the blocks' `_local_spreads` of |delta -
-    its tile's centre| on every stride-th grid point (/ normal), ** weight x the tile's **
-    (1 - weight); the tile's where a block has none."""
+    """BackgroundMap's two factors of a spread: per block, the `_local_spreads` of |delta - its
+    tile's centre| on every stride-th grid point (/ normal) ** weight (NaN where a block has none);
+    per tile, its spread ** (1 - weight)."""
     gh, gw = delta.shape
     sh, sw = -(-gh // stride), -(-gw // stride)
     dev = np.empty((sh, sw))
@@ -1038,25 +1024,20 @@ def _block_scales(delta, tile_index, tile_centre, tile_scale, stride, block, rin
         for j in range(sw):
             dev[i, j] = abs(delta[stride * i, stride * j] - tile_centre[tile_index[2 * stride * i, 2 * stride * j]])
     local = _local_spreads(dev, block // stride, q, ring, guard)
-    nbr, nbc = local.shape
-    own = (local / normal) ** weight
-    out = np.empty((len(tile_scale), nbr, nbc))
+    share = np.empty(len(tile_scale))
     for t in range(len(tile_scale)):
-        share = tile_scale[t] ** (1.0 - weight)
-        for bi in range(nbr):
-            for bj in range(nbc):
-                s = own[bi, bj] * share if np.isfinite(own[bi, bj]) else tile_scale[t]
-                out[t, bi, bj] = max(s, 1e-4)
-    return out
+        share[t] = tile_scale[t] ** (1.0 - weight)
+    return (local / normal) ** weight, share
 
 
 @numba.njit(cache=True, nogil=True)
-def _background_at(tile_index, scales, judged, tile_centre, span, rows, cols):
-    """BackgroundMap.at_rel: per centre its tile's judged flag and centre, and its tile's and
-    block's spread (blocks `span` pixels across, the last row and column of blocks also holding
-    any centre past the grid's last block)."""
+def _background_at(tile_index, local, tile_share, tile_scale, judged, tile_centre, span, rows, cols):
+    """BackgroundMap.at_rel: per centre its tile's judged flag and centre, and its spread: its
+    block's local factor x its tile's share (its tile's spread where the block has none), at
+    least 1e-4. Blocks are `span` pixels across; the last row and column of blocks also hold any
+    centre past the grid's last block."""
     n = len(rows)
-    nbr, nbc = scales.shape[1], scales.shape[2]
+    nbr, nbc = local.shape
     ok = np.empty(n, np.bool_)
     centre = np.empty(n)
     scale = np.empty(n)
@@ -1064,7 +1045,8 @@ def _background_at(tile_index, scales, judged, tile_centre, span, rows, cols):
         t = tile_index[rows[p], cols[p]]
         ok[p] = judged[t]
         centre[p] = tile_centre[t]
-        scale[p] = scales[t, min(rows[p] // span, nbr - 1), min(cols[p] // span, nbc - 1)]
+        v = local[min(rows[p] // span, nbr - 1), min(cols[p] // span, nbc - 1)]
+        scale[p] = max(v * tile_share[t] if np.isfinite(v) else tile_scale[t], 1e-4)
     return ok, centre, scale
 
 
@@ -1161,7 +1143,6 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
     background = BackgroundMap(img, first_stat[1], rect, tiles, trials, float(np.mean(cprep.shapes[0])))
     seeds = []
     if mode == "fast":          # per run, the centres near the peaks of its proxy's screened fit
-        screen = _ScreenMap(background)
         for ri, run in enumerate(runs):
             pr, pd = first_stat if ri == 0 else proxy_grid_statistic(img, proxies[ri], rect, fit)
             at = np.flatnonzero(np.abs(pr) >= fit)         # either polarity's fit (judged below)
@@ -1169,24 +1150,24 @@ def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: floa
             r_at, d_at = pr.ravel()[at], pd.ravel()[at]
             kept = []
             for p in polarities:
-                ok = screen.passes(r_at, d_at, 2 * gi, 2 * gj, fit, (p,))
+                ok = background.passes(r_at, d_at, 2 * gi, 2 * gj, fit, (p,))
                 kept.append(near_peaks(gi[ok], gj[ok], r_at[ok] if p == 0 else -r_at[ok], pr.shape))
             rr, cc = _grid_seeds(np.concatenate([k[0] for k in kept]), np.concatenate([k[1] for k in kept]),
                                  (rect[1] - rect[0], rect[3] - rect[2]))
             if len(rr):
                 r, d = proxy_at(img, proxies[ri], rect, rr, cc, fit)
-                passed = screen.passes(r, d, rr, cc, fit, polarities)
+                passed = background.passes(r, d, rr, cc, fit, polarities)
                 rr, cc = rr[passed], cc[passed]
             seeds.append((rr, cc))
         counts = {t.prep.count for t in tiles}
         if len(counts) == 1 and counts.pop() <= ALL_TEMPLATES_UP_TO:
             # a class of few azimuths: every template of each tile at the union of the runs' seeds
-            found = _evaluate_union(img, tiles, screen, seeds, rect, t1, polarities)
+            found = _evaluate_union(img, tiles, background, seeds, rect, t1, polarities)
         else:       # each run's templates (in each tile, those of its azimuths) at that run's seeds
             per_tile = [[tuple(run) for run in runs] if ti == central else
                         run_templates(tc.prep, cprep.azimuths, runs, period, tolerance) for ti, tc in enumerate(tiles)]
             own = [[templates[k] for templates in per_tile] for k in range(len(runs))]
-            found = _evaluate_runs(img, tiles, screen, seeds, own, rect, t1, polarities)
+            found = _evaluate_runs(img, tiles, background, seeds, own, rect, t1, polarities)
         return found, background
     for ti, tile in enumerate(tiles):
         r0, r1, c0, c1 = tile.rect
@@ -1227,7 +1208,7 @@ def _grid_first(evaluate, rows: np.ndarray, cols: np.ndarray, t1: float, polarit
     return at[order], np.concatenate([r, r2])[order], np.concatenate([delta, delta2])[order]
 
 
-def _evaluate_union(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap, seeds, rect, t1: float,
+def _evaluate_union(img: FrameImage, tiles: list[TileClass], background: BackgroundMap, seeds, rect, t1: float,
                     polarities) -> dict[int, S1]:
     """S1 per polarity from every template of each tile at the union of the runs' seeds (each
     rect-relative (rows, cols)): z1 >= t1 and a contrast of SIGNIFICANCE_FLOOR spreads of the
@@ -1235,7 +1216,7 @@ def _evaluate_union(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap,
     tile."""
     W = rect[3] - rect[2]
     rr, cc = np.divmod(np.unique(np.concatenate([r * W + c for r, c in seeds])), W)
-    t = screen.index[rr, cc]
+    t = background.tile_index[rr, cc]
     order = np.lexsort((cc, rr, t))
     rr, cc, t = rr[order], cc[order], t[order]
     preps = [tc.prep for tc in tiles]
@@ -1245,12 +1226,12 @@ def _evaluate_union(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap,
     out = {}
     for p in polarities:
         a, z, d = _best(r, delta, p)
-        ok = (z >= t1) & screen.significant(d, rr - rect[0], cc - rect[2], p, SIGNIFICANCE_FLOOR)
+        ok = (z >= t1) & background.significant_rel(rr - rect[0], cc - rect[2], d, p, SIGNIFICANCE_FLOOR)
         out[p] = S1(rr[ok], cc[ok], t[ok], a[ok], z[ok].astype(np.float32), d[ok])
     return out
 
 
-def _evaluate_runs(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap, seeds: list[np.ndarray],
+def _evaluate_runs(img: FrameImage, tiles: list[TileClass], background: BackgroundMap, seeds: list[np.ndarray],
                    own: list[list[tuple]], rect, t1: float, polarities) -> dict[int, S1]:
     """S1 per polarity from each azimuth run's templates (`own[run][tile]`: template indices)
     at that run's seeds (rect-relative (rows, cols), raster order), a centre seeded by several
@@ -1261,7 +1242,7 @@ def _evaluate_runs(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap, 
     found: dict[int, list] = {p: [] for p in polarities}
     for run_no, ((rr, cc), subsets) in enumerate(zip(seeds, own)):
         A = max(len(s) for s in subsets)
-        t = screen.index[rr, cc]
+        t = background.tile_index[rr, cc]
         usable = np.array([len(s) > 0 for s in subsets])
         rr, cc, t = rr[usable[t]], cc[usable[t]], t[usable[t]]
         if not len(rr):
@@ -1286,7 +1267,7 @@ def _evaluate_runs(img: FrameImage, tiles: list[TileClass], screen: _ScreenMap, 
         first = np.ones(len(order), bool)
         first[1:] = pixel[order][1:] != pixel[order][:-1]
         best = order[first]
-        ok = (z[best] >= t1) & screen.significant(d[best], rr[best], cc[best], p, SIGNIFICANCE_FLOOR)
+        ok = (z[best] >= t1) & background.significant_rel(rr[best], cc[best], d[best], p, SIGNIFICANCE_FLOOR)
         best = best[ok]
         best = best[np.lexsort((cc[best], rr[best], t[best]))]
         out[p] = S1(rr[best] + rect[0], cc[best] + rect[2], t[best], a[best], z[best].astype(np.float32), d[best])
