@@ -892,20 +892,37 @@ def _tile_index(img: FrameImage, tiles: list[TileClass], rect) -> np.ndarray:
 
 def _median_and_spread(x: np.ndarray) -> tuple[float, float]:
     """np.median(x) and np.quantile(|x - median|, SPREAD_QUANTILE) / SPREAD_NORMAL, the same
-    values (numpy's linear interpolation) from two partitions instead of two sorts' worth of
-    work and numpy's per-call checks (every tile of every class pays them)."""
-    n = x.size
-    mid = ((n - 1) // 2, n // 2)
-    part = np.partition(x, mid)
-    centre = float(part[mid[0]]) if mid[0] == mid[1] else (float(part[mid[0]]) + float(part[mid[1]])) / 2
-    dev = np.abs(x - centre)
-    h = SPREAD_QUANTILE * (n - 1)
+    values (numpy's linear interpolation)."""
+    buf = np.array(x, np.float64).ravel()
+    return _buffer_median_and_spread(buf, buf.size, SPREAD_QUANTILE, SPREAD_NORMAL)
+
+
+@numba.njit(cache=True, nogil=True)
+def _buffer_median_and_spread(buf, n, q, normal):
+    """`_median_and_spread` of buf[:n], which it overwrites: two selections instead of two
+    sorts, numpy's interpolations to the last bit."""
+    m0 = (n - 1) // 2
+    a = _select(buf, n, m0)
+    if n % 2:
+        centre = a
+    else:
+        b = buf[m0 + 1]
+        for i in range(m0 + 2, n):
+            b = min(b, buf[i])
+        centre = (a + b) / 2
+    for i in range(n):
+        buf[i] = abs(buf[i] - centre)
+    h = q * (n - 1)
     lo = int(h)
-    hi = min(lo + 1, n - 1)
-    part = np.partition(dev, (lo, hi))
-    a, b, t = float(part[lo]), float(part[hi]), h - lo
-    q = a + (b - a) * t if t < 0.5 else b - (b - a) * (1 - t)
-    return centre, q / SPREAD_NORMAL
+    a = _select(buf, n, lo)
+    b = a
+    if lo + 1 < n:
+        b = buf[lo + 1]
+        for i in range(lo + 2, n):
+            b = min(b, buf[i])
+    t = h - lo
+    spread = a + (b - a) * t if t < 0.5 else b - (b - a) * (1 - t)
+    return centre, spread / normal
 
 
 #: A tile's background is measured on every BACKGROUND_STRIDE-th point of the every-other-centre
@@ -923,18 +940,45 @@ def tile_backgrounds(deltas: list[np.ndarray], rect, tiles: list[TileClass], tri
     the class's proxy contrasts over the tile's window centres (`deltas`: on every other row and
     column of rect; BACKGROUND_STRIDE of them), the proxies pooled. None for a tile with fewer
     than BACKGROUND_MIN_CENTRES centres."""
-    out = []
-    for tile in tiles:
-        grid = _grid_sub(tile.rect, rect)
-        sub = np.concatenate([d[grid][::BACKGROUND_STRIDE, ::BACKGROUND_STRIDE].ravel() for d in deltas])
-        if sub.size < BACKGROUND_MIN_CENTRES:
-            sub = np.concatenate([d[grid].ravel() for d in deltas])
-        if sub.size < BACKGROUND_MIN_CENTRES:
-            out.append(None)
+    grids = [_grid_sub(tile.rect, rect) for tile in tiles]
+    bounds = np.array([(g[0].start, g[0].stop, g[1].start, g[1].stop) for g in grids], np.int64).reshape(-1, 4)
+    stack = np.stack([np.asarray(d, np.float64) for d in deltas])
+    centre, scale, ok = _tile_medians_and_spreads(stack, bounds, BACKGROUND_STRIDE, BACKGROUND_MIN_CENTRES,
+                                                  SPREAD_QUANTILE, SPREAD_NORMAL)
+    return [contrast.Background(float(c), max(float(v), 1e-4), trials) if k else None
+            for c, v, k in zip(centre, scale, ok)]
+
+
+@numba.njit(cache=True, nogil=True)
+def _tile_medians_and_spreads(deltas, bounds, stride, min_centres, q, normal):
+    """`tile_backgrounds`' median and spread per tile (grid rows bounds[t, 0]:bounds[t, 1],
+    columns bounds[t, 2]:bounds[t, 3] of every proxy's grid): on every stride-th grid point,
+    or all where those are fewer than min_centres; ok False where all are too."""
+    n_tiles = bounds.shape[0]
+    centre = np.zeros(n_tiles)
+    scale = np.ones(n_tiles)
+    ok = np.zeros(n_tiles, np.bool_)
+    gh, gw = deltas.shape[1], deltas.shape[2]
+    buf = np.empty(deltas.size)
+    for t in range(n_tiles):
+        i0, i1 = max(bounds[t, 0], 0), min(bounds[t, 1], gh)
+        j0, j1 = max(bounds[t, 2], 0), min(bounds[t, 3], gw)
+        if i1 <= i0 or j1 <= j0:
             continue
-        centre, scale = _median_and_spread(sub)
-        out.append(contrast.Background(centre, max(scale, 1e-4), trials))
-    return out
+        step = stride
+        if deltas.shape[0] * (-(-(i1 - i0) // stride)) * (-(-(j1 - j0) // stride)) < min_centres:
+            step = 1
+        n = 0
+        for d in range(deltas.shape[0]):
+            for i in range(i0, i1, step):
+                for j in range(j0, j1, step):
+                    buf[n] = deltas[d, i, j]
+                    n += 1
+        if n < min_centres:
+            continue
+        centre[t], scale[t] = _buffer_median_and_spread(buf, n, q, normal)
+        ok[t] = True
+    return centre, scale, ok
 
 
 #: A centre's background spread is its tile's and its neighbourhood's (a CFAR's training cells
