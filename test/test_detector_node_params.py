@@ -183,3 +183,25 @@ def test_pipeline_health_counts_and_reports():
     assert h.status().level == h.status().WARN                # problems within the window
     arr = h.array(Header())
     assert arr.status[0].hardware_id == "/uav1"
+
+
+def _faults_of_a_frame_like_burst() -> int:
+    """Page faults of allocating, touching and freeing five 8 MiB arrays, as a frame does."""
+    import resource
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    arrays = [np.ones(1 << 20) for _ in range(5)]
+    del arrays
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+
+def test_building_a_step_keeps_the_memory_a_frame_frees_for_the_next_one(models):
+    """After a 12 MiB block's free, glibc serves smaller blocks from its heap and hands back
+    to the kernel what lies free at its top beyond 24 MiB: of a burst of 40 MiB of short-lived
+    arrays, some 1,500 pages were faulted in again every time. A step (keep_freed_memory) keeps
+    them."""
+    make_step(models[0])
+    big = np.ones(3 << 19)
+    del big
+    _faults_of_a_frame_like_burst()
+    faults = [_faults_of_a_frame_like_burst() for _ in range(3)]
+    assert max(faults) < 100, faults

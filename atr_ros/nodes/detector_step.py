@@ -9,6 +9,7 @@ and a message they log — nothing here can take the node down.
 """
 from __future__ import annotations
 
+import ctypes
 import functools
 import threading
 import time
@@ -44,6 +45,28 @@ def blas_controller() -> ThreadpoolController:
     """The process's thread pools (BLAS, OpenMP), found once: threadpoolctl's
     threadpool_limits looks them up again on every call, some 2.5 ms per frame."""
     return ThreadpoolController()
+
+
+#: glibc's mallopt parameters (malloc.h) and its largest mmap threshold on 64-bit machines
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_MMAP_THRESHOLD_MAX = 32 * 1024 * 1024
+
+
+@functools.cache
+def keep_freed_memory() -> bool:
+    """Make the process keep the memory its frames free for the next frame, as ROS 2's real-time
+    guide has nodes do: glibc's heap is never trimmed, and blocks up to 32 MiB come from it
+    instead of fresh mmap pages. A frame allocates the same few-MiB arrays every time; handing
+    them back to the kernel only to fault them in again page by page cost a third of a nadir
+    frame here (3,600 page faults a frame). True where it took effect; False where the C
+    library is not glibc (then nothing changes)."""
+    try:
+        mallopt = ctypes.CDLL("libc.so.6").mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    held = mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_MAX) == 1
+    return mallopt(_M_TRIM_THRESHOLD, -1) == 1 and held
 
 
 #: parameters whose new value is applied to a running pipeline (the others are read_only)
@@ -127,6 +150,7 @@ class DetectorFrameStep:
 
     def __init__(self, pipeline: DetectorPipeline, world_frame: str = "map", max_pose_age: float = 0.1,
                  camera_mount=None, pose_capacity: int = 256, camera_capacity: int = 64):
+        keep_freed_memory()
         self.pipeline = pipeline
         self.world_frame = world_frame
         self.max_pose_age = float(max_pose_age)
