@@ -320,6 +320,26 @@ def test_the_background_s_median_and_spread_are_numpy_s():
         assert cs._median_and_spread(x) == (centre, spread)
 
 
+def test_the_order_statistics_behind_the_background_are_exact_with_ties_and_heavy_atoms():
+    from atr_ros.core import contrast_search as cs
+    rng = np.random.default_rng(11)
+    for n in (1, 2, 3, 25, 64, 1000, 3001):
+        for x in (rng.normal(size=n) * 0.02, np.round(rng.normal(size=n), 1), rng.exponential(size=n) ** 3,
+                  np.where(rng.random(n) < 0.6, 0.25, rng.random(n)), np.full(n, 0.1)):
+            want = np.sort(x)
+            for k in {0, n // 4, (n - 1) // 2, n - 1}:
+                kept = x.copy()
+                assert cs._order_pair(x, n, k) == (want[k], want[min(k + 1, n - 1)])
+                assert np.array_equal(x, kept)                  # read, not rearranged
+    ranks = np.round(np.abs(rng.normal(size=(9, 13))), 1)       # many ties
+    got = cs._ring_medians(ranks, 2, 0)
+    for i in range(9):
+        for j in range(13):
+            near = [ranks[a, c] for a in range(max(i - 2, 0), min(i + 3, 9)) for c in range(max(j - 2, 0), min(j + 3, 13))
+                    if max(abs(a - i), abs(c - j)) > 0]
+            assert got[i, j] == pytest.approx(np.median(near), rel=1e-12)
+
+
 def test_a_tile_s_background_is_measured_on_every_fourth_centre_or_every_other_in_a_small_tile():
     from atr_ros.core import contrast_search as cs
     rng = np.random.default_rng(8)

@@ -899,30 +899,65 @@ def _median_and_spread(x: np.ndarray) -> tuple[float, float]:
 
 @numba.njit(cache=True, nogil=True)
 def _buffer_median_and_spread(buf, n, q, normal):
-    """`_median_and_spread` of buf[:n], which it overwrites: two selections instead of two
-    sorts, numpy's interpolations to the last bit."""
+    """`_median_and_spread` of buf[:n], which it overwrites: numpy's interpolations of exact
+    order statistics (`_order_pair`), to the last bit."""
     m0 = (n - 1) // 2
-    a = _select(buf, n, m0)
-    if n % 2:
-        centre = a
-    else:
-        b = buf[m0 + 1]
-        for i in range(m0 + 2, n):
-            b = min(b, buf[i])
-        centre = (a + b) / 2
+    a, b = _order_pair(buf, n, m0)
+    centre = a if n % 2 else (a + b) / 2
     for i in range(n):
         buf[i] = abs(buf[i] - centre)
     h = q * (n - 1)
     lo = int(h)
-    a = _select(buf, n, lo)
-    b = a
-    if lo + 1 < n:
-        b = buf[lo + 1]
-        for i in range(lo + 2, n):
-            b = min(b, buf[i])
+    a, b = _order_pair(buf, n, lo)
     t = h - lo
     spread = a + (b - a) * t if t < 0.5 else b - (b - a) * (1 - t)
     return centre, spread / normal
+
+
+@numba.njit(cache=True, nogil=True)
+def _order_pair(a, n, k):
+    """The k-th and (k + 1)-th smallest of a[:n] (the k-th twice where k + 1 = n), a unchanged:
+    the values counted into about n / 2 buckets of equal width between their extremes (bucket
+    order is value order), then only the bucket holding the k-th is selected in; branches the
+    processor predicts, where a selection over all n mispredicts half its comparisons."""
+    lo = a[0]
+    hi = a[0]
+    for i in range(1, n):
+        lo = min(lo, a[i])
+        hi = max(hi, a[i])
+    if not hi > lo:
+        return lo, lo
+    nb = max(n // 2, 1)
+    scale = (nb - 1) / (hi - lo)
+    counts = np.zeros(nb + 1, np.int64)
+    lowest = np.full(nb + 1, np.inf)
+    for i in range(n):
+        j = int((a[i] - lo) * scale)
+        counts[j] += 1
+        lowest[j] = min(lowest[j], a[i])
+    before = 0
+    j = 0
+    while before + counts[j] <= k:
+        before += counts[j]
+        j += 1
+    m = counts[j]
+    sub = np.empty(m)
+    c = 0
+    for i in range(n):
+        if int((a[i] - lo) * scale) == j:
+            sub[c] = a[i]
+            c += 1
+    r = k - before
+    first = _select(sub, m, r)
+    if r + 1 < m:
+        second = sub[r + 1]
+        for i in range(r + 2, m):
+            second = min(second, sub[i])
+        return first, second
+    j += 1
+    while j <= nb and counts[j] == 0:
+        j += 1
+    return first, (lowest[j] if j <= nb else first)
 
 
 #: A tile's background is measured on every BACKGROUND_STRIDE-th point of the every-other-centre
@@ -1121,20 +1156,6 @@ def _select(a, n, k):
 
 
 @numba.njit(cache=True, nogil=True)
-def _quantile(a, n, q):
-    """numpy's quantile (linear interpolation) of a[:n], which it rearranges."""
-    h = q * (n - 1)
-    lo = int(h)
-    v = _select(a, n, lo)
-    if lo + 1 >= n:
-        return v
-    w = a[lo + 1]
-    for i in range(lo + 2, n):
-        w = min(w, a[i])
-    return v + (w - v) * (h - lo)
-
-
-@numba.njit(cache=True, nogil=True)
 def _local_spreads(dev, b, q, ring, guard):
     """Per b x b block of dev: the q-quantile (numpy's linear interpolation) of its values; then
     per block the median of those of the blocks within `ring` blocks (Chebyshev distance) beyond
@@ -1150,20 +1171,72 @@ def _local_spreads(dev, b, q, ring, guard):
                 for j in range(bj * b, min(bj * b + b, gw)):
                     buf[n] = dev[i, j]
                     n += 1
-            spread[bi, bj] = _quantile(buf, n, q)
+            h = q * (n - 1)
+            lo = int(h)
+            v, w = _order_pair(buf, n, lo)
+            spread[bi, bj] = v + (w - v) * (h - lo)
+    return _ring_medians(spread, ring, guard)
+
+
+@numba.njit(cache=True, nogil=True)
+def _ring_medians(spread, ring, guard):
+    """Per block, the median (numpy's) of the values of the blocks within `ring` blocks
+    (Chebyshev distance) beyond `guard` (NaN where there are none): the values ranked once,
+    each block's ring marked in a bitmap of ranks, its two middle ranks counted off the bitmap."""
+    nbr, nbc = spread.shape
+    flat = spread.ravel()
+    order = np.argsort(flat)
+    ranked = flat[order]
+    rank = np.empty(flat.size, np.int64)
+    for i in range(flat.size):
+        rank[order[i]] = i
+    words = np.zeros((flat.size + 63) // 64, np.uint64)
     out = np.full((nbr, nbc), np.nan)
-    vals = np.empty((2 * ring + 1) ** 2)
     for bi in range(nbr):
         for bj in range(nbc):
+            words[:] = 0
             n = 0
             for i in range(max(bi - ring, 0), min(bi + ring + 1, nbr)):
                 for j in range(max(bj - ring, 0), min(bj + ring + 1, nbc)):
                     if max(abs(i - bi), abs(j - bj)) > guard:
-                        vals[n] = spread[i, j]
+                        r = rank[i * nbc + j]
+                        words[r >> 6] |= np.uint64(1) << np.uint64(r & 63)
                         n += 1
             if n:
-                out[bi, bj] = _quantile(vals, n, 0.5)
+                h = 0.5 * (n - 1)
+                lo = int(h)
+                v = ranked[_nth_set_bit(words, lo)]
+                if lo + 1 >= n:
+                    out[bi, bj] = v
+                else:
+                    w = ranked[_nth_set_bit(words, lo + 1)]
+                    out[bi, bj] = v + (w - v) * (h - lo)
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _popcount(x):
+    x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
+    x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
+    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+    return int((x * np.uint64(0x0101010101010101)) >> np.uint64(56))
+
+
+@numba.njit(cache=True, nogil=True)
+def _nth_set_bit(words, k):
+    """The position of the k-th (from 0) set bit of the bitmap `words`."""
+    for w in range(len(words)):
+        c = _popcount(words[w])
+        if k < c:
+            x = words[w]
+            for _ in range(k):
+                x &= x - np.uint64(1)           # clear the lowest set bit
+            b = 0
+            while not (x >> np.uint64(b)) & np.uint64(1):
+                b += 1
+            return w * 64 + b
+        k -= c
+    return -1
 
 
 def search_class(img: FrameImage, tiles: list[TileClass], central: int, t1: float, polarities,
