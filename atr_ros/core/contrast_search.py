@@ -684,12 +684,19 @@ def proxies_of(prep: PreparedClass) -> list[Proxy]:
 def run_templates(prep: PreparedClass, azimuths: np.ndarray, runs: list, period: float, tolerance: float) -> list:
     """Per run (indices into `azimuths`, the central tile's), the templates of `prep` (another
     tile's) whose azimuth lies within `tolerance` of one of the run's azimuths, modulo the
-    class's symmetry period (0: every template)."""
+    class's symmetry period (0: every template); kept on the class's layout, for the views
+    held frame after frame."""
     if period <= 0 or prep.count == 1:
         return [tuple(range(prep.count))] * len(runs)
-    diff = np.abs(np.remainder(prep.azimuths[:, None] - azimuths[None, :] + period / 2, period) - period / 2)
-    near = diff <= tolerance
-    return [tuple(int(a) for a in np.flatnonzero(near[:, run].any(axis=1))) for run in runs]
+    key = ("run_templates", np.asarray(azimuths, np.float64).tobytes(), tuple(tuple(run) for run in runs),
+           float(period), float(tolerance))
+    cache = prep.layout.derived
+    hit = cache.get(key)
+    if hit is None:
+        diff = np.abs(np.remainder(prep.azimuths[:, None] - azimuths[None, :] + period / 2, period) - period / 2)
+        near = diff <= tolerance
+        hit = cache[key] = [tuple(int(a) for a in np.flatnonzero(near[:, run].any(axis=1))) for run in runs]
+    return list(hit)
 
 
 def proxy_grid_sums(img: FrameImage, proxy: Proxy, rect) -> np.ndarray:
