@@ -48,11 +48,11 @@ from atr_ros.paths import config_path
 from atr_ros.tools.procs import ProcessGroup, venv_bin
 
 DEFAULT_SCENARIO = ("scenarios", "swarm3.yaml")
-#: playback speed: three detectors sharing 2 cores take 2-5 s per 640x480 frame each (the
-#: orbiting UAV the longest: its view, hence its templates, keeps changing) and drop the frames
-#: that arrive meanwhile. At x0.1 a UAV's 3 Hz frames come every 3.3 s: swarm3's 10 s play in
-#: 100 s and 80 to 90 % of the frames are processed (x0.2: about 55 %)
-DEFAULT_RATE = 0.1
+#: playback speed: three detectors sharing 2 cores drop the frames that arrive while they are
+#: busy, the longest with a UAV's first frame (its templates rendered). At x0.2 a UAV's 3 Hz
+#: frames come every 1.7 s and swarm3's 10 s play in 50 s: 90, 90 and 89 of 90 frames processed
+#: in three runs here (x0.3: 82 of 90, x0.5: 81 of 90)
+DEFAULT_RATE = 0.2
 #: comparison run by `atr evaluate` on the same frames unless --compare says otherwise: the
 #: thesis' single statistic (about 10 s per 640x480 frame here), and only up to this many frames
 DEFAULT_COMPARE = ("single",)
