@@ -939,7 +939,7 @@ def _order_pair(a, n, k):
     counts = np.zeros(nb + 1, np.int64)
     lowest = np.full(nb + 1, np.inf)
     for i in range(n):
-        j = int((a[i] - lo) * scale)
+        j = _bucket(a[i], lo, scale, nb)
         counts[j] += 1
         lowest[j] = min(lowest[j], a[i])
     before = 0
@@ -951,7 +951,7 @@ def _order_pair(a, n, k):
     sub = np.empty(m)
     c = 0
     for i in range(n):
-        if int((a[i] - lo) * scale) == j:
+        if _bucket(a[i], lo, scale, nb) == j:
             sub[c] = a[i]
             c += 1
     r = k - before
@@ -965,6 +965,13 @@ def _order_pair(a, n, k):
     while j <= nb and counts[j] == 0:
         j += 1
     return first, (lowest[j] if j <= nb else first)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _bucket(x, lo, scale, nb):
+    """`_order_pair`'s bucket of x, within [0, nb] whatever x is (a NaN's is undefined, but in
+    range)."""
+    return min(max(int((x - lo) * scale), 0), nb)
 
 
 #: A tile's background is measured on every BACKGROUND_STRIDE-th point of the every-other-centre
