@@ -62,6 +62,13 @@ def test_bench_bag_times_every_stage_of_the_pipeline_the_node_runs():
     r2 = json.loads(two.stdout)
     assert r2["namespaces"] == ["/uav2"] and r2["frames"] == 1 and r2["warmup_frames"] == 0
     assert r["search_workers"] == 1 and r2["search_workers"] == 1
+    # each of uav2's 3 images processed 3 times in turn: the first processing its warm-up, 8 timed
+    held = subprocess.run([ATR, "bench", "--bag", BAG, "--ns", "uav2", "--repeat", "3", "--json", "--quiet"],
+                          capture_output=True, text=True, timeout=300)
+    assert held.returncode == 0, held.stderr
+    rh = json.loads(held.stdout)
+    assert rh["repeat"] == 3 and rh["warmup_frames"] == 1 and rh["frames"] == 8
+    assert "each image 3 times" in bag_table(rh)
     if len(os.sched_getaffinity(0)) >= 2:
         both = subprocess.run([ATR, "bench", "--bag", BAG, "--ns", "uav2", "--frames", "1", "--warmup", "0",
                                "--threads", "2", "--json", "--quiet"], capture_output=True, text=True, timeout=300)
@@ -80,6 +87,8 @@ def test_bench_bag_refuses_what_it_cannot_run(tmp_path):
                        (["--bag", BAG, "--seconds", "3", "--seed", "2"], "--seed, --seconds do not apply to --bag "
                                                                          "without --live"),
                        (["--live", "--bag", BAG, "--threads", "2"], "--threads does not apply to --live"),
+                       (["--live", "--bag", BAG, "--repeat", "2"], "--repeat does not apply to --live"),
+                       (["--bag", BAG, "--repeat", "0"], "--repeat must be at least 1"),
                        (["--live", "--bag", BAG, "--ns", "uav1", "uav2"], "--live times one namespace")):
         out = subprocess.run([ATR, "bench", *args], capture_output=True, text=True, timeout=60)
         assert out.returncode == 2 and line in out.stderr and len(out.stderr.strip().splitlines()) == 1, args

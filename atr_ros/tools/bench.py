@@ -219,9 +219,10 @@ def format_table(r: dict) -> str:
 
 #: The options each way of running the bench reads, and the defaults of those given none.
 MODE_OPTIONS = {"fixed": ("frames", "exhaustive_frames", "seed"),
-                "bag": ("frames", "params", "targets", "ns", "warmup", "threads", "quiet"),
+                "bag": ("frames", "params", "targets", "ns", "warmup", "threads", "repeat", "quiet"),
                 "live": ("params", "targets", "ns", "rate", "seconds", "quiet")}
-MODE_DEFAULTS = {"exhaustive_frames": 3, "seed": 7, "warmup": 1, "threads": 1, "rate": 10.0, "seconds": 20.0}
+MODE_DEFAULTS = {"exhaustive_frames": 3, "seed": 7, "warmup": 1, "threads": 1, "repeat": 1, "rate": 10.0,
+                 "seconds": 20.0}
 _MODE_NAMES = {"fixed": "the fixed benchmark (no --bag)", "bag": "--bag without --live", "live": "--live"}
 
 
@@ -256,6 +257,9 @@ def main(argv: list[str]) -> int:
                     help="with --bag: first frames of each namespace timed apart (default 1)")
     ap.add_argument("--threads", type=int,
                     help="with --bag: CPUs, BLAS and FFT threads (default 1: one core)")
+    ap.add_argument("--repeat", type=int,
+                    help="with --bag: process each image this many times in turn, each timed as a frame: a "
+                         "view held frame after frame, as in flight (default 1)")
     ap.add_argument("--live", action="store_true",
                     help="with --bag: time a real detector process over DDS instead, image stamp to detections "
                          "received, one namespace's frames looped at --rate (atr_ros.tools.bench_live)")
@@ -278,9 +282,9 @@ def main(argv: list[str]) -> int:
         if getattr(args, name) is None:
             setattr(args, name, default)
     if args.frames is not None and args.frames < 1 or args.exhaustive_frames < 1 or args.warmup < 0 \
-            or args.threads < 1:
-        print("atr bench: --frames, --exhaustive-frames and --threads must be at least 1, --warmup at least 0",
-              file=sys.stderr)
+            or args.threads < 1 or args.repeat < 1:
+        print("atr bench: --frames, --exhaustive-frames, --threads and --repeat must be at least 1, --warmup at "
+              "least 0", file=sys.stderr)
         return 2
     if args.live:
         if args.bag is None:
@@ -293,7 +297,7 @@ def main(argv: list[str]) -> int:
         from atr_ros.tools import bench_bag
         try:
             result = bench_bag.run_bag_benchmark(args.bag, args.params, args.targets, args.ns, args.frames,
-                                                 args.warmup, args.threads, quiet=args.quiet)
+                                                 args.warmup, args.threads, quiet=args.quiet, repeat=args.repeat)
         except (BagError, ValueError, OSError) as e:
             print(f"atr bench: {e}", file=sys.stderr)
             return 1

@@ -4,7 +4,10 @@ Every namespace's messages go through the same `DetectorFrameStep` and input ord
 `atr detect` (and the node): per image the decode, the view (camera_info, pose, geometry
 checks), the pipeline's stages (`atr_ros.core.pipeline.STAGES`) and the output messages
 (detections and markers built and serialized as the node publishes them). The first
-`--warmup` frames of each namespace (templates rendered for new views) are timed apart.
+`--warmup` frames of each namespace (templates rendered for new views) are timed apart. With
+`--repeat N` each image is processed N times in turn, each time timed as a frame: a view held
+frame after frame, as in flight, where a bag's namespaces of a few frames each would time mostly
+a view's second frame.
 Between the frames the FFT floor is measured under the same load and thread limits: one rfft2 of
 the frame and one irfft2 per class, float32, at the frame size. The run is pinned to `--threads`
 CPUs (the first ones this process may use) with as many BLAS and scipy.fft threads; with more
@@ -30,9 +33,9 @@ def _percentile(values, q: float) -> float:
 class _BenchRun(DetectRun):
     """`atr detect`'s run with each frame timed and its messages serialized instead of written."""
 
-    def __init__(self, args, warmup: int, max_frames: int | None, threads: int | None = None):
+    def __init__(self, args, warmup: int, max_frames: int | None, threads: int | None = None, repeat: int = 1):
         super().__init__(args)
-        self.warmup, self.max_frames, self.threads = warmup, max_frames, threads
+        self.warmup, self.max_frames, self.threads, self.repeat = warmup, max_frames, threads, repeat
         self.frames: list[dict] = []              # timed frames (after each namespace's warm-up)
         self.first: list[dict] = []               # warm-up frames
         self.floor_s: list[float] = []
@@ -46,16 +49,23 @@ class _BenchRun(DetectRun):
                 run.step.pipeline.set_workers(self.threads)
 
     def _process(self, writer, run, msg, log_time: int) -> None:
+        for _ in range(self.repeat):
+            if not self._process_once(run, msg):
+                return
+
+    def _process_once(self, run, msg) -> bool:
+        """One timed processing of an image; False when it is not processed (skipped, or the
+        frames to time are done)."""
         from rclpy.serialization import serialize_message
         from atr_ros.nodes.detector_step import SkipFrame
         if self.max_frames is not None and len(self.frames) >= self.max_frames:
-            return
+            return False
         c0, t0 = time.process_time(), time.perf_counter()
         try:
             result = run.step.process_image(msg)
         except SkipFrame as e:
             run.skipped[e.reason] = run.skipped.get(e.reason, 0) + 1
-            return
+            return False
         t1 = time.perf_counter()
         serialize_message(run.step.detections_message(result))
         serialize_message(run.step.markers_message(result))
@@ -70,6 +80,7 @@ class _BenchRun(DetectRun):
         run.processed += 1
         self._floor(result.gray.shape, len(run.step.pipeline.models))
         self._progress()
+        return True
 
     def _floor(self, shape, n_classes: int) -> None:
         from atr_ros.tools.bench import fft_floor
@@ -103,7 +114,7 @@ def _pin(threads: int) -> list[int]:
 
 def run_bag_benchmark(bag: str, params: str | None = None, targets: str | None = None,
                       namespaces: list[str] | None = None, frames: int | None = None, warmup: int = 1,
-                      threads: int = 1, quiet: bool = True) -> dict:
+                      threads: int = 1, quiet: bool = True, repeat: int = 1) -> dict:
     """The numbers of `atr bench --bag` (see the module docstring). Raises BagError or
     ValueError for a bag, params or targets file the detector refuses."""
     import scipy.fft as sfft
@@ -115,7 +126,7 @@ def run_bag_benchmark(bag: str, params: str | None = None, targets: str | None =
         argv = [bag, "-o", os.path.join(tmp, "out.mcap")] + (["--params", params] if params else []) \
             + (["--targets", targets] if targets else []) + (["--ns", *namespaces] if namespaces else []) \
             + (["--quiet"] if quiet else [])
-        run = _BenchRun(detect_args(argv), warmup, frames, threads if threads > 1 else None)
+        run = _BenchRun(detect_args(argv), warmup, frames, threads if threads > 1 else None, repeat)
         with threadpool_limits(limits=threads), sfft.set_workers(threads):
             run.run()
     if not quiet:
@@ -133,7 +144,7 @@ def run_bag_benchmark(bag: str, params: str | None = None, targets: str | None =
                   "share": float(np.mean([f[k] for f in timed])) / mean_total} for k in names}
     median = stats.median(totals)
     return {
-        "bag": str(bag), "params": params, "threads": threads, "cpus": cpus,
+        "bag": str(bag), "params": params, "threads": threads, "cpus": cpus, "repeat": repeat,
         "namespaces": sorted(run.runs), "frame": list(timed[0]["shape"][::-1]),
         "classes": [m.name for m in next(iter(run.runs.values())).step.pipeline.models],
         "search_workers": next(iter(run.runs.values())).step.pipeline.workers,
@@ -156,7 +167,8 @@ def run_bag_benchmark(bag: str, params: str | None = None, targets: str | None =
 
 def format_table(r: dict) -> str:
     w, h = r["frame"]
-    lines = [f"atr bench --bag {r['bag']}: {r['frames']} frames of {w}x{h} ({', '.join(r['namespaces'])}), "
+    held = f", each image {r['repeat']} times" if r.get("repeat", 1) > 1 else ""
+    lines = [f"atr bench --bag {r['bag']}: {r['frames']} frames of {w}x{h}{held} ({', '.join(r['namespaces'])}), "
              f"classes {', '.join(r['classes'])}, params {r['params'] or '(defaults)'}, "
              f"{r['threads']} thread(s) on CPU {','.join(map(str, r['cpus'])) or '?'}, "
              f"{r['search_workers']} search worker(s)",
