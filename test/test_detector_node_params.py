@@ -2,6 +2,8 @@
 step (camera mount, pose matching, camera_info by stamp), diagnostics counters."""
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 from std_msgs.msg import Header
@@ -205,3 +207,14 @@ def test_building_a_step_keeps_the_memory_a_frame_frees_for_the_next_one(models)
     _faults_of_a_frame_like_burst()
     faults = [_faults_of_a_frame_like_burst() for _ in range(3)]
     assert max(faults) < 100, faults
+
+
+def test_glibc_s_own_settings_in_the_environment_are_left_as_the_user_made_them():
+    import subprocess
+    import sys
+    probe = "from atr_ros.nodes.detector_step import keep_freed_memory; print(keep_freed_memory())"
+    for env, want in (({}, "True"), ({"MALLOC_TRIM_THRESHOLD_": "131072"}, "False"),
+                      ({"MALLOC_MMAP_THRESHOLD_": "131072"}, "False")):
+        out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120,
+                             env={**{k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}, **env})
+        assert out.returncode == 0 and out.stdout.strip() == want, (env, out.stdout, out.stderr)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import os
 import threading
 import time
 from collections import OrderedDict
@@ -58,8 +59,12 @@ def keep_freed_memory() -> bool:
     guide has nodes do: glibc's heap is never trimmed, and blocks up to 32 MiB come from it
     instead of fresh mmap pages. A frame allocates the same few-MiB arrays every time; handing
     them back to the kernel only to fault them in again page by page cost a third of a nadir
-    frame here (3,600 page faults a frame). True where it took effect; False where the C
-    library is not glibc (then nothing changes)."""
+    frame here (3,600 page faults a frame). The process's resident memory stays at its peak.
+    True where it took effect; False where the C library is not glibc, or where the environment
+    sets glibc's own MALLOC_TRIM_THRESHOLD_ or MALLOC_MMAP_THRESHOLD_ (the user's choice stands):
+    then nothing changes."""
+    if any(name in os.environ for name in ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_")):
+        return False
     try:
         mallopt = ctypes.CDLL("libc.so.6").mallopt
     except (OSError, AttributeError):
