@@ -347,7 +347,7 @@ def test_a_tile_s_background_is_measured_on_every_fourth_centre_or_every_other_i
     delta = rng.normal(0.1, 0.02, (100, 150))           # the every-other-centre grid of rect
     tiles = [cs.TileClass((0, 120, 0, 300), None), cs.TileClass((120, 140, 0, 40), None),
              cs.TileClass((140, 150, 0, 20), None)]
-    big, small, tiny = cs.tile_backgrounds([delta], rect, tiles, 10.0)
+    big, small, tiny = cs.tile_backgrounds(delta, rect, tiles, 10.0)
     centre, spread = cs._median_and_spread(delta[0:60, :][::2, ::2].ravel())
     assert (big.centre, big.scale) == (centre, spread)
     # 10 x 20 grid centres: 50 on every fourth centre, too few; all 200 of the grid
