@@ -45,7 +45,7 @@ import numba
 import numpy as np
 import scipy.fft as sfft
 
-from atr_ros.core import contrast, search
+from atr_ros.core import contrast, outline, search
 from atr_ros.core.search import PreparedClass
 from atr_ros.core.types import CANDIDATE_DTYPE
 
@@ -1451,3 +1451,91 @@ def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, c
         rec["declared"] = declared
         gate[j] = float(prep.shapes[a].sum())
     return out, gate
+
+
+#: Outline matches (`atr_ros.core.outline`) under this are not outline candidates: on the suite's
+#: tuning frames the background's strongest outline peaks lie at 0.6-0.7 (stripe ends and
+#: corners), a target's own outline at 0.8-1.0.
+OUTLINE_FLOOR = 0.5
+#: An outline candidate scores its outline match less this: an outline whose region does not
+#: stand out of its surround (else the region search has found it) is weaker evidence than a
+#: region that does; with 0.1 on the suite's tuning seeds the outline candidates rank under the
+#: region candidates of the same frames that are targets, above their false alarms.
+OUTLINE_DISCOUNT = 0.1
+
+
+def outline_kernels(prep: PreparedClass):
+    """The class's outline kernels (`outline.OutlineKernels`), kept on its layout."""
+    cache = prep.layout.derived
+    hit = cache.get("outline_kernels")
+    if hit is None:
+        hit = cache["outline_kernels"] = outline.OutlineKernels(prep.masks, prep.centres)
+    return hit
+
+
+def outline_found(field: outline.OutlineField, tiles: list[TileClass], floor: float = OUTLINE_FLOOR) -> S1:
+    """The window centres of one class where its best template's outline match peaks at or above
+    `floor` (`outline.outline_map` over each tile's rectangle, with the tile's templates, at the
+    even rows and columns): an S1 whose z1 holds the match (delta 0)."""
+    parts = []
+    for t, tc in enumerate(tiles):
+        best, which = outline.outline_map(field, outline_kernels(tc.prep), tc.rect)
+        radius = max(int(tc.prep.shapes.min()) // 4, 1)     # one peak within half a silhouette (half resolution)
+        rows, cols = outline.local_peaks(best, floor, radius)
+        if not len(rows):
+            continue
+        u0, _, v0, _ = field.grid(tc.rect)
+        parts.append(S1(2 * (rows + u0), 2 * (cols + v0), np.full(len(rows), t, np.int64), which[rows, cols],
+                        best[rows, cols].astype(np.float32), np.zeros(len(rows))))
+    return S1.concat(parts)
+
+
+def outline_reach(preps: list[PreparedClass]) -> int:
+    """Full-resolution pixels any outline kernel of these classes reaches from its window centre."""
+    return max(outline_kernels(p).reach for p in preps)
+
+
+def outline_records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, class_id: int, t1: float,
+                    config, polarities) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate records (CANDIDATE_DTYPE) of the kept outline centres of one class and their J + K
+    gates: z1 the region fit there (one region, the statistic's first metric), the polarity its
+    sign (dropped when not in `polarities`), z2 the second metric, score = the outline match
+    less OUTLINE_DISCOUNT, declared = outline match >= config.outline_t and >= the class's t1 (the
+    least fit the class accepts) and enough of the surround inside the frame. Not z2: what keeps the region search from such a place is a
+    surround that is not one background (a stripe, a tree), which z2 judges as target-like."""
+    idx = np.flatnonzero(keep) if keep.dtype == bool else np.asarray(keep)
+    out = np.zeros(len(idx), CANDIDATE_DTYPE)
+    gate = np.zeros(len(idx))
+    use = np.zeros(len(idx), bool)
+    for j, i in enumerate(idx):
+        prep = tiles[int(s1.tile[i])].prep
+        a = int(s1.template[i])
+        anchor, margin = tuple(int(v) for v in prep.centres[a]), int(prep.margins[a])
+        row, col = int(s1.rows[i]), int(s1.cols[i])
+        inside, surround, frac = contrast.window_pixels(img.X, prep.masks[a], anchor, margin, row, col)
+        n_in, n_w = float(inside.size), float(inside.size + surround.size)
+        s_in, s_w = float(inside.sum(dtype=np.float64)), float(inside.sum(dtype=np.float64) + surround.sum(dtype=np.float64))
+        q_w = float(np.square(inside, dtype=np.float64).sum() + np.square(surround, dtype=np.float64).sum())
+        full = float(prep.windows[a].prod())
+        r, _ = contrast.window_fit(s_in, n_in, s_w, q_w, n_w, full, 0.0, 0.0, False)
+        polarity = 0 if r >= 0 else 1
+        if polarity not in polarities:
+            continue
+        top = _top_mask(prep, a) if prep.layout.full.top_inside[a] > 0 else None
+        if top is not None:
+            inside, surround, frac = contrast.window_pixels(img.X, prep.masks[a], anchor, margin, row, col, top)
+        z1 = abs(r)
+        z2 = contrast.second_metric(inside, surround, dark=polarity == 1, seen=frac)
+        match = float(s1.z1[i])
+        rec = out[j]
+        rec["wrow"], rec["wcol"] = row, col
+        rec["row"] = row + prep.offsets[a, 0]
+        rec["col"] = col + prep.offsets[a, 1]
+        rec["class_id"], rec["template"], rec["azimuth"] = class_id, a, prep.azimuths[a]
+        rec["z1"], rec["z2"], rec["Z1"], rec["Z2"], rec["z1_open"] = z1, z2, z1, z2, z1
+        rec["score"] = max(match - OUTLINE_DISCOUNT, 0.0)
+        rec["polarity"] = polarity
+        rec["declared"] = match >= max(config.outline_t, t1) and frac >= config.min_surround_inside
+        gate[j] = float(prep.shapes[a].sum())
+        use[j] = True
+    return out[use], gate[use]

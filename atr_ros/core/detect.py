@@ -111,6 +111,8 @@ class DetectorConfig:
     dark_class_temperature: float = SPECS["dark_class_temperature"].default
     shading_weight: float = SPECS["shading_weight"].default
     cast_shadow_factor: float = SPECS["cast_shadow_factor"].default
+    outline_search: bool = SPECS["outline_search"].default
+    outline_t: float = SPECS["outline_t"].default
 
     def __post_init__(self):
         check_weight(self.a)
@@ -137,6 +139,9 @@ class DetectorConfig:
         _unit("class_temperature", self.class_temperature)
         _unit("dark_class_temperature", self.dark_class_temperature)
         _unit("cast_shadow_factor", self.cast_shadow_factor)
+        if not isinstance(self.outline_search, (bool, np.bool_)):
+            raise ValueError(f"outline_search must be true or false, got {self.outline_search!r}")
+        _unit("outline_t", self.outline_t)
         w = self.shading_weight
         if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or not 0 <= w <= 10:
             raise ValueError(f"shading_weight must be a number in [0, 10], got {w!r}")
@@ -380,7 +385,12 @@ def settle_by_evidence(cands: np.ndarray, gates: np.ndarray, overlap: float, kee
 
 
 def settle_classes(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig", shaded=None) -> np.ndarray:
-    """The candidates the class competition keeps (`compete`, ranked by `config.competition`),
+    """`settled`'s kept candidates."""
+    return settled(cands, gates, config, shaded)[0]
+
+
+def settled(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig", shaded=None):
+    """(kept candidates, the mask of `cands` they are): the candidates the class competition keeps (`compete`, ranked by `config.competition`),
     with the contrast statistic's scores times their class posterior (`class_posterior`); the
     thesis statistic's scores stay its own. With `shaded` (candidate i's shaded fit) and
     config.shading_weight > 0, the contrast statistic's places go to the class of the larger
@@ -390,7 +400,7 @@ def settle_classes(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig
     keep = compete(cands, gates, config.class_overlap, competition_rank(cands, config.a, config.competition),
                    declared_first=config.competition != "fit")
     if config.statistic != "contrast":
-        return cands[keep]
+        return cands[keep], keep
     evidence = None
     rivals_of = Rivals(cands, gates, config.class_overlap)
     if shaded is not None and config.shading_weight > 0:
@@ -400,7 +410,36 @@ def settle_classes(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig
     kept["score"] *= class_posterior(cands, gates, config.class_overlap, keep, config.class_temperature, evidence,
                                      rivals_of, config.dark_class_temperature)
     mark_cast_shadows(kept, gates[keep], config.cast_shadow_factor)
-    return kept
+    return kept, keep
+
+
+def add_outline_candidates(kept: np.ndarray, kept_gates: np.ndarray, found: np.ndarray, found_gates: np.ndarray,
+                           config: "DetectorConfig") -> np.ndarray:
+    """The kept region candidates followed by the outline candidates (`contrast_search.outline_records`)
+    of places they leave free: an outline candidate closer than cluster_factor x the larger
+    gate J + K to a kept candidate of any class is the same target; those left compete across
+    classes (`compete`, by score) and a dark one beside a brighter candidate at least as strong
+    is its cast shadow (`mark_cast_shadows`' rule). The region candidates stay as they are."""
+    if not len(found):
+        return kept
+    free = np.ones(len(found), bool)
+    if len(kept):
+        d2 = (found["row"][:, None] - kept["row"][None, :]).astype(np.float64) ** 2 + \
+            (found["col"][:, None] - kept["col"][None, :]).astype(np.float64) ** 2
+        reach = config.cluster_factor * np.maximum(found_gates[:, None], kept_gates[None, :])
+        free = ~(d2 < reach * reach).any(axis=1)
+    found, found_gates = found[free], found_gates[free]
+    keep = compete(found, found_gates, config.class_overlap)
+    found, found_gates = found[keep], found_gates[keep]
+    if not len(found):
+        return kept
+    both = np.concatenate([kept, found])
+    if config.cast_shadow_factor < 1:
+        shadow = cast_shadows(both, np.concatenate([kept_gates, found_gates]))[len(kept):]
+        found["score"][shadow] *= config.cast_shadow_factor
+        found["declared"][shadow] = 0
+        both = np.concatenate([kept, found])
+    return both
 
 
 #: A dark candidate is a bright one's cast shadow within this share of their two gates J + K.
@@ -504,8 +543,9 @@ def detect(image, classes: Sequence[ClassTemplates], config: DetectorConfig | No
     if not classes:
         return np.zeros(0, CANDIDATE_DTYPE)
     preps = [search.prepare(c, config.margin) for c in classes]
+    outlined = None
     if config.statistic == "contrast":
-        found, gates = _contrast_candidates(X, classes, preps, config, frame_pixels or X.size)
+        found, gates, outlined = _contrast_candidates(X, classes, preps, config, frame_pixels or X.size)
     else:
         found, gates = _thesis_candidates(X, classes, preps, config)
     cands = np.concatenate(found)
@@ -514,7 +554,9 @@ def detect(image, classes: Sequence[ClassTemplates], config: DetectorConfig | No
     if config.statistic == "contrast":
         by_class = {ct.class_id: prep for ct, prep in zip(classes, preps)}
         shaded = shaded_fits(X, cands, [by_class[int(c)] for c in cands["class_id"]])
-    cands = settle_classes(cands, gate, config, shaded)
+    cands, keep = settled(cands, gate, config, shaded)
+    if outlined is not None:
+        cands = add_outline_candidates(cands, gate[keep], *outlined, config)
     order = np.lexsort((cands["col"], cands["row"], cands["class_id"], -cands["score"].astype(np.float64)))
     return cands[order]
 
@@ -574,10 +616,13 @@ def cluster_s1(s1, tiles, radius_factor: float) -> np.ndarray:
 
 def _contrast_candidates(X, classes, preps, config, frame_pixels):
     """Per class and polarity, the records of the contrast-invariant statistic over the whole
-    image as one search tile (`atr_ros.core.contrast_search`)."""
+    image as one search tile (`atr_ros.core.contrast_search`), and with config.outline_search
+    the outline candidates' records and gates (else None)."""
     from atr_ros.core import contrast_search as cs
+    from atr_ros.core.outline import OutlineField
     img = cs.FrameImage(X, contrast_pad(preps))
-    found, gates = [], []
+    edges = OutlineField(X, cs.outline_reach(preps)) if config.outline_search else None
+    found, gates, o_found, o_gates = [], [], [], []
     share = config.false_alarm_budget / (len(classes) * len(config.polarity_codes))
     M, N = X.shape
     for ct, prep in zip(classes, preps):
@@ -590,7 +635,14 @@ def _contrast_candidates(X, classes, preps, config, frame_pixels):
             recs, gate = cs.records(img, tiles, s, keep, ct.class_id, ct.t2, polarity, config, expected, share)
             found.append(recs)
             gates.append(gate)
-    return found, gates
+        if edges is not None:
+            o = cs.outline_found(edges, tiles)
+            recs, gate = cs.outline_records(img, tiles, o, cluster_s1(o, tiles, config.cluster_factor), ct.class_id,
+                                            ct.t1, config, config.polarity_codes)
+            o_found.append(recs)
+            o_gates.append(gate)
+    outlined = (np.concatenate(o_found), np.concatenate(o_gates)) if edges is not None else None
+    return found, gates, outlined
 
 
 def detect_single(image, classes: Sequence[ClassTemplates], config: DetectorConfig | None = None,

@@ -55,6 +55,13 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
               "explains (brightness linear in the surface normals: one light, any albedo); the larger "
               "evidence takes the place and the class posterior weighs it; 0: z1 alone",
               range=(0.0, 10.0)),
+    ParamSpec("outline_search", True, "contrast statistic: also search every class's silhouette outlines "
+              "along the image's edges, polarity-free (a target on a runway stripe or beside a tree, whose "
+              "surround is not one background, has an outline where its region does not stand out); a place "
+              "the region search has no candidate for becomes a candidate scoring its outline match less 0.1"),
+    ParamSpec("outline_t", 0.75, "contrast statistic, outline_search: an outline candidate is declared when its "
+              "outline match (the share of the silhouette's outline lying along image edges of its direction, "
+              "in [0, 1]) reaches this and its class's T1, and enough of its surround lies inside the image", range=(0.0, 1.0)),
     ParamSpec("a", 0.7, "weight a of the first metric in the dual statistic a*z1 + (1-a)*z2 (thesis eq. 2.4)",
               range=(0.0, 1.0)),
     ParamSpec("azimuth_step_deg", 10.0, "azimuth step of the template bank, degrees",
@@ -181,7 +188,8 @@ def _detector_config(p):
                           min_surround_inside=p.min_surround_inside, dark_t2_allowance=p.dark_t2_allowance,
                           false_alarm_budget=p.false_alarm_budget,
                           class_temperature=p.class_temperature, dark_class_temperature=p.dark_class_temperature,
-                          shading_weight=p.shading_weight, cast_shadow_factor=p.cast_shadow_factor)
+                          shading_weight=p.shading_weight, cast_shadow_factor=p.cast_shadow_factor,
+                          outline_search=p.outline_search, outline_t=p.outline_t)
 
 
 DetectorParams = params_class(

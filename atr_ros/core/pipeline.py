@@ -34,7 +34,9 @@ from atr_ros.core.bands import SearchTile, search_tiles, tiles_at
 from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
 from atr_ros.core import contrast_search as cs
 from atr_ros.core import search
-from atr_ros.core.detect import cluster_s1, contrast_pad, detect, settle_classes, shaded_fits
+from atr_ros.core import outline
+from atr_ros.core.detect import (add_outline_candidates, cluster_s1, contrast_pad, detect, settle_classes, settled,
+                                 shaded_fits)
 from atr_ros.core.detector_params import BANK_FIELDS, SPECS, DetectorParams, class_thresholds
 from atr_ros.core.models import TargetModel
 from atr_ros.core.records import DETECTION_DTYPE, empty
@@ -61,8 +63,10 @@ class FrameReport:
 #: every tile (bank, held views, preparation), the padded frame, the first stage (the frame's
 #: integral images and spectra, made on first use; screen, exact z1, S1 and its clustering; the
 #: thesis statistic's whole tile search), the second metric at the kept centres and the records,
-#: the class competition, the geo-registration.
-STAGES = ("planning", "templates", "image", "first_stage", "second_metric", "competition", "registration")
+#: the outline search (the frame's orientation field, every tile's outline maps, their
+#: candidates' records), the class competition, the geo-registration.
+STAGES = ("planning", "templates", "image", "first_stage", "second_metric", "outline", "competition",
+          "registration")
 
 
 class _StageClock:
@@ -184,8 +188,10 @@ class DetectorPipeline:
         clock.lap("planning")
         if config.statistic == "contrast":
             prepared = [self._tile_prepared(camera, pose, tile, params, config.margin) for tile in tiles]
-            cands, gate, shaded = self._contrast_frame(gray, tiles, prepared, thresholds, config, clock)
-            kept = settle_classes(cands, gate, config, shaded)
+            cands, gate, shaded, outlined = self._contrast_frame(gray, tiles, prepared, thresholds, config, clock)
+            kept, keep = settled(cands, gate, config, shaded)
+            if outlined is not None:
+                kept = add_outline_candidates(kept, gate[keep], *outlined, config)
             clock.lap("competition")
             out = self.register(kept, camera, pose if geo else None, params.ground_height)
             clock.lap("registration")
@@ -220,7 +226,9 @@ class DetectorPipeline:
     def _contrast_frame(self, gray, tiles, prepared, thresholds, config, clock: _StageClock):
         """Candidates of the contrast statistic over the frame (`atr_ros.core.contrast_search`):
         per class, each range band's tiles searched together (one background, one screen), the
-        window centres clustered frame-wide, z2 at the kept ones; with their J + K gates.
+        window centres clustered frame-wide, z2 at the kept ones; with their J + K gates, the
+        shaded fits, and (with config.outline_search; else None) the outline candidates and their
+        gates (`contrast_search.outline_found`, one orientation field of the frame for every class).
         `prepared`: per tile, its classes (`_tile_prepared`); `thresholds`: (t1, t2) per class."""
         pol = config.polarity_codes
         n_classes = len(self.models)
@@ -228,17 +236,20 @@ class DetectorPipeline:
         preps = [p for row in prepared for p in row if p is not None]
         clock.lap("templates")
         if not preps:
-            return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0), None
+            return np.zeros(0, CANDIDATE_DTYPE), np.zeros(0), None, None
         img = cs.FrameImage(gray, contrast_pad(preps))
         img.padded_integrals()          # the frame's window sums, shared by every class (and worker)
         clock.lap("image")
+        edges = outline.OutlineField(gray, cs.outline_reach(preps)) if config.outline_search else None
+        clock.lap("outline")
         bands: dict[int, list[int]] = {}
         for i, t in enumerate(tiles):
             bands.setdefault(t.band, []).append(i)
 
         def search_one_class(cid: int):
-            """One class over every band: its records and gates per polarity, and the seconds
-            spent in the first stage and the second metric."""
+            """One class over every band: its records and gates per polarity, its outline
+            candidates' (None without the outline search), and the seconds spent in the first
+            stage, the second metric and the outline search."""
             t_first = t_second = 0.0
             t0 = time.perf_counter()
             t1, t2 = thresholds[cid]
@@ -277,19 +288,29 @@ class DetectorPipeline:
                 out_found.append(recs)
                 out_gates.append(gate)
                 out_preps.extend(cs.record_preps(members, s1, keep))
-            return out_found, out_gates, out_preps, t_first, t_second
+            outlined, t_outline = None, 0.0
+            if edges is not None:
+                o = cs.outline_found(edges, members)
+                outlined = cs.outline_records(img, members, o, cluster_s1(o, members, config.cluster_factor), cid,
+                                              t1, config, pol)
+                t_outline = time.perf_counter() - t0
+            return out_found, out_gates, out_preps, t_first, t_second, outlined, t_outline
 
         run = map
         if self._pool is not None and n_classes > 1:
             run = self._pool.map
         results = list(run(search_one_class, range(n_classes)))
         clock.lap_shared({"first_stage": sum(r[3] for r in results),
-                          "second_metric": sum(r[4] for r in results)})
+                          "second_metric": sum(r[4] for r in results),
+                          "outline": sum(r[6] for r in results)})
         found = [recs for r in results for recs in r[0]]
         gates = [gate for r in results for gate in r[1]]
         preps = [prep for r in results for prep in r[2]]
         cands = np.concatenate(found)
-        return cands, np.concatenate(gates), shaded_fits(img.X, cands, preps)
+        outlined = None
+        if edges is not None:
+            outlined = (np.concatenate([r[5][0] for r in results]), np.concatenate([r[5][1] for r in results]))
+        return cands, np.concatenate(gates), shaded_fits(img.X, cands, preps), outlined
 
     @staticmethod
     def _check_image(gray: np.ndarray, camera: PinholeCamera) -> None:
