@@ -1476,9 +1476,12 @@ def outline_kernels(prep: PreparedClass):
 def outline_found(field: outline.OutlineField, tiles: list[TileClass], floor: float = OUTLINE_FLOOR) -> S1:
     """The window centres of one class where its best template's outline match peaks at or above
     `floor` (`outline.outline_map` over each tile's rectangle, with the tile's templates, at the
-    even rows and columns): an S1 whose z1 holds the match (delta 0)."""
+    even rows and columns; only tiles with outline.MIN_STRONG_EDGES strong edges in reach): an
+    S1 whose z1 holds the match (delta 0)."""
     parts = []
     for t, tc in enumerate(tiles):
+        if field.strong_edges(tc.rect) < outline.MIN_STRONG_EDGES:
+            continue
         best, which = outline.outline_map(field, outline_kernels(tc.prep), tc.rect)
         radius = max(int(tc.prep.shapes.min()) // 4, 1)     # one peak within half a silhouette (half resolution)
         rows, cols = outline.local_peaks(best, floor, radius)
@@ -1496,11 +1499,11 @@ def outline_reach(preps: list[PreparedClass]) -> int:
 
 
 def outline_records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, class_id: int, t1: float,
-                    config, polarities) -> tuple[np.ndarray, np.ndarray]:
-    """Candidate records (CANDIDATE_DTYPE) of the kept outline centres of one class and their J + K
-    gates: z1 the region fit there (one region, the statistic's first metric), the polarity its
-    sign (dropped when not in `polarities`), z2 the second metric, score = the outline match
-    less OUTLINE_DISCOUNT, declared = outline match >= config.outline_t and >= the class's t1 (the
+                    config, polarities) -> tuple[np.ndarray, np.ndarray, list]:
+    """Candidate records (CANDIDATE_DTYPE) of the kept outline centres of one class, their J + K
+    gates and the PreparedClass each was found with: z1 the region fit there (one region, the statistic's first metric), the polarity its
+    sign (dropped when not in `polarities`), z2 the second metric, `outline` the match, score = the
+    match less OUTLINE_DISCOUNT, declared = outline match >= config.outline_t and >= the class's t1 (the
     least fit the class accepts) and enough of the surround inside the frame. Not z2: what keeps the region search from such a place is a
     surround that is not one background (a stripe, a tree), which z2 judges as target-like."""
     idx = np.flatnonzero(keep) if keep.dtype == bool else np.asarray(keep)
@@ -1533,9 +1536,10 @@ def outline_records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.nd
         rec["col"] = col + prep.offsets[a, 1]
         rec["class_id"], rec["template"], rec["azimuth"] = class_id, a, prep.azimuths[a]
         rec["z1"], rec["z2"], rec["Z1"], rec["Z2"], rec["z1_open"] = z1, z2, z1, z2, z1
+        rec["outline"] = match
         rec["score"] = max(match - OUTLINE_DISCOUNT, 0.0)
         rec["polarity"] = polarity
         rec["declared"] = match >= max(config.outline_t, t1) and frac >= config.min_surround_inside
         gate[j] = float(prep.shapes[a].sum())
         use[j] = True
-    return out[use], gate[use]
+    return out[use], gate[use], [tiles[int(s1.tile[i])].prep for i, u in zip(idx, use) if u]

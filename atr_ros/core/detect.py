@@ -413,13 +413,33 @@ def settled(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig", shad
     return kept, keep
 
 
+def outline_evidence(cands: np.ndarray, shaded=None, weight: float = 0.0):
+    """The evidence for each class at an outline candidate's place (as `shaded_evidence` is at a
+    region candidate's): its outline match, plus weight x its shaded fit (`shaded(i)`) where
+    every class at the place has one. A sphere and an upright cylinder seen from above have
+    one outline; the shading of their surfaces tells them apart."""
+    match = cands["outline"].astype(np.float64)
+
+    def evidence(i: int, rv: dict) -> tuple[float, dict]:
+        own, others = float(match[i]), {c: float(match[j]) for c, j in rv.items()}
+        if shaded is None or weight <= 0:
+            return own, others
+        fits = [shaded(i)] + [shaded(j) for j in rv.values()]
+        if not np.all(np.isfinite(fits)):
+            return own, others
+        return own + weight * fits[0], {c: v + weight * f for (c, v), f in zip(others.items(), fits[1:])}
+    return evidence
+
+
 def add_outline_candidates(kept: np.ndarray, kept_gates: np.ndarray, found: np.ndarray, found_gates: np.ndarray,
-                           config: "DetectorConfig") -> np.ndarray:
+                           config: "DetectorConfig", shaded=None) -> np.ndarray:
     """The kept region candidates followed by the outline candidates (`contrast_search.outline_records`)
     of places they leave free: an outline candidate closer than cluster_factor x the larger
-    gate J + K to a kept candidate of any class is the same target; those left compete across
-    classes (`compete`, by score) and a dark one beside a brighter candidate at least as strong
-    is its cast shadow (`mark_cast_shadows`' rule). The region candidates stay as they are."""
+    gate J + K to a kept candidate of any class is the same target. The ones left compete across
+    classes as region candidates do (`settled`), by their outline match plus their shaded fit
+    (`outline_evidence`, `shaded(i)` candidate i's of `found`), their scores times their class
+    posterior; a dark one beside a brighter candidate at least as strong is its cast shadow
+    (`mark_cast_shadows`' rule). The region candidates stay as they are."""
     if not len(found):
         return kept
     free = np.ones(len(found), bool)
@@ -428,18 +448,25 @@ def add_outline_candidates(kept: np.ndarray, kept_gates: np.ndarray, found: np.n
             (found["col"][:, None] - kept["col"][None, :]).astype(np.float64) ** 2
         reach = config.cluster_factor * np.maximum(found_gates[:, None], kept_gates[None, :])
         free = ~(d2 < reach * reach).any(axis=1)
-    found, found_gates = found[free], found_gates[free]
-    keep = compete(found, found_gates, config.class_overlap)
-    found, found_gates = found[keep], found_gates[keep]
+    index = np.flatnonzero(free)
+    found, found_gates = found[index], found_gates[index]
     if not len(found):
         return kept
-    both = np.concatenate([kept, found])
+    own = None if shaded is None else (lambda i: shaded(int(index[i])))
+    rivals_of = Rivals(found, found_gates, config.class_overlap)
+    keep = compete(found, found_gates, config.class_overlap)
+    evidence = outline_evidence(found, own, config.shading_weight)
+    if own is not None and config.shading_weight > 0:
+        keep = settle_by_evidence(found, found_gates, config.class_overlap, keep, evidence, rivals_of)
+    posterior = class_posterior(found, found_gates, config.class_overlap, keep, config.class_temperature, evidence,
+                                rivals_of, config.dark_class_temperature)
+    found, found_gates = found[keep], found_gates[keep]
+    found["score"] *= posterior
     if config.cast_shadow_factor < 1:
-        shadow = cast_shadows(both, np.concatenate([kept_gates, found_gates]))[len(kept):]
+        shadow = cast_shadows(np.concatenate([kept, found]), np.concatenate([kept_gates, found_gates]))[len(kept):]
         found["score"][shadow] *= config.cast_shadow_factor
         found["declared"][shadow] = 0
-        both = np.concatenate([kept, found])
-    return both
+    return np.concatenate([kept, found])
 
 
 #: A dark candidate is a bright one's cast shadow within this share of their two gates J + K.
@@ -556,7 +583,8 @@ def detect(image, classes: Sequence[ClassTemplates], config: DetectorConfig | No
         shaded = shaded_fits(X, cands, [by_class[int(c)] for c in cands["class_id"]])
     cands, keep = settled(cands, gate, config, shaded)
     if outlined is not None:
-        cands = add_outline_candidates(cands, gate[keep], *outlined, config)
+        recs, o_gates, o_preps = outlined
+        cands = add_outline_candidates(cands, gate[keep], recs, o_gates, config, shaded_fits(X, recs, o_preps))
     order = np.lexsort((cands["col"], cands["row"], cands["class_id"], -cands["score"].astype(np.float64)))
     return cands[order]
 
@@ -622,7 +650,7 @@ def _contrast_candidates(X, classes, preps, config, frame_pixels):
     from atr_ros.core.outline import OutlineField
     img = cs.FrameImage(X, contrast_pad(preps))
     edges = OutlineField(X, cs.outline_reach(preps)) if config.outline_search else None
-    found, gates, o_found, o_gates = [], [], [], []
+    found, gates, o_found, o_gates, o_preps = [], [], [], [], []
     share = config.false_alarm_budget / (len(classes) * len(config.polarity_codes))
     M, N = X.shape
     for ct, prep in zip(classes, preps):
@@ -637,11 +665,12 @@ def _contrast_candidates(X, classes, preps, config, frame_pixels):
             gates.append(gate)
         if edges is not None:
             o = cs.outline_found(edges, tiles)
-            recs, gate = cs.outline_records(img, tiles, o, cluster_s1(o, tiles, config.cluster_factor), ct.class_id,
-                                            ct.t1, config, config.polarity_codes)
+            recs, gate, o_prep = cs.outline_records(img, tiles, o, cluster_s1(o, tiles, config.cluster_factor),
+                                                    ct.class_id, ct.t1, config, config.polarity_codes)
             o_found.append(recs)
             o_gates.append(gate)
-    outlined = (np.concatenate(o_found), np.concatenate(o_gates)) if edges is not None else None
+            o_preps.extend(o_prep)
+    outlined = (np.concatenate(o_found), np.concatenate(o_gates), o_preps) if edges is not None else None
     return found, gates, outlined
 
 

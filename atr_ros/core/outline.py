@@ -47,25 +47,28 @@ OUTLINE_CUT = 0.05
 
 
 def half(F: np.ndarray) -> np.ndarray:
-    """The 2 x 2 block means of F, float32 (rows and columns padded with zeros to even counts):
-    element (u, v) stands for the full-resolution pixels (2u..2u+1, 2v..2v+1)."""
+    """The 2 x 2 block means of F over its last two axes, float32 (rows and columns padded with
+    zeros to even counts): element (u, v) stands for the full-resolution pixels (2u..2u+1,
+    2v..2v+1)."""
     F = np.asarray(F, np.float32)
-    H, W = F.shape
+    H, W = F.shape[-2:]
     if H % 2 or W % 2:
-        P = np.zeros((H + H % 2, W + W % 2), np.float32)
-        P[:H, :W] = F
+        P = np.zeros(F.shape[:-2] + (H + H % 2, W + W % 2), np.float32)
+        P[..., :H, :W] = F
         F = P
-    return (F[0::2, 0::2] + F[1::2, 0::2] + F[0::2, 1::2] + F[1::2, 1::2]) * np.float32(0.25)
+    return (F[..., 0::2, 0::2] + F[..., 1::2, 0::2] + F[..., 0::2, 1::2] + F[..., 1::2, 1::2]) * np.float32(0.25)
 
 
 def _gradients(X: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    """(d/drow, d/dcol) of X smoothed by a Gaussian of `sigma` pixels (central differences of the
-    smoothed image; 0 on the outermost rows and columns), float32."""
-    G = ndimage.gaussian_filter(np.asarray(X, np.float32), sigma, mode="nearest", truncate=3.0)
+    """(d/drow, d/dcol) over the last two axes of X smoothed there by a Gaussian of `sigma`
+    pixels (central differences of the smoothed image; 0 on the outermost rows and columns),
+    float32."""
+    X = np.asarray(X, np.float32)
+    G = ndimage.gaussian_filter(X, (0.0,) * (X.ndim - 2) + (sigma, sigma), mode="nearest", truncate=3.0)
     gy = np.zeros_like(G)
     gx = np.zeros_like(G)
-    np.subtract(G[2:], G[:-2], out=gy[1:-1])
-    np.subtract(G[:, 2:], G[:, :-2], out=gx[:, 1:-1])
+    np.subtract(G[..., 2:, :], G[..., :-2, :], out=gy[..., 1:-1, :])
+    np.subtract(G[..., :, 2:], G[..., :, :-2], out=gx[..., :, 1:-1])
     gy *= np.float32(0.5)
     gx *= np.float32(0.5)
     return gy, gx
@@ -83,28 +86,31 @@ def orientation_field(X: np.ndarray, sigma: float = OUTLINE_SIGMA, edge_scale: f
     return (gx * gx - gy * gy) * inv, (2.0 * gx * gy) * inv
 
 
-def outline_kernel(mask: np.ndarray, sigma: float = OUTLINE_SIGMA) -> np.ndarray:
-    """(2, J, K) float64: the outline field of a silhouette mask (values in [0, 1], already
-    padded with room for the gradient's reach), b (cos 2theta, sin 2theta) / sum b, b the mask's
-    smoothed gradient magnitude (under OUTLINE_CUT of its largest: 0)."""
-    gy, gx = _gradients(mask, sigma)
+def outline_kernels(masks: np.ndarray, sigma: float = OUTLINE_SIGMA) -> np.ndarray:
+    """(A, 2, J, K) float64: the outline fields of A silhouette masks (A x J x K, values in
+    [0, 1], already padded with room for the gradient's reach), b (cos 2theta, sin 2theta) /
+    sum b, b a mask's smoothed gradient magnitude (under OUTLINE_CUT of its largest: 0)."""
+    gy, gx = _gradients(masks, sigma)
     gx, gy = gx.astype(np.float64), gy.astype(np.float64)
     b = np.sqrt(gx * gx + gy * gy)
-    top = b.max()
-    out = np.zeros((2,) + b.shape)
-    if top <= 0:
-        return out
-    keep = b >= OUTLINE_CUT * top
-    total = b[keep].sum()
+    top = b.max(axis=(1, 2), keepdims=True)
+    keep = (b >= OUTLINE_CUT * top) & (b > 0)
+    total = np.where(keep, b, 0.0).sum(axis=(1, 2), keepdims=True)
     scale = np.zeros_like(b)
-    scale[keep] = 1.0 / (b[keep] * total)        # b cos 2theta = (gx^2 - gy^2) / b
-    out[0] = (gx * gx - gy * gy) * scale
-    out[1] = 2.0 * gx * gy * scale
-    return out
+    np.divide(1.0, b * total, out=scale, where=keep)        # b cos 2theta = (gx^2 - gy^2) / b
+    return np.stack([(gx * gx - gy * gy) * scale, 2.0 * gx * gy * scale], axis=1)
 
 
 #: Half-resolution pixels the silhouettes' gradients reach past their boxes.
-KERNEL_PAD = 3
+KERNEL_PAD = 2
+#: A strong edge: weight w at least this (a gradient twice eps, four times the frame's median).
+STRONG_EDGE = 0.8
+#: A tile is searched when its crop holds at least this many strong-edge pixels (half
+#: resolution; the outline of the smallest target searched, 8 pixels across, has about 12):
+#: on ground of one texture, a sensor's noise alone makes none (its gradients reach four times
+#: their median once in some 10^5 pixels), and a target there stands out of its surround as a
+#: region, which the region search finds.
+MIN_STRONG_EDGES = 8
 
 
 class OutlineKernels:
@@ -130,13 +136,11 @@ class OutlineKernels:
         hit = self._canvases.get(h)
         if hit is None:
             n = 2 * h + 1
-            hit = np.zeros((len(self.masks), 2, n, n), np.float32)
+            full = np.zeros((len(self.masks), 2 * n, 2 * n), np.float32)     # window centres at (2h, 2h)
             for a, (mask, (cr, cc)) in enumerate(zip(self.masks, self.centres)):
                 J, K = mask.shape
-                full = np.zeros((2 * n, 2 * n), np.float32)     # window centre at (2h, 2h)
-                full[2 * h - cr:2 * h - cr + J, 2 * h - cc:2 * h - cc + K] = mask
-                hit[a] = outline_kernel(half(full), self.sigma)
-            self._canvases[h] = hit
+                full[a, 2 * h - cr:2 * h - cr + J, 2 * h - cc:2 * h - cc + K] = mask
+            hit = self._canvases[h] = outline_kernels(half(full), self.sigma).astype(np.float32)
         return hit
 
     def spectra(self, h: int, shape: tuple[int, int]) -> np.ndarray:
@@ -164,7 +168,20 @@ class OutlineField:
         self.shape = X.shape
         self.field = np.stack([C, S])
         self.h = half_reach(reach)
+        strong = (C * C + S * S) >= np.float32(STRONG_EDGE * STRONG_EDGE)
+        self._strong = np.zeros((C.shape[0] + 1, C.shape[1] + 1), np.int64)
+        np.cumsum(np.cumsum(strong, axis=0), axis=1, out=self._strong[1:, 1:])
         self._spectra: dict = {}
+
+    def strong_edges(self, rect) -> int:
+        """Strong-edge pixels (w >= STRONG_EDGE) of the field around rect's grid, as far as its
+        kernels reach."""
+        u0, u1, v0, v1 = self.grid(rect)
+        H, W = self.field.shape[1:]
+        a0, a1 = min(max(u0 - self.h, 0), H), min(max(u1 + self.h, 0), H)
+        b0, b1 = min(max(v0 - self.h, 0), W), min(max(v1 + self.h, 0), W)
+        I = self._strong
+        return int(I[a1, b1] - I[a0, b1] - I[a1, b0] + I[a0, b0])
 
     @staticmethod
     def grid(rect) -> tuple[int, int, int, int]:

@@ -191,7 +191,8 @@ class DetectorPipeline:
             cands, gate, shaded, outlined = self._contrast_frame(gray, tiles, prepared, thresholds, config, clock)
             kept, keep = settled(cands, gate, config, shaded)
             if outlined is not None:
-                kept = add_outline_candidates(kept, gate[keep], *outlined, config)
+                recs, o_gates, o_shaded = outlined
+                kept = add_outline_candidates(kept, gate[keep], recs, o_gates, config, o_shaded)
             clock.lap("competition")
             out = self.register(kept, camera, pose if geo else None, params.ground_height)
             clock.lap("registration")
@@ -227,8 +228,9 @@ class DetectorPipeline:
         """Candidates of the contrast statistic over the frame (`atr_ros.core.contrast_search`):
         per class, each range band's tiles searched together (one background, one screen), the
         window centres clustered frame-wide, z2 at the kept ones; with their J + K gates, the
-        shaded fits, and (with config.outline_search; else None) the outline candidates and their
-        gates (`contrast_search.outline_found`, one orientation field of the frame for every class).
+        shaded fits, and (with config.outline_search; else None) the outline candidates, their
+        gates and shaded fits (`contrast_search.outline_found`, one orientation field of the frame
+        for every class).
         `prepared`: per tile, its classes (`_tile_prepared`); `thresholds`: (t1, t2) per class."""
         pol = config.polarity_codes
         n_classes = len(self.models)
@@ -309,7 +311,9 @@ class DetectorPipeline:
         cands = np.concatenate(found)
         outlined = None
         if edges is not None:
-            outlined = (np.concatenate([r[5][0] for r in results]), np.concatenate([r[5][1] for r in results]))
+            recs = np.concatenate([r[5][0] for r in results])
+            outlined = (recs, np.concatenate([r[5][1] for r in results]),
+                        shaded_fits(img.X, recs, [p for r in results for p in r[5][2]]))
         return cands, np.concatenate(gates), shaded_fits(img.X, cands, preps), outlined
 
     @staticmethod

@@ -75,6 +75,7 @@ CANDIDATE_DTYPE = np.dtype([
     ("score", "<f4"),                        # a*z1 + (1-a)*z2
     ("Z1", "<f4"), ("Z2", "<f4"),            # the thesis' raw Z(X', T) and Z(Xbar, T'), in [0, JK]
     ("z1_open", "<f4"),                      # contrast statistic: z1 with the surround's least contrasting side left out
+    ("outline", "<f4"),                      # outline search: the silhouette's outline match (0: a region candidate)
     ("polarity", "u1"),                      # 0 bright target on dark ground, 1 dark on bright
     ("declared", "u1"),                      # passes both thresholds of its class
 ])
