@@ -209,7 +209,7 @@ def test_thresholds_and_weight_change_at_run_time(models):
     strict = pipe.process(gray, CAM, pose)
     assert not strict[(strict["class_id"] == 0) & (strict["declared"] == 1)].size
     assert strict[(strict["class_id"] == 1)]["declared"].sum() == 1
-    pipe.update(a=0.1, outline_search=False)    # an outline candidate scores its outline match, not a z1 + (1 - a) z2
+    pipe.update(a=0.1)
     d = pipe.process(gray, CAM, pose)
     assert d["score"] == pytest.approx(0.1 * d["z1"] + 0.9 * d["z2"], abs=1e-6)
     with pytest.raises(ValueError, match="a must be"):

@@ -55,10 +55,11 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
               "explains (brightness linear in the surface normals: one light, any albedo); the larger "
               "evidence takes the place and the class posterior weighs it; 0: z1 alone",
               range=(0.0, 10.0)),
-    ParamSpec("outline_search", True, "contrast statistic: also search every class's silhouette outlines "
+    ParamSpec("outline_search", False, "contrast statistic: also search every class's silhouette outlines "
               "along the image's edges, polarity-free (a target on a runway stripe or beside a tree, whose "
               "surround is not one background, has an outline where its region does not stand out); a place "
-              "the region search has no candidate for becomes a candidate scoring its outline match less 0.1"),
+              "the region search has no candidate for becomes a candidate scoring its outline match less 0.1. "
+              "Costs 40-70 % more per frame with three classes, 2.6x with many azimuths (docs/detector.md)"),
     ParamSpec("outline_t", 0.75, "contrast statistic, outline_search: an outline candidate is declared when its "
               "outline match (the share of the silhouette's outline lying along image edges of its direction, "
               "in [0, 1]) reaches this and its class's T1, and enough of its surround lies inside the image", range=(0.0, 1.0)),
