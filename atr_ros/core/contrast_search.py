@@ -1501,10 +1501,11 @@ def outline_reach(preps: list[PreparedClass]) -> int:
 def outline_records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, class_id: int, t1: float,
                     config, polarities) -> tuple[np.ndarray, np.ndarray, list]:
     """Candidate records (CANDIDATE_DTYPE) of the kept outline centres of one class, their J + K
-    gates and the PreparedClass each was found with: z1 the region fit there (one region, the statistic's first metric), the polarity its
-    sign (dropped when not in `polarities`), z2 the second metric, `outline` the match, score = the
-    match less OUTLINE_DISCOUNT, declared = outline match >= config.outline_t and >= the class's t1 (the
-    least fit the class accepts) and enough of the surround inside the frame. Not z2: what keeps the region search from such a place is a
+    gates and the PreparedClass each was found with: z1 the region fit there (one region, the
+    statistic's first metric), the polarity its sign (dropped when not in `polarities`), z2 the
+    second metric, `outline` the match, score = the match less OUTLINE_DISCOUNT, declared =
+    match >= config.outline_t and >= the class's t1 (the least fit the class accepts) and enough
+    of the surround inside the frame. Not z2: what keeps the region search from such a place is a
     surround that is not one background (a stripe, a tree), which z2 judges as target-like."""
     idx = np.flatnonzero(keep) if keep.dtype == bool else np.asarray(keep)
     out = np.zeros(len(idx), CANDIDATE_DTYPE)
@@ -1516,11 +1517,11 @@ def outline_records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.nd
         anchor, margin = tuple(int(v) for v in prep.centres[a]), int(prep.margins[a])
         row, col = int(s1.rows[i]), int(s1.cols[i])
         inside, surround, frac = contrast.window_pixels(img.X, prep.masks[a], anchor, margin, row, col)
-        n_in, n_w = float(inside.size), float(inside.size + surround.size)
-        s_in, s_w = float(inside.sum(dtype=np.float64)), float(inside.sum(dtype=np.float64) + surround.sum(dtype=np.float64))
+        s_in = float(inside.sum(dtype=np.float64))
+        s_w = s_in + float(surround.sum(dtype=np.float64))
         q_w = float(np.square(inside, dtype=np.float64).sum() + np.square(surround, dtype=np.float64).sum())
-        full = float(prep.windows[a].prod())
-        r, _ = contrast.window_fit(s_in, n_in, s_w, q_w, n_w, full, 0.0, 0.0, False)
+        r, _ = contrast.window_fit(s_in, float(inside.size), s_w, q_w, float(inside.size + surround.size),
+                                   float(prep.windows[a].prod()), 0.0, 0.0, False)
         polarity = 0 if r >= 0 else 1
         if polarity not in polarities:
             continue

@@ -390,8 +390,8 @@ def settle_classes(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig
 
 
 def settled(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig", shaded=None):
-    """(kept candidates, the mask of `cands` they are): the candidates the class competition keeps (`compete`, ranked by `config.competition`),
-    with the contrast statistic's scores times their class posterior (`class_posterior`); the
+    """(kept candidates, the mask of `cands` they are): the candidates the class competition keeps
+    (`compete`, ranked by `config.competition`), with the contrast statistic's scores times their class posterior (`class_posterior`); the
     thesis statistic's scores stay its own. With `shaded` (candidate i's shaded fit) and
     config.shading_weight > 0, the contrast statistic's places go to the class of the larger
     evidence z1 + weight x shaded fit (`shaded_evidence`), which the posterior then weighs. Dark
