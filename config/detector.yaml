@@ -14,7 +14,7 @@
     dark_class_temperature: 0.01  # run time; the same for dark-polarity candidates (their shadow joins them: less sure evidence)
     cast_shadow_factor: 0.2     # run time; a dark candidate beside a stronger bright one is its shadow: score x this, not declared (1: off)
     shading_weight: 0.7         # run time; a class's evidence at a contested place: z1 + this x its shaded surface's fit (0: z1 alone)
-    outline_search: false       # run time; also find silhouette outlines along the image's edges where the region search has nothing (costs 40-70 % more per frame)
+    outline_search: false       # run time; also find silhouette outlines along the image's edges where the region search has nothing (costs about 1.5x per frame)
     outline_t: 0.75             # run time; an outline candidate is declared at this outline match
     a: 0.7                      # run time; weight of z1 in the dual statistic a*z1 + (1-a)*z2 (eq. 2.4)
     azimuth_step_deg: 10.0      # template bank azimuth step, degrees
