@@ -152,3 +152,15 @@ def test_targets_beside_runway_keys_are_found_by_their_outlines(tmp_path):
     assert {key(d) for d in off} <= {key(d) for d in on}
     pipeline.update(outline_search=False)
     assert np.array_equal(pipeline.process(gray, fr.camera, fr.pose), off)
+
+
+def test_the_shipped_outline_params_file_turns_on_the_outline_search_only():
+    from atr_ros.core.detector_params import resolve_detector_values
+    from atr_ros.core.params import load_params_file
+    from test_detector_support import REPO
+    models = load_targets(SUITE_TARGETS)
+    path = str(REPO / "config" / "outline.yaml")
+    values = resolve_detector_values(load_params_file(path, "detector"), models, path)
+    defaults = resolve_detector_values({}, models, "defaults")
+    assert values.pop("outline_search") is True and defaults.pop("outline_search") is False
+    assert values == defaults
