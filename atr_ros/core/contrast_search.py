@@ -1434,10 +1434,7 @@ def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, c
         z1 = float(s1.z1[i])
         e = float(expected[j])
         rec = out[j]
-        rec["wrow"], rec["wcol"] = s1.rows[i], s1.cols[i]
-        rec["row"] = s1.rows[i] + prep.offsets[a, 0]
-        rec["col"] = s1.cols[i] + prep.offsets[a, 1]
-        rec["class_id"], rec["template"], rec["azimuth"] = class_id, a, prep.azimuths[a]
+        gate[j] = _place(rec, prep, a, row, col, class_id)
         rec["z1"], rec["z2"] = z1, z2
         enclosed, open_fit = contrast.sector_fits(img.X, _sector_map(prep, a), anchor, margin, row, col, polarity == 1)
         rec["score"] = float(contrast.weight_of_evidence(e)) * (config.a * z1 + (1 - config.a) * z2) \
@@ -1449,8 +1446,17 @@ def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, c
         if config.false_alarm_budget > 0:
             declared = declared and e <= share
         rec["declared"] = declared
-        gate[j] = float(prep.shapes[a].sum())
     return out, gate
+
+
+def _place(rec, prep: PreparedClass, a: int, row: int, col: int, class_id: int) -> float:
+    """A candidate record's place (window centre, footprint centre), class and template a of
+    prep; returns its gate J + K."""
+    rec["wrow"], rec["wcol"] = row, col
+    rec["row"] = row + prep.offsets[a, 0]
+    rec["col"] = col + prep.offsets[a, 1]
+    rec["class_id"], rec["template"], rec["azimuth"] = class_id, a, prep.azimuths[a]
+    return float(prep.shapes[a].sum())
 
 
 #: Outline matches (`atr_ros.core.outline`) under this are not outline candidates: on the suite's
@@ -1532,15 +1538,11 @@ def outline_records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.nd
         z2 = contrast.second_metric(inside, surround, dark=polarity == 1, seen=frac)
         match = float(s1.z1[i])
         rec = out[j]
-        rec["wrow"], rec["wcol"] = row, col
-        rec["row"] = row + prep.offsets[a, 0]
-        rec["col"] = col + prep.offsets[a, 1]
-        rec["class_id"], rec["template"], rec["azimuth"] = class_id, a, prep.azimuths[a]
+        gate[j] = _place(rec, prep, a, row, col, class_id)
         rec["z1"], rec["z2"], rec["Z1"], rec["Z2"], rec["z1_open"] = z1, z2, z1, z2, z1
         rec["outline"] = match
         rec["score"] = max(match - OUTLINE_DISCOUNT, 0.0)
         rec["polarity"] = polarity
         rec["declared"] = match >= max(config.outline_t, t1) and frac >= config.min_surround_inside
-        gate[j] = float(prep.shapes[a].sum())
         use[j] = True
     return out[use], gate[use], [tiles[int(s1.tile[i])].prep for i, u in zip(idx, use) if u]

@@ -308,25 +308,28 @@ def class_fit(cands: np.ndarray) -> np.ndarray:
     return np.where(cands["polarity"] == 1, cands["z1_open"], cands["z1"]).astype(np.float64)
 
 
-def fit_evidence(cands: np.ndarray):
+def fit_evidence(cands: np.ndarray, fit: np.ndarray | None = None):
     """The evidence for each class at a place (`class_posterior`, `settle_by_evidence`): its
-    silhouette's fit (`class_fit`). Called as evidence(i, rivals) -> (candidate i's, {class:
-    rival's})."""
-    z1 = class_fit(cands)
+    silhouette's fit (`fit`, per candidate; default `class_fit`, an outline candidate's is its
+    outline match). Called as evidence(i, rivals) -> (candidate i's, {class: rival's})."""
+    z1 = class_fit(cands) if fit is None else np.asarray(fit, np.float64)
 
     def evidence(i: int, rv: dict) -> tuple[float, dict]:
         return float(z1[i]), {c: float(z1[j]) for c, j in rv.items()}
     return evidence
 
 
-def shaded_evidence(cands: np.ndarray, shaded, weight: float):
-    """The evidence z1 + weight x shaded fit (`contrast.shaded_fit`, `shaded(i)` candidate i's):
+def shaded_evidence(cands: np.ndarray, shaded, weight: float, fit: np.ndarray | None = None):
+    """The evidence z1 (or `fit`, as `fit_evidence`) + weight x shaded fit (`contrast.shaded_fit`,
+    `shaded(i)` candidate i's):
     the silhouette's fit and how well the class's shaded surface explains the window. A sphere
     seen from above fits a window a little worse than the smaller cylinder top inside its dark
     limb (z1), but its shading explains the limb; the two err in opposite directions. Where a
-    template at the place has no surface (made by hand), the place is judged by z1 alone."""
-    z1 = class_fit(cands)
-    plain = fit_evidence(cands)
+    template at the place has no surface (made by hand), the place is judged by z1 alone. A
+    sphere and an upright cylinder seen from above have one outline: for outline candidates the
+    shading tells them apart."""
+    z1 = class_fit(cands) if fit is None else np.asarray(fit, np.float64)
+    plain = fit_evidence(cands, z1)
 
     def evidence(i: int, rv: dict) -> tuple[float, dict]:
         fits = [shaded(i)] + [shaded(j) for j in rv.values()]
@@ -391,12 +394,12 @@ def settle_classes(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig
 
 def settled(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig", shaded=None):
     """(kept candidates, the mask of `cands` they are): the candidates the class competition keeps
-    (`compete`, ranked by `config.competition`), with the contrast statistic's scores times their class posterior (`class_posterior`); the
-    thesis statistic's scores stay its own. With `shaded` (candidate i's shaded fit) and
-    config.shading_weight > 0, the contrast statistic's places go to the class of the larger
-    evidence z1 + weight x shaded fit (`shaded_evidence`), which the posterior then weighs. Dark
-    candidates beside a stronger bright one are then marked as its cast shadow
-    (`mark_cast_shadows`)."""
+    (`compete`, ranked by `config.competition`), with the contrast statistic's scores times their
+    class posterior (`class_posterior`); the thesis statistic's scores stay its own. With `shaded`
+    (candidate i's shaded fit) and config.shading_weight > 0, the contrast statistic's places go to
+    the class of the larger evidence z1 + weight x shaded fit (`shaded_evidence`), which the
+    posterior then weighs. Dark candidates beside a stronger bright one are then marked as its cast
+    shadow (`mark_cast_shadows`)."""
     keep = compete(cands, gates, config.class_overlap, competition_rank(cands, config.a, config.competition),
                    declared_first=config.competition != "fit")
     if config.statistic != "contrast":
@@ -413,31 +416,13 @@ def settled(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig", shad
     return kept, keep
 
 
-def outline_evidence(cands: np.ndarray, shaded=None, weight: float = 0.0):
-    """The evidence for each class at an outline candidate's place (as `shaded_evidence` is at a
-    region candidate's): its outline match, plus weight x its shaded fit (`shaded(i)`) where
-    every class at the place has one. A sphere and an upright cylinder seen from above have
-    one outline; the shading of their surfaces tells them apart."""
-    match = cands["outline"].astype(np.float64)
-
-    def evidence(i: int, rv: dict) -> tuple[float, dict]:
-        own, others = float(match[i]), {c: float(match[j]) for c, j in rv.items()}
-        if shaded is None or weight <= 0:
-            return own, others
-        fits = [shaded(i)] + [shaded(j) for j in rv.values()]
-        if not np.all(np.isfinite(fits)):
-            return own, others
-        return own + weight * fits[0], {c: v + weight * f for (c, v), f in zip(others.items(), fits[1:])}
-    return evidence
-
-
 def add_outline_candidates(kept: np.ndarray, kept_gates: np.ndarray, found: np.ndarray, found_gates: np.ndarray,
                            config: "DetectorConfig", shaded=None) -> np.ndarray:
     """The kept region candidates followed by the outline candidates (`contrast_search.outline_records`)
     of places they leave free: an outline candidate closer than cluster_factor x the larger
     gate J + K to a kept candidate of any class is the same target. The ones left compete across
     classes as region candidates do (`settled`), by their outline match plus their shaded fit
-    (`outline_evidence`, `shaded(i)` candidate i's of `found`), their scores times their class
+    (`shaded_evidence`, `shaded(i)` candidate i's of `found`), their scores times their class
     posterior; a dark one beside a brighter candidate at least as strong is its cast shadow
     (`mark_cast_shadows`' rule). The region candidates stay as they are."""
     if not len(found):
@@ -455,18 +440,18 @@ def add_outline_candidates(kept: np.ndarray, kept_gates: np.ndarray, found: np.n
     own = None if shaded is None else (lambda i: shaded(int(index[i])))
     rivals_of = Rivals(found, found_gates, config.class_overlap)
     keep = compete(found, found_gates, config.class_overlap)
-    evidence = outline_evidence(found, own, config.shading_weight)
+    evidence = fit_evidence(found, found["outline"])
     if own is not None and config.shading_weight > 0:
+        evidence = shaded_evidence(found, own, config.shading_weight, found["outline"])
         keep = settle_by_evidence(found, found_gates, config.class_overlap, keep, evidence, rivals_of)
     posterior = class_posterior(found, found_gates, config.class_overlap, keep, config.class_temperature, evidence,
                                 rivals_of, config.dark_class_temperature)
     found, found_gates = found[keep], found_gates[keep]
     found["score"] *= posterior
-    if config.cast_shadow_factor < 1:
-        shadow = cast_shadows(np.concatenate([kept, found]), np.concatenate([kept_gates, found_gates]))[len(kept):]
-        found["score"][shadow] *= config.cast_shadow_factor
-        found["declared"][shadow] = 0
-    return np.concatenate([kept, found])
+    both = np.concatenate([kept, found])
+    mark_cast_shadows(both, np.concatenate([kept_gates, found_gates]), config.cast_shadow_factor,
+                      np.arange(len(both)) >= len(kept))
+    return both
 
 
 #: A dark candidate is a bright one's cast shadow within this share of their two gates J + K.
@@ -490,12 +475,16 @@ def cast_shadows(cands: np.ndarray, gates: np.ndarray) -> np.ndarray:
     return out
 
 
-def mark_cast_shadows(cands: np.ndarray, gates: np.ndarray, factor: float) -> None:
-    """In place: the candidates `cast_shadows` names get their score times `factor` and are not
-    declared (DetectorConfig.cast_shadow_factor; 1 leaves every candidate as it is)."""
+def mark_cast_shadows(cands: np.ndarray, gates: np.ndarray, factor: float, markable: np.ndarray | None = None
+                      ) -> None:
+    """In place: the candidates `cast_shadows` names (among `markable`, a mask; default all) get
+    their score times `factor` and are not declared (DetectorConfig.cast_shadow_factor; 1 leaves
+    every candidate as it is)."""
     if factor >= 1 or len(cands) < 2:
         return
     shadow = cast_shadows(cands, gates)
+    if markable is not None:
+        shadow &= markable
     cands["score"][shadow] *= factor
     cands["declared"][shadow] = 0
 
@@ -628,6 +617,15 @@ def contrast_pad(preps) -> int:
     return int(max(max(p.layout.full.extent) + int(p.margins.max()) for p in preps)) + 1
 
 
+def outline_candidates(field, img, tiles, class_id: int, t1: float, config: "DetectorConfig"):
+    """One class's outline candidates over its tiles (`contrast_search.outline_found`, clustered as
+    S1 is, `contrast_search.outline_records`): (records, gates, the PreparedClass of each)."""
+    from atr_ros.core import contrast_search as cs
+    o = cs.outline_found(field, tiles)
+    return cs.outline_records(img, tiles, o, cluster_s1(o, tiles, config.cluster_factor), class_id, t1, config,
+                              config.polarity_codes)
+
+
 def cluster_s1(s1, tiles, radius_factor: float) -> np.ndarray:
     """Indices of the S1 centres the thesis' clustering keeps (section 3.1.2), placed at their
     footprint centres, visited by decreasing z1 (ties: raster order)."""
@@ -664,9 +662,7 @@ def _contrast_candidates(X, classes, preps, config, frame_pixels):
             found.append(recs)
             gates.append(gate)
         if edges is not None:
-            o = cs.outline_found(edges, tiles)
-            recs, gate, o_prep = cs.outline_records(img, tiles, o, cluster_s1(o, tiles, config.cluster_factor),
-                                                    ct.class_id, ct.t1, config, config.polarity_codes)
+            recs, gate, o_prep = outline_candidates(edges, img, tiles, ct.class_id, ct.t1, config)
             o_found.append(recs)
             o_gates.append(gate)
             o_preps.extend(o_prep)

@@ -35,8 +35,8 @@ from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points
 from atr_ros.core import contrast_search as cs
 from atr_ros.core import search
 from atr_ros.core import outline
-from atr_ros.core.detect import (add_outline_candidates, cluster_s1, contrast_pad, detect, settle_classes, settled,
-                                 shaded_fits)
+from atr_ros.core.detect import (add_outline_candidates, cluster_s1, contrast_pad, detect, outline_candidates,
+                                 settle_classes, settled, shaded_fits)
 from atr_ros.core.detector_params import BANK_FIELDS, SPECS, DetectorParams, class_thresholds
 from atr_ros.core.models import TargetModel
 from atr_ros.core.records import DETECTION_DTYPE, empty
@@ -292,9 +292,7 @@ class DetectorPipeline:
                 out_preps.extend(cs.record_preps(members, s1, keep))
             outlined, t_outline = None, 0.0
             if edges is not None:
-                o = cs.outline_found(edges, members)
-                outlined = cs.outline_records(img, members, o, cluster_s1(o, members, config.cluster_factor), cid,
-                                              t1, config, pol)
+                outlined = outline_candidates(edges, img, members, cid, t1, config)
                 t_outline = time.perf_counter() - t0
             return out_found, out_gates, out_preps, t_first, t_second, outlined, t_outline
 
