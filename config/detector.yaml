@@ -25,6 +25,7 @@
     ground_height: 0.0          # run time; the ground plane z = ground_height (world frame)
     max_pose_age: 0.1           # run time; seconds between an image's stamp and a usable pose
     pose_wait: 0.1              # run time; seconds a frame waits for the pose of its stamp
+    prepare_idle: 1.0           # run time; after this long without an image, new poses' views are prepared (0: never)
     publish_annotated: false    # run time; publish atr/annotated
     world_frame: map
     camera_mount: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # body->optical [x, y, z, roll, pitch, yaw]; zeros: pose is the optical frame

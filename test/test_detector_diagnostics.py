@@ -194,9 +194,15 @@ def test_a_running_detector_reports_stale_lost_images_slow_input_and_ok(tmp_path
             assert peer.wait_for_subscribers()
             st = _wait_level(peer, STALE, "no image received yet")
             assert st["hardware_id"] == NS
-            sender.start()
             sender.image_every = 0                         # camera_info and pose only
+            sender.start()
             _wait_level(peer, ERROR, "while camera_info arrives")
+            # meanwhile the view of those poses is prepared for the images to come (prepare_idle)
+            end = time.monotonic() + 10.0
+            while int((peer.latest_diagnostics() or {}).get("views_prepared", 0)) < 1 and time.monotonic() < end:
+                time.sleep(0.05)
+            st = peer.latest_diagnostics()
+            assert int(st.get("views_prepared", 0)) == 1 and float(st["prepare_ms"]) > 0, st
             sender.image_every = 4                         # a quarter of the images
             _wait_level(peer, ERROR, "below the expected")
             sender.image_every = 1

@@ -153,6 +153,30 @@ def test_templates_are_reused_while_the_view_does_not_change(models):
     assert pipe.bank.stats.misses > misses
 
 
+def test_a_view_prepared_before_its_image_renders_nothing_then_and_changes_nothing(models):
+    """prepare_view does a frame's template work from the pose alone; the image then costs no
+    render and gets byte for byte what an unprepared pipeline finds."""
+    pose = CameraPose.looking_down([0.0, 0.0, 40.0], 45.0)
+    truth = [(0, -2.0, 26.0, 0.2), (2, -6.0, 62.0, 0.9), (1, 6.0, 33.0, 0.0)]
+    gray = synthetic_frame(models, CAM, pose, truth, seed=4)
+    cold = DetectorPipeline(models, DetectorParams())
+    expected = cold.process(gray, CAM, pose)
+    warm = DetectorPipeline(models, DetectorParams())
+    assert warm.prepare_view(CAM, pose) is True
+    assert warm.last_report is None                      # no frame was processed
+    renders = warm.bank.stats.misses
+    assert renders == cold.bank.stats.misses             # every tile's view
+    assert warm.prepare_view(CAM, pose) is False         # held: nothing to do
+    moved = CameraPose(pose.R, pose.t + np.array([0.5, 1.0, 0.0]))
+    assert warm.prepare_view(CAM, moved) is False        # close enough to keep
+    got = warm.process(gray, CAM, pose)
+    assert warm.bank.stats.misses == renders
+    assert got.tobytes() == expected.tobytes()
+    assert warm.prepare_view(CAM, CameraPose(pose.R, pose.t * np.array([1, 1, 1.5]))) is True   # climbed
+    with pytest.raises(ValueError, match="nominal_altitude"):
+        warm.prepare_view(CAM, None)
+
+
 def test_noisy_poses_keep_their_templates(models):
     # pose noise (0.3 deg, 0.3 m) flips views across the bank's 1-degree / 2 % bins; the tiling
     # and the tiles' templates are held while the view stays close, so nothing is rendered again

@@ -80,6 +80,10 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
               range=(0.0, 10.0)),
     ParamSpec("pose_wait", 0.1, "how long a frame waits for the pose of its stamp to arrive, seconds",
               range=(0.0, 2.0)),
+    ParamSpec("prepare_idle", 1.0, "after this many seconds without an image (and before the first), "
+              "each new pose's view is prepared (templates rendered, the search's first-use work done) "
+              "while the detector waits, so the first image of a view does not wait for it; 0: never",
+              range=(0.0, 3600.0), node_only=True),
     ParamSpec("publish_annotated", False, "publish atr/annotated (the image with candidates drawn)"),
     ParamSpec("world_frame", "map", "frame id of the world (ENU) frame: poses and detections",
               read_only=True, check=lambda v: None if v.strip() else "world_frame must not be empty"),

@@ -314,6 +314,45 @@ class DetectorPipeline:
                         shaded_fits(img.X, recs, [p for r in results for p in r[5][2]]))
         return cands, np.concatenate(gates), shaded_fits(img.X, cands, preps), outlined
 
+    def prepare_view(self, camera: PinholeCamera, pose: CameraPose | None) -> bool:
+        """Make ready what a frame seen from `pose` will need, before its image comes: the
+        tiling, every tile's templates (rendered, prepared for the search) and what the search
+        derives from them on first use (proxies, their spectra at the bands' sizes, the compiled
+        code's first call), by searching a frame of sensor-like noise from that view; nothing
+        is kept of the noise frame's candidates, and `last_report` stays the last real frame's.
+        False (nothing done) when every tile already holds a view close to this one (`_close`),
+        so a stream of poses costs a lookup each. With `pose` None: the nadir view of
+        params.nominal_altitude (refused as in `process` when that is 0).
+        Raises NoGroundInView when no row of the image can be searched."""
+        params = self._params
+        if pose is None:
+            if params.nominal_altitude <= 0:
+                raise ValueError("no camera pose (and nominal_altitude is 0)")
+            pose = CameraPose.looking_down([0.0, 0.0, params.ground_height + params.nominal_altitude], 90.0)
+        if self._view_held(camera, pose, params):
+            return False
+        noise = np.random.default_rng(0).normal(0.5, 0.02, (camera.height, camera.width)).astype(np.float32)
+        report = self.last_report
+        try:
+            self.process(np.clip(noise, 0.0, 1.0), camera, pose)
+        finally:
+            self.last_report = report
+        return True
+
+    def _view_held(self, camera, pose, params) -> bool:
+        """Whether the last tiling serves this view and each of its tiles holds templates of a
+        view close to this one (what `_held_view` would keep)."""
+        held_layout = self._layout
+        tiles = self._tiles(camera, pose, params)
+        if held_layout is None or self._layout is not held_layout:
+            return False
+        for tile in tiles:
+            held = self._tile_views.get((tile.row0, tile.row1, tile.col0, tile.col1))
+            if held is None or held.camera != camera or not _close(held.geo, view_geometry(camera, pose, tile.ground_point),
+                                                                   params):
+                return False
+        return True
+
     @staticmethod
     def _check_image(gray: np.ndarray, camera: PinholeCamera) -> None:
         if not isinstance(gray, np.ndarray) or gray.dtype != np.float32 or gray.ndim != 2:

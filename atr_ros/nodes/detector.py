@@ -23,6 +23,7 @@ visible and settable with the ordinary parameter tools (see docs/detector.md).
 """
 from __future__ import annotations
 
+import math
 import sys
 import threading
 import time
@@ -50,6 +51,9 @@ from atr_ros.nodes.runner import run_node
 WARN_THROTTLE_S = 5.0
 #: on shutdown, how long a frame in progress may take to finish before it is abandoned
 STOP_WAIT_S = 2.0
+#: while no image comes, the newest pose's view is prepared at most this often (a held view costs
+#: a lookup per tile; poses come at up to 100 Hz)
+PREPARE_SPACING_S = 0.25
 #: the parameters that reach the pipeline (node-only ones are the node's own)
 PIPELINE_FIELDS = tuple(n for n in RUNTIME_PIPELINE_FIELDS if not any(s.name == n and s.node_only for s in DETECTOR_PARAMS))
 
@@ -69,6 +73,7 @@ class DetectorNode(Node):
         for name in sorted(n for n in overrides if n not in declared_names and self.ignored_parameter(n)):
             self.get_logger().warning(f"ignoring parameter {name}: no such class in the targets file")
         self._pose_wait = values["pose_wait"]
+        self._prepare_idle = values["prepare_idle"]
         self._publish_annotated = values["publish_annotated"]
         self._detection3d = None
         if values["publish_detection3d"]:
@@ -114,6 +119,10 @@ class DetectorNode(Node):
 
         self._mailbox_lock = threading.Condition()
         self._mailbox: tuple[Image, float] | None = None
+        self._last_image = -math.inf       # monotonic time of the last image received
+        self._prepare_wanted = False       # a new pose or camera_info came while no image did
+        self._next_prepare = 0.0
+        self._views_prepared = 0
         self._stopping = False
         self._publish_lock = threading.Lock()
         self._closed = False
@@ -159,6 +168,8 @@ class DetectorNode(Node):
             self.step.max_pose_age = float(changes["max_pose_age"])
         if "pose_wait" in changes:
             self._pose_wait = float(changes["pose_wait"])
+        if "prepare_idle" in changes:
+            self._prepare_idle = float(changes["prepare_idle"])
         if "publish_annotated" in changes:
             self._publish_annotated = bool(changes["publish_annotated"])
         if "expected_rate" in changes:
@@ -219,6 +230,7 @@ class DetectorNode(Node):
     def _on_image(self, msg: Image) -> None:
         self.health.note_received()
         with self._mailbox_lock:
+            self._last_image = time.monotonic()
             if self._mailbox is not None:
                 self.health.note_dropped()     # the older frame was never processed
             self._mailbox = (msg, time.monotonic())
@@ -230,12 +242,24 @@ class DetectorNode(Node):
             self.step.add_camera_info(msg)
         except RejectedInput as e:
             self._reject(e)
+            return
+        self._want_prepare()
 
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
             self.step.add_pose(msg)
         except RejectedInput as e:
             self._reject(e)
+            return
+        self._want_prepare()
+
+    def _want_prepare(self) -> None:
+        """While no image comes (`prepare_idle`), the worker prepares the newest pose's view."""
+        with self._mailbox_lock:
+            idle = self._prepare_idle
+            if idle > 0 and time.monotonic() - self._last_image >= idle and not self._prepare_wanted:
+                self._prepare_wanted = True
+                self._mailbox_lock.notify()
 
     def _reject(self, e: RejectedInput) -> None:
         self.health.note_rejected(e.what)
@@ -246,12 +270,13 @@ class DetectorNode(Node):
     def _work(self) -> None:
         while True:
             with self._mailbox_lock:
-                self._mailbox_lock.wait_for(lambda: self._mailbox is not None or self._stopping)
-                if self._stopping:
+                job = self._next_job()
+                if job is None:
                     return
-                msg, received = self._mailbox
-                self._mailbox = None
-                self.health.begin_frame()
+            if job == "prepare":
+                self._prepare()
+                continue
+            msg, received = job
             try:
                 self._process(msg, received)
             except Exception as e:  # a bug must not kill the node: count it, say it, go on
@@ -262,6 +287,43 @@ class DetectorNode(Node):
                                         throttle_duration_sec=WARN_THROTTLE_S)
             finally:
                 self.health.end_frame()
+
+    def _next_job(self):
+        """(Under the mailbox lock.) The newest image (and its arrival time), else "prepare" when
+        a view is to be prepared (at most every PREPARE_SPACING_S), waiting for either; None
+        once the node stops."""
+        while True:
+            if self._stopping:
+                return None
+            if self._mailbox is not None:
+                job, self._mailbox = self._mailbox, None
+                self.health.begin_frame()
+                return job
+            if self._prepare_wanted:
+                wait = self._next_prepare - time.monotonic()
+                if wait <= 0:
+                    self._prepare_wanted = False
+                    self._next_prepare = time.monotonic() + PREPARE_SPACING_S
+                    return "prepare"
+                self._mailbox_lock.wait(timeout=wait)
+            else:
+                self._mailbox_lock.wait()
+
+    def _prepare(self) -> None:
+        """The newest pose's view made ready (`DetectorFrameStep.prepare_latest`); counted in
+        /diagnostics (views_prepared, prepare_ms)."""
+        t0 = time.perf_counter()
+        try:
+            done = self.step.prepare_latest()
+        except Exception as e:  # as a frame's: said, never fatal
+            if not self._stopping:
+                self.get_logger().warning(f"preparing the view failed: {type(e).__name__}: {e}",
+                                          throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        if done:
+            self._views_prepared += 1
+            self.health.set_value("views_prepared", self._views_prepared)
+            self.health.set_value("prepare_ms", f"{(time.perf_counter() - t0) * 1e3:.0f}")
 
     def _process(self, msg: Image, received: float) -> None:
         stamp = stamp_to_ns(msg.header.stamp)

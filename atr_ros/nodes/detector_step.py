@@ -285,6 +285,26 @@ class DetectorFrameStep:
         stages.update(self.pipeline.last_report.stage_s)
         return FrameResult(stamp, detections, gray, camera, pose, time.perf_counter() - t0, stages)
 
+    def prepare_latest(self) -> bool:
+        """Prepare the view of the newest pose with the newest good camera_info
+        (`DetectorPipeline.prepare_view`) before an image of it comes; False when there is
+        nothing to do: no camera_info or pose yet, a view the detector cannot use, or one it
+        holds already."""
+        with self._lock:
+            good = [c for c in self._cameras.values() if not isinstance(c, str)]
+            latest = self.poses.latest_ns
+            pose = self.poses.lookup(latest, 0.0) if latest is not None else None
+        if not good or (pose is None and self.pipeline.params.nominal_altitude <= 0):
+            return False
+        camera = good[-1]
+        if unusable_geometry(camera, pose, self.pipeline.params.ground_height):
+            return False
+        try:
+            with blas_controller().limit(limits=BLAS_THREADS, user_api="blas"):
+                return self.pipeline.prepare_view(camera, pose)
+        except NoGroundInView:
+            return False
+
     # --- outputs ----------------------------------------------------------------------------
 
     def detections_message(self, result: FrameResult) -> PointCloud2:
