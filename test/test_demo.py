@@ -99,7 +99,7 @@ def test_demo_prints_progress_and_the_report_path_last(demo):
     lines = stdout.strip().splitlines()
     assert lines[-1] == str(out)
     steps = [ln for ln in lines if re.match(r"^\[\s*\d+\.\d s\] ", ln)]
-    for name in ("simulate", "start", "play", "drain", "stop", "evaluate", "figures"):
+    for name in ("simulate", "start", "prime", "play", "drain", "stop", "evaluate", "figures"):
         assert any(f"  {name} done in " in ln for ln in steps), f"no '{name} done' step line:\n{stdout}"
     elapsed = [float(re.match(r"^\[\s*(\d+\.\d) s\]", ln).group(1)) for ln in steps]
     assert elapsed == sorted(elapsed) and elapsed[-1] > 1.0
@@ -147,6 +147,8 @@ def test_frame_counts_add_up_and_only_processed_frames_are_scored(demo):
     ev = json.loads((out / "evaluation" / "summary.json").read_text())
     counts = run["uav_counts"]
     assert sorted(counts) == ["/uav1", "/uav2"]
+    # every detector prepared its first view from the pose and camera_info sent before the play
+    assert sorted(run["prime"]) == ["/uav1", "/uav2"] and all(t > 0 for t in run["prime"].values()), run["prime"]
     for ns, c in counts.items():
         assert c["played"] == 3, (ns, c)
         assert 1 <= c["received"] <= 3 and c["processed"] >= 1, (ns, c)

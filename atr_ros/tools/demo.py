@@ -10,8 +10,11 @@
    staleness) and `atr record` of every `NS/atr/detections`, `/atr/fused` and `/diagnostics`, as
    separate processes with the shipped Fast DDS profile. The demo's own node waits until the
    graph shows every input subscribed (each detector on its camera and pose, the fusion on every
-   UAV's detections, pose and camera_info, the recorder on every output), then `atr play`
-   publishes the bag's camera, camera_info and pose topics at `--rate`, with the same profile.
+   UAV's detections, pose and camera_info, the recorder on every output), sends each UAV's
+   first camera_info and pose, as a UAV's camera and autopilot report them before a survey, and
+   waits until every detector has prepared that view (its templates rendered while no image
+   comes); then `atr play` publishes the bag's camera, camera_info and pose topics at `--rate`,
+   with the same profile.
 3. The detectors keep only the newest image (they drop the rest under overload and count it in
    /diagnostics); when playback ends the demo waits until every detector has handled every image
    it received and the fusion has published its final map, then stops `atr launch` (SIGINT:
@@ -37,7 +40,6 @@ import os
 import re
 import shutil
 import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -49,10 +51,10 @@ from atr_ros.tools.procs import ProcessGroup, venv_bin
 
 DEFAULT_SCENARIO = ("scenarios", "swarm3.yaml")
 #: playback speed: three detectors sharing 2 cores drop the frames that arrive while they are
-#: busy, the longest with a UAV's first frame (its templates rendered). At x0.2 a UAV's 3 Hz
-#: frames come every 1.7 s and swarm3's 10 s play in 50 s: 90, 90 and 89 of 90 frames processed
-#: in three runs here (x0.3: 82 of 90, x0.5: 81 of 90)
-DEFAULT_RATE = 0.2
+#: busy. With each UAV's first view prepared before the play (`Demo.prime`) they keep up with
+#: swarm3's 3 Hz frames at x1 but for a few: 87, 85, 89, 88 and 86 of 90 processed in five runs
+#: here (53 and 68 of 90 without the priming, the first frames rendering their templates)
+DEFAULT_RATE = 1.0
 #: comparison run by `atr evaluate` on the same frames unless --compare says otherwise: the
 #: thesis' single statistic (about 10 s per 640x480 frame here), and only up to this many frames
 DEFAULT_COMPARE = ("single",)
@@ -69,6 +71,9 @@ SWARM_MAX_UAVS = 6
 #: detections, the fused targets and /diagnostics
 RECORD_EXCLUDE = "/camera/|/pose$|/annotated$|/atr/classes$|markers$|/rosout$|/parameter_events$"
 GRAPH_TIMEOUT_S = 60.0
+#: how long the detectors may take to prepare their first views before the play starts anyway
+PRIME_TIMEOUT_S = 60.0
+PRIME_RESEND_S = 2.0
 #: after playback, how long the detectors may take to finish the frames they hold
 DRAIN_TIMEOUT_S = 180.0
 PROGRESS_PERIOD_S = 10.0
@@ -191,6 +196,11 @@ class GraphWatch:
     def fused_since(self, t: float) -> int:
         with self._lock:
             return sum(1 for x in self.fused_times if x > t)
+
+    def publisher(self, msg_type, topic: str):
+        """A reliable publisher of this node (it reaches best-effort subscribers too)."""
+        from atr_ros.interfaces.qos import reliable_qos
+        return self.node.create_publisher(msg_type, topic, reliable_qos(10))
 
     def missing(self, needs: dict[str, int]) -> list[str]:
         """The topics of `needs` (topic -> subscribers wanted) that have fewer subscribers."""
@@ -418,6 +428,48 @@ class Demo:
                 time.sleep(0.2)
             r["done"] = "every node is up and every input subscribed"
 
+    def prime(self, watch: GraphWatch) -> None:
+        """Each UAV's first camera_info and pose, published before the play as a UAV's camera and
+        autopilot report them before a survey: each detector prepares that view while no image
+        comes (its `prepare_idle`), so the first image does not wait for its templates. Waits
+        until every detector reports a prepared view (its /diagnostics `views_prepared`), the
+        messages sent again every PRIME_RESEND_S (best-effort subscribers may miss one)."""
+        from atr_ros.bag.reader import BagReader
+        topics = [ns + s for ns in self.uavs for s in INPUT_SUFFIXES[1:]]
+        first: dict[str, object] = {}
+        with BagReader(self.sim_bag) as bag:
+            for topic, msg, _ in bag.decoded(topics):
+                first.setdefault(topic, msg)
+                if len(first) == len(topics):
+                    break
+        with self.steps.step("prime", "publishing each UAV's first camera_info and pose; the detectors "
+                             "prepare those views") as r:
+            pubs = {t: watch.publisher(type(m), t) for t, m in first.items()}
+            t0 = time.monotonic()
+            end, resend = t0 + PRIME_TIMEOUT_S, 0.0
+            while True:
+                self._check_alive(self.node_names)
+                waiting = [ns for ns in self.uavs
+                           if int((watch.detector(ns, newer_than=t0) or {}).get("views_prepared", 0)) < 1]
+                if not waiting:
+                    break
+                now = time.monotonic()
+                if now > end:
+                    self.steps.say(f"  warning: {', '.join(waiting)} prepared no view within {PRIME_TIMEOUT_S:.0f} s; "
+                                   "its first frame renders its templates")
+                    break
+                if now >= resend:
+                    resend = now + PRIME_RESEND_S
+                    for t, m in first.items():
+                        if pubs[t].get_subscription_count():
+                            pubs[t].publish(m)
+                time.sleep(0.1)
+            for pub in pubs.values():
+                watch.node.destroy_publisher(pub)
+            times = [(watch.detector(ns) or {}).get("prepare_ms") for ns in self.uavs]
+            self.info["prime"] = {ns: _float(t) for ns, t in zip(self.uavs, times)}
+            r["done"] = ", ".join(f"{ns.lstrip('/')} {t or '-'} ms" for ns, t in zip(self.uavs, times))
+
     def _processed_line(self, watch: GraphWatch) -> str:
         parts = []
         for ns in self.uavs:
@@ -642,6 +694,7 @@ class Demo:
                                 f"{str(e).splitlines()[0] if str(e) else ''}") from None
             try:
                 self.start_nodes(watch)
+                self.prime(watch)
                 self.play(watch)
                 self.drain(watch)
                 self.stop_nodes()
