@@ -40,7 +40,7 @@
     default_t2: 0.85            # T2 on z2 for those classes (clutter at T1 mostly has z2 below it: docs/suite.md)
     nominal_altitude: 0.0       # run time; without a pose, search as from nadir at this height (0: skip such frames)
     competition: fit            # run time; how overlapping classes are ranked: fit (z1), score or raw (eq. 3.1)
-    threads: 1                  # worker threads for a frame (the classes side by side); 0: one per CPU
+    threads: 0                  # worker threads for a frame (the classes side by side); 0: one per CPU
     diagnostics_period: 1.0     # seconds between /diagnostics messages (graded over 5 periods)
     expected_rate: 0.0          # run time; Hz /diagnostics expects images at; 0: the camera_info rate
     enabled: true               # run time; false pauses the detector (no subscription); also ~/enable

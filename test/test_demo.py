@@ -147,6 +147,7 @@ def test_frame_counts_add_up_and_only_processed_frames_are_scored(demo):
     ev = json.loads((out / "evaluation" / "summary.json").read_text())
     counts = run["uav_counts"]
     assert sorted(counts) == ["/uav1", "/uav2"]
+    assert run["detector_overrides"] == {"threads": 1}      # three detectors on one machine's cores
     # every detector prepared its first view from the pose and camera_info sent before the play
     assert sorted(run["prime"]) == ["/uav1", "/uav2"] and all(t > 0 for t in run["prime"].values()), run["prime"]
     for ns, c in counts.items():

@@ -119,15 +119,18 @@ def test_a_signal_during_a_frame_ends_the_node_silently_with_status_0(tmp_path, 
     from test_detector_support import DetectorPeer, frame_messages
 
     import numpy as np
-    # the first frame of an oblique view renders every tile's templates of the five shipped
-    # classes: many seconds, longer than the node waits for a frame in progress at shutdown
+    # an oblique frame of the five shipped classes searched exhaustively (every template
+    # correlated over every tile), its templates rendered on the frame (not prepared from the
+    # pose sent first: prepare_idle 0): many seconds, longer than the node waits for a frame in
+    # progress at shutdown
     camera = PinholeCamera.from_fov(640, 480, 60.0)
     pose = CameraPose.looking_down([0.0, 0.0, 40.0], 60.0)
     gray = (0.15 + 0.03 * np.random.default_rng(3).standard_normal((480, 640))).astype(np.float32)
     ns = f"/sig_{sig.lower()}"
     with ProcessGroup(tmp_path / "logs", env=ros_env(tmp_path)) as procs:
         proc = procs.start("detector", [venv_bin("detector"), "--ros-args", "-r", f"__ns:={ns}",
-                                        "-p", "diagnostics_period:=0.1"])
+                                        "-p", "diagnostics_period:=0.1", "-p", "prepare_idle:=0.0",
+                                        "-p", "search_mode:=exhaustive"])
         assert procs.wait_for_log("detector", "detector ready", 60), proc.tail()
         peer = DetectorPeer(ns, name=f"sig_peer_{sig.lower()}")
         try:

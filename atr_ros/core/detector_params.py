@@ -114,9 +114,10 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("competition", "fit", "how overlapping candidates of different classes are ranked, after "
               "declared before undeclared: score (the normalised a*z1 + (1-a)*z2) or raw (the thesis' raw "
               "dual statistic of eq. 3.1, which favours the larger template)", choices=COMPETITION_RULES),
-    ParamSpec("threads", 1, "worker threads for one frame (contrast statistic: its classes searched side "
+    ParamSpec("threads", 0, "worker threads for one frame (contrast statistic: its classes searched side "
               "by side; the results do not depend on it); 0: one per CPU this process may use. Much of a "
-              "frame holds the GIL, so 2 threads gain far less than 2x (the README's speed table)",
+              "frame holds the GIL, so 2 threads gain far less than 2x in throughput, more in latency "
+              "(the README's Live figures); detectors sharing a machine's cores: 1 each",
               range=(0, 256), read_only=True),
     ParamSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages",
               range=(0.1, 60.0), read_only=True),

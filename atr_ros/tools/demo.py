@@ -55,6 +55,10 @@ DEFAULT_SCENARIO = ("scenarios", "swarm3.yaml")
 #: swarm3's 3 Hz frames at x1 but for a few: 87, 85, 89, 88 and 86 of 90 processed in five runs
 #: here (53 and 68 of 90 without the priming, the first frames rendering their templates)
 DEFAULT_RATE = 1.0
+#: the detectors' parameters the demo sets over config/detector.yaml: three detectors on one
+#: 2-core machine gain nothing from searching a frame's classes side by side (85-86 of 90
+#: frames processed with threads 0 in two runs, 85-89 with 1 in five)
+DETECTOR_OVERRIDES = {"threads": 1}
 #: comparison run by `atr evaluate` on the same frames unless --compare says otherwise: the
 #: thesis' single statistic (about 10 s per 640x480 frame here), and only up to this many frames
 DEFAULT_COMPARE = ("single",)
@@ -400,6 +404,15 @@ class Demo:
         run_fusion_params = os.path.join(self.work, "fusion.yaml")
         with open(run_fusion_params, "w") as f:
             yaml.safe_dump(fusion, f, sort_keys=False)
+        # the detectors of every UAV share this machine's cores (in flight each has its own): one
+        # search thread each, where the shipped default takes every core
+        with open(det_params) as f:
+            detector = yaml.safe_load(f)
+        detector["/**"]["ros__parameters"].update(DETECTOR_OVERRIDES)
+        self.info["detector_overrides"] = dict(DETECTOR_OVERRIDES)
+        det_params = os.path.join(self.work, "detector.yaml")
+        with open(det_params, "w") as f:
+            yaml.safe_dump(detector, f, sort_keys=False)
         with self.steps.step("start", f"starting {len(self.uavs)} detectors, the fusion and the recorder "
                              f"(atr launch {SWARM_LAUNCH})") as r:
             self._start("launch", [venv_bin("atr"), "launch", SWARM_LAUNCH, f"uavs:={len(self.uavs)}",
