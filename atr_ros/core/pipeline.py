@@ -178,10 +178,7 @@ class DetectorPipeline:
         self._check_image(gray, camera)
         clock = _StageClock()
         geo = pose is not None
-        if pose is None:
-            if params.nominal_altitude <= 0:
-                raise ValueError("no camera pose for this frame (and nominal_altitude is 0)")
-            pose = CameraPose.looking_down([0.0, 0.0, params.ground_height + params.nominal_altitude], 90.0)
+        pose = _pose_or_nominal(pose, params)
         tiles = self._tiles(camera, pose, params)
         config = params.detector_config()
         thresholds = self.class_thresholds(params)
@@ -325,10 +322,7 @@ class DetectorPipeline:
         params.nominal_altitude (refused as in `process` when that is 0).
         Raises NoGroundInView when no row of the image can be searched."""
         params = self._params
-        if pose is None:
-            if params.nominal_altitude <= 0:
-                raise ValueError("no camera pose (and nominal_altitude is 0)")
-            pose = CameraPose.looking_down([0.0, 0.0, params.ground_height + params.nominal_altitude], 90.0)
+        pose = _pose_or_nominal(pose, params)
         if self._view_held(camera, pose, params):
             return False
         noise = np.random.default_rng(0).normal(0.5, 0.02, (camera.height, camera.width)).astype(np.float32)
@@ -348,8 +342,9 @@ class DetectorPipeline:
             return False
         for tile in tiles:
             held = self._tile_views.get((tile.row0, tile.row1, tile.col0, tile.col1))
-            if held is None or held.camera != camera or not _close(held.geo, view_geometry(camera, pose, tile.ground_point),
-                                                                   params):
+            if held is None or held.camera != camera:
+                return False
+            if not _close(held.geo, view_geometry(camera, pose, tile.ground_point), params):
                 return False
         return True
 
@@ -463,6 +458,16 @@ class _HeldView:
     geo: ViewGeometry
     classes: list[ClassTemplates]
     prepared: dict = field(default_factory=dict)
+
+
+def _pose_or_nominal(pose: CameraPose | None, params: DetectorParams) -> CameraPose:
+    """The frame's pose, or without one the nadir view from params.nominal_altitude (a
+    ValueError when that is 0)."""
+    if pose is not None:
+        return pose
+    if params.nominal_altitude <= 0:
+        raise ValueError("no camera pose for this frame (and nominal_altitude is 0)")
+    return CameraPose.looking_down([0.0, 0.0, params.ground_height + params.nominal_altitude], 90.0)
 
 
 def _close(a: ViewGeometry, b: ViewGeometry, params: DetectorParams) -> bool:

@@ -15,6 +15,11 @@ worker thread takes it, so a slow frame never builds a queue. An image that is r
 the worker took it is counted as dropped (the oldest goes), and latency stays at about one frame
 time. Bad input (see DetectorFrameStep) skips the frame with a throttled warning and a counter.
 
+Prepared views: while no image comes (`prepare_idle` s, and before the first), each new pose or
+camera_info has the worker prepare the newest pose's view (`DetectorPipeline.prepare_view`:
+its templates rendered, the search's first-use work done), so the first image of a view does
+not wait for them; /diagnostics counts them (`views_prepared`).
+
 Pausing: `enabled` false (a parameter, or the `~/enable` std_srvs/SetBool service) destroys the
 three input subscriptions, so the node subscribes to nothing and its worker sleeps; true
 subscribes again. A parameter rather than a lifecycle: `ros2 run` and any launch file start a
@@ -231,6 +236,7 @@ class DetectorNode(Node):
         self.health.note_received()
         with self._mailbox_lock:
             self._last_image = time.monotonic()
+            self._prepare_wanted = False       # images flow: each brings its own view
             if self._mailbox is not None:
                 self.health.note_dropped()     # the older frame was never processed
             self._mailbox = (msg, time.monotonic())

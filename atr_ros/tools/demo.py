@@ -77,6 +77,7 @@ RECORD_EXCLUDE = "/camera/|/pose$|/annotated$|/atr/classes$|markers$|/rosout$|/p
 GRAPH_TIMEOUT_S = 60.0
 #: how long the detectors may take to prepare their first views before the play starts anyway
 PRIME_TIMEOUT_S = 60.0
+#: ... the first camera_info and poses sent again this often meanwhile (best-effort subscribers)
 PRIME_RESEND_S = 2.0
 #: after playback, how long the detectors may take to finish the frames they hold
 DRAIN_TIMEOUT_S = 180.0
