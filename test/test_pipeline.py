@@ -177,6 +177,32 @@ def test_a_view_prepared_before_its_image_renders_nothing_then_and_changes_nothi
         warm.prepare_view(CAM, None)
 
 
+def test_a_vehicle_that_looks_alike_half_a_turn_round_shares_its_proxies_between_both(models):
+    """The contrast search's azimuth runs: every azimuth in one run, each run's silhouettes keeping
+    PROXY_OVERLAP of the largest in their intersection; a class without yaw symmetry whose
+    silhouettes half a turn apart nearly coincide (the truck) has each azimuth with that partner
+    and fewer runs, the others the contiguous runs alone."""
+    from atr_ros.core import contrast_search as cs
+    from atr_ros.core.templates import TemplateBank
+    pose = CameraPose.looking_down([0.0, 0.0, 40.0], 55.0)
+    classes = TemplateBank(models).for_view(CAM, pose, np.array([0.0, 40.0 / math.tan(math.radians(55.0)), 0.0]))
+    paired = []
+    for ct in classes:
+        prep = search.prepare(ct, 0.2)
+        runs, contiguous = cs.azimuth_runs(prep), cs._azimuth_runs(prep.layout.full, prep.count)
+        assert sorted(a for run in runs for a in run) == list(range(prep.count)), ct.class_id
+        inside = prep.layout.full.matrix > 0
+        for run in runs:
+            kept = inside[:, run].all(axis=1).sum()
+            assert kept >= cs.PROXY_OVERLAP * prep.layout.full.inside[run].max() - 1e-9
+        if runs != [list(r) for r in contiguous]:
+            half = prep.count // 2
+            assert cs._half_turn(prep.azimuths) and len(runs) < len(contiguous)
+            assert all((a + half) % prep.count in run for run in runs for a in run)
+            paired.append(models[ct.class_id].name)
+    assert paired == ["truck"]
+
+
 def test_noisy_poses_keep_their_templates(models):
     # pose noise (0.3 deg, 0.3 m) flips views across the bank's 1-degree / 2 % bins; the tiling
     # and the tiles' templates are held while the view stays close, so nothing is rendered again

@@ -644,28 +644,52 @@ def _proxy(full, members, margin: int) -> Proxy:
 
 def azimuth_runs(prep: PreparedClass) -> list[list[int]]:
     """The class's azimuths (in order, the period wrapping round) cut into runs whose
-    silhouettes' intersection keeps at least PROXY_OVERLAP of the largest of them; kept on the
-    class's layout (they depend on its silhouettes alone)."""
+    silhouettes' intersection keeps at least PROXY_OVERLAP of the largest of them; azimuths half
+    a turn apart go together when every such pair keeps HALF_TURN_OVERLAP (`_half_turn`). Kept on
+    the class's layout (they depend on its silhouettes alone)."""
     cache = prep.layout.derived
-    key = ("azimuth_runs", PROXY_OVERLAP)
+    key = ("azimuth_runs", PROXY_OVERLAP, HALF_TURN_OVERLAP)
     hit = cache.get(key)
     if hit is None:
-        hit = cache[key] = _azimuth_runs(prep.layout.full, prep.count)
+        hit = cache[key] = _azimuth_runs(prep.layout.full, prep.count, _half_turn(prep.azimuths))
     return [list(run) for run in hit]
 
 
-def _azimuth_runs(full, A: int) -> tuple[tuple[int, ...], ...]:
+#: A class seen without yaw symmetry (a vehicle: its azimuths span a whole turn) whose outline
+#: half a turn round is nearly the same (front and back swapped: swarm3's truck keeps 85-95 % of
+#: a silhouette in the pair's intersection, the tank and tractor 57-69 %) has each azimuth
+#: paired with that one in its runs: half as many proxies, each as tight as PROXY_OVERLAP says.
+HALF_TURN_OVERLAP = 0.85
+
+
+def _half_turn(azimuths: np.ndarray) -> bool:
+    """Whether the azimuths are evenly spaced round a whole turn, an even number of them (so
+    azimuth i and i + A/2 lie half a turn apart)."""
+    A = len(azimuths)
+    if A < 4 or A % 2:
+        return False
+    step = np.remainder(np.diff(np.concatenate([azimuths, azimuths[:1] + 2 * np.pi])), 2 * np.pi)
+    return bool(np.allclose(step, 2 * np.pi / A, atol=1e-6))
+
+
+def _azimuth_runs(full, A: int, half_turn: bool = False) -> tuple[tuple[int, ...], ...]:
     inside = full.matrix > 0
+    groups = [[a] for a in range(A)]
+    if half_turn:
+        h = A // 2
+        pairs = [[a, a + h] for a in range(h)]
+        if all(inside[:, g].all(axis=1).sum() >= HALF_TURN_OVERLAP * full.inside[g].max() for g in pairs):
+            groups = pairs
     runs, start = [], 0
-    while start < A:
-        stop = start + 1
-        common = inside[:, start].copy()
-        while stop < A:
-            trial = common & inside[:, stop]
-            if trial.sum() < PROXY_OVERLAP * full.inside[start:stop + 1].max():
+    while start < len(groups):
+        members, stop = list(groups[start]), start + 1
+        common = inside[:, members].all(axis=1)
+        while stop < len(groups):
+            trial = common & inside[:, groups[stop]].all(axis=1)
+            if trial.sum() < PROXY_OVERLAP * full.inside[members + groups[stop]].max():
                 break
-            common, stop = trial, stop + 1
-        runs.append(list(range(start, stop)))
+            common, members, stop = trial, members + groups[stop], stop + 1
+        runs.append(members)
         start = stop
     if len(runs) > 1:       # the last run may join the first across the wrap of the period
         joined = runs[-1] + runs[0]
