@@ -68,6 +68,15 @@ def test_bench_bag_times_every_stage_of_the_pipeline_the_node_runs():
     assert held.returncode == 0, held.stderr
     rh = json.loads(held.stdout)
     assert rh["repeat"] == 3 and rh["warmup_frames"] == 1 and rh["frames"] == 8
+    # --prepare: each namespace's first view prepared from its pose before its first image, timed
+    # apart; the detections are the same
+    prepared = subprocess.run([ATR, "bench", "--bag", BAG, "--prepare", "--json", "--quiet"], capture_output=True,
+                              text=True, timeout=300)
+    assert prepared.returncode == 0, prepared.stderr
+    rp = json.loads(prepared.stdout)
+    assert r["prepare_ms"] is None and rp["prepare_ms"]["views"] == 2 and rp["prepare_ms"]["max"] > 0
+    assert (rp["candidates_per_frame"], rp["declared_per_frame"]) == (r["candidates_per_frame"], r["declared_per_frame"])
+    assert "views prepared before their first image" in bag_table(rp)
     assert "each image 3 times" in bag_table(rh)
     if len(os.sched_getaffinity(0)) >= 2:
         both = subprocess.run([ATR, "bench", "--bag", BAG, "--ns", "uav2", "--frames", "1", "--warmup", "0",

@@ -219,7 +219,7 @@ def format_table(r: dict) -> str:
 
 #: The options each way of running the bench reads, and the defaults of those given none.
 MODE_OPTIONS = {"fixed": ("frames", "exhaustive_frames", "seed"),
-                "bag": ("frames", "params", "targets", "ns", "warmup", "threads", "repeat", "quiet"),
+                "bag": ("frames", "params", "targets", "ns", "warmup", "threads", "repeat", "prepare", "quiet"),
                 "live": ("params", "targets", "ns", "rate", "seconds", "quiet")}
 MODE_DEFAULTS = {"exhaustive_frames": 3, "seed": 7, "warmup": 1, "threads": 1, "repeat": 1, "rate": 10.0,
                  "seconds": 20.0}
@@ -260,6 +260,9 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--repeat", type=int,
                     help="with --bag: process each image this many times in turn, each timed as a frame: a "
                          "view held frame after frame, as in flight (default 1)")
+    ap.add_argument("--prepare", action="store_true",
+                    help="with --bag: prepare each namespace's first view from its pose before its first image, "
+                         "timed apart, as the node does while no image comes (its prepare_idle)")
     ap.add_argument("--live", action="store_true",
                     help="with --bag: time a real detector process over DDS instead, image stamp to detections "
                          "received, one namespace's frames looped at --rate (atr_ros.tools.bench_live)")
@@ -297,7 +300,8 @@ def main(argv: list[str]) -> int:
         from atr_ros.tools import bench_bag
         try:
             result = bench_bag.run_bag_benchmark(args.bag, args.params, args.targets, args.ns, args.frames,
-                                                 args.warmup, args.threads, quiet=args.quiet, repeat=args.repeat)
+                                                 args.warmup, args.threads, quiet=args.quiet, repeat=args.repeat,
+                                                 prepare=args.prepare)
         except (BagError, ValueError, OSError) as e:
             print(f"atr bench: {e}", file=sys.stderr)
             return 1

@@ -33,9 +33,12 @@ def _percentile(values, q: float) -> float:
 class _BenchRun(DetectRun):
     """`atr detect`'s run with each frame timed and its messages serialized instead of written."""
 
-    def __init__(self, args, warmup: int, max_frames: int | None, threads: int | None = None, repeat: int = 1):
+    def __init__(self, args, warmup: int, max_frames: int | None, threads: int | None = None, repeat: int = 1,
+                 prepare: bool = False):
         super().__init__(args)
         self.warmup, self.max_frames, self.threads, self.repeat = warmup, max_frames, threads, repeat
+        self.prepare = prepare
+        self.prepared: list[float] = []           # seconds of each namespace's first view prepared
         self.frames: list[dict] = []              # timed frames (after each namespace's warm-up)
         self.first: list[dict] = []               # warm-up frames
         self.floor_s: list[float] = []
@@ -60,6 +63,11 @@ class _BenchRun(DetectRun):
         from atr_ros.nodes.detector_step import SkipFrame
         if self.max_frames is not None and len(self.frames) >= self.max_frames:
             return False
+        if self.prepare and run.processed == 0 and not getattr(run, "prepared", False):
+            run.prepared = True             # the node prepares the view while no image comes
+            t0 = time.perf_counter()
+            if run.step.prepare_latest():
+                self.prepared.append(time.perf_counter() - t0)
         c0, t0 = time.process_time(), time.perf_counter()
         try:
             result = run.step.process_image(msg)
@@ -114,7 +122,7 @@ def _pin(threads: int) -> list[int]:
 
 def run_bag_benchmark(bag: str, params: str | None = None, targets: str | None = None,
                       namespaces: list[str] | None = None, frames: int | None = None, warmup: int = 1,
-                      threads: int = 1, quiet: bool = True, repeat: int = 1) -> dict:
+                      threads: int = 1, quiet: bool = True, repeat: int = 1, prepare: bool = False) -> dict:
     """The numbers of `atr bench --bag` (see the module docstring). Raises BagError or
     ValueError for a bag, params or targets file the detector refuses."""
     import scipy.fft as sfft
@@ -126,7 +134,7 @@ def run_bag_benchmark(bag: str, params: str | None = None, targets: str | None =
         argv = [bag, "-o", os.path.join(tmp, "out.mcap")] + (["--params", params] if params else []) \
             + (["--targets", targets] if targets else []) + (["--ns", *namespaces] if namespaces else []) \
             + (["--quiet"] if quiet else [])
-        run = _BenchRun(detect_args(argv), warmup, frames, threads if threads > 1 else None, repeat)
+        run = _BenchRun(detect_args(argv), warmup, frames, threads if threads > 1 else None, repeat, prepare)
         with threadpool_limits(limits=threads), sfft.set_workers(threads):
             run.run()
     if not quiet:
@@ -156,6 +164,8 @@ def run_bag_benchmark(bag: str, params: str | None = None, targets: str | None =
         "fps": 1.0 / median,
         "warmup_ms": {"median": 1e3 * stats.median(f["total"] for f in run.first),
                       "max": 1e3 * max(f["total"] for f in run.first)} if run.first else None,
+        "prepare_ms": {"views": len(run.prepared), "median": 1e3 * stats.median(run.prepared),
+                       "max": 1e3 * max(run.prepared)} if run.prepared else None,
         "stages": stages,
         "fft_floor_ms": 1e3 * floor, "fft_floor_cpu_ms": 1e3 * stats.median(run.floor_cpu_s),
         "over_floor": median / floor, "p95_over_floor": _percentile(totals, 95) / floor,
@@ -180,8 +190,13 @@ def format_table(r: dict) -> str:
                   f" cpu {r['cpu_ms']['median']:.2f} ms",
               f"frames/s {r['fps']:.1f}; FFT floor (1 rfft2 + {len(r['classes'])} irfft2 at {w}x{h}) "
               f"{r['fft_floor_ms']:.2f} ms: frame / floor {r['over_floor']:.2f}x (p95 {r['p95_over_floor']:.2f}x)"]
+    if r.get("prepare_ms"):
+        p = r["prepare_ms"]
+        lines.append(f"views prepared before their first image (--prepare, {p['views']}): median {p['median']:.1f} "
+                     f"ms, max {p['max']:.1f} ms")
     if r["warmup_ms"]:
-        lines.append(f"warm-up ({r['warmup_frames']} frames, templates for new views): median "
+        what = "their views prepared" if r.get("prepare_ms") else "templates for new views"
+        lines.append(f"warm-up ({r['warmup_frames']} frames, {what}): median "
                      f"{r['warmup_ms']['median']:.1f} ms, max {r['warmup_ms']['max']:.1f} ms")
     lines.append(f"{r['candidates_per_frame']:.1f} candidates, {r['declared_per_frame']:.2f} declared per frame"
                  + "".join(f"; {ns} skipped {s}" for ns, s in r["skipped"].items())
