@@ -404,15 +404,26 @@ def settled(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig", shad
                    declared_first=config.competition != "fit")
     if config.statistic != "contrast":
         return cands[keep], keep
-    evidence = None
+    kept, keep = _class_decision(cands, gates, config, keep, shaded)
+    mark_cast_shadows(kept, gates[keep], config.cast_shadow_factor)
+    return kept, keep
+
+
+def _class_decision(cands: np.ndarray, gates: np.ndarray, config: "DetectorConfig", keep: np.ndarray, shaded=None,
+                    fit: np.ndarray | None = None):
+    """The contrast statistic's class decision at the places the competition kept (`keep`): with
+    `shaded` and config.shading_weight > 0 each place goes to the class of the larger evidence
+    (`shaded_evidence`, else `fit_evidence`; `fit` per candidate, default `class_fit`), and the
+    kept candidates' scores are multiplied by their class posterior. Returns (the kept
+    candidates, their mask)."""
     rivals_of = Rivals(cands, gates, config.class_overlap)
+    evidence = fit_evidence(cands, fit)
     if shaded is not None and config.shading_weight > 0:
-        evidence = shaded_evidence(cands, shaded, config.shading_weight)
+        evidence = shaded_evidence(cands, shaded, config.shading_weight, fit)
         keep = settle_by_evidence(cands, gates, config.class_overlap, keep, evidence, rivals_of)
     kept = cands[keep]
     kept["score"] *= class_posterior(cands, gates, config.class_overlap, keep, config.class_temperature, evidence,
                                      rivals_of, config.dark_class_temperature)
-    mark_cast_shadows(kept, gates[keep], config.cast_shadow_factor)
     return kept, keep
 
 
@@ -438,16 +449,9 @@ def add_outline_candidates(kept: np.ndarray, kept_gates: np.ndarray, found: np.n
     if not len(found):
         return kept
     own = None if shaded is None else (lambda i: shaded(int(index[i])))
-    rivals_of = Rivals(found, found_gates, config.class_overlap)
-    keep = compete(found, found_gates, config.class_overlap)
-    evidence = fit_evidence(found, found["outline"])
-    if own is not None and config.shading_weight > 0:
-        evidence = shaded_evidence(found, own, config.shading_weight, found["outline"])
-        keep = settle_by_evidence(found, found_gates, config.class_overlap, keep, evidence, rivals_of)
-    posterior = class_posterior(found, found_gates, config.class_overlap, keep, config.class_temperature, evidence,
-                                rivals_of, config.dark_class_temperature)
-    found, found_gates = found[keep], found_gates[keep]
-    found["score"] *= posterior
+    found, keep = _class_decision(found, found_gates, config, compete(found, found_gates, config.class_overlap), own,
+                                  found["outline"])
+    found_gates = found_gates[keep]
     both = np.concatenate([kept, found])
     mark_cast_shadows(both, np.concatenate([kept_gates, found_gates]), config.cast_shadow_factor,
                       np.arange(len(both)) >= len(kept))
