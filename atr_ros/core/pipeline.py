@@ -340,13 +340,7 @@ class DetectorPipeline:
         tiles = self._tiles(camera, pose, params)
         if held_layout is None or self._layout is not held_layout:
             return False
-        for tile in tiles:
-            held = self._tile_views.get((tile.row0, tile.row1, tile.col0, tile.col1))
-            if held is None or held.camera != camera:
-                return False
-            if not _close(held.geo, view_geometry(camera, pose, tile.ground_point), params):
-                return False
-        return True
+        return all(self._kept_view(camera, pose, tile, params)[2] is not None for tile in tiles)
 
     @staticmethod
     def _check_image(gray: np.ndarray, camera: PinholeCamera) -> None:
@@ -391,10 +385,8 @@ class DetectorPipeline:
         labels follow the turn (exact, as the bank does). The bank's objects are shared: copied,
         never edited.
         """
-        geo = view_geometry(camera, pose, tile.ground_point)
-        key = (tile.row0, tile.row1, tile.col0, tile.col1)
-        held = self._tile_views.get(key)
-        if held is not None and held.camera == camera and _close(held.geo, geo, params):
+        key, geo, held = self._kept_view(camera, pose, tile, params)
+        if held is not None:
             self._tile_views.move_to_end(key)
             self.held_views += 1
             return held, geo.beta - held.geo.beta
@@ -403,6 +395,16 @@ class DetectorPipeline:
         while len(self._tile_views) > BANK_CACHE_SIZE:
             self._tile_views.popitem(last=False)
         return held, 0.0
+
+    def _kept_view(self, camera, pose, tile: SearchTile, params) -> tuple[tuple, ViewGeometry, "_HeldView | None"]:
+        """The tile's key, its view geometry from `pose`, and the view it holds when that is close
+        enough to keep (`_close`; else None)."""
+        geo = view_geometry(camera, pose, tile.ground_point)
+        key = (tile.row0, tile.row1, tile.col0, tile.col1)
+        held = self._tile_views.get(key)
+        if held is not None and held.camera == camera and _close(held.geo, geo, params):
+            return key, geo, held
+        return key, geo, None
 
     def _tile_classes(self, camera, pose, tile: SearchTile, thresholds, params) -> list[ClassTemplates]:
         """The templates for the tile's ground point (`_held_view`), labelled with this view's
