@@ -286,17 +286,21 @@ class DetectorFrameStep:
         return FrameResult(stamp, detections, gray, camera, pose, time.perf_counter() - t0, stages)
 
     def prepare_latest(self) -> bool:
-        """Prepare the view of the newest pose with the newest good camera_info
-        (`DetectorPipeline.prepare_view`) before an image of it comes; False when there is
-        nothing to do: no camera_info or pose yet, a view the detector cannot use, or one it
-        holds already."""
+        """Prepare the view an image at the newest pose's stamp (with no pose yet: the newest
+        camera_info's) would have, its camera and pose chosen as for an image (`_camera_for`,
+        `_pose_for`), before such an image comes (`DetectorPipeline.prepare_view`); False when
+        there is nothing to do: no camera_info or pose to use, a view the detector cannot use, or
+        one it holds already."""
         with self._lock:
-            good = [c for c in self._cameras.values() if not isinstance(c, str)]
-            latest = self.poses.latest_ns
-            pose = self.poses.lookup(latest, 0.0) if latest is not None else None
-        if not good or (pose is None and self.pipeline.params.nominal_altitude <= 0):
+            stamp = self.poses.latest_ns
+            if stamp is None:
+                stamp = max(self._cameras, default=None)
+        if stamp is None:
             return False
-        camera = good[-1]
+        try:
+            camera, pose = self._camera_for(stamp), self._pose_for(stamp)
+        except SkipFrame:
+            return False
         if unusable_geometry(camera, pose, self.pipeline.params.ground_height):
             return False
         try:
