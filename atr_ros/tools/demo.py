@@ -385,10 +385,21 @@ class Demo:
             r["done"] = (f"{frames} frames from {len(self.uavs)} UAVs ({', '.join(self.uavs)}), "
                          f"{self.span_s:.1f} s of bag time")
 
+    def _params_file(self, path: str, overrides: dict) -> str:
+        """A copy of the params file `path` in the work folder (same name) with `overrides` set for
+        every node (`/**`)."""
+        import yaml
+        with open(path) as f:
+            values = yaml.safe_load(f)
+        values["/**"]["ros__parameters"].update(overrides)
+        out = os.path.join(self.work, os.path.basename(path))
+        with open(out, "w") as f:
+            yaml.safe_dump(values, f, sort_keys=False)
+        return out
+
     def start_nodes(self, watch: GraphWatch) -> None:
         """The recorder, the detectors and the fusion (atr launch swarm.launch.xml); returns once
         the graph is wired."""
-        import yaml
         det_params, fus_params = config_path("detector.yaml"), config_path("fusion.yaml")
         want = [f"/uav{k}" for k in range(1, len(self.uavs) + 1)]
         if sorted(self.uavs) != sorted(want) or len(want) > SWARM_MAX_UAVS:
@@ -399,21 +410,12 @@ class Demo:
         reorder = max(0.3, min(FUSION_LAG_S * self.args.rate, self.span_s + 1.0))
         stale = max(2.0, 3.0 * self.frame_interval_s / self.args.rate + 10.0)
         self.info["fusion_overrides"] = {"reorder_window": reorder, "stale_timeout": stale}
-        with open(fus_params) as f:
-            fusion = yaml.safe_load(f)
-        fusion["/**"]["ros__parameters"].update(reorder_window=float(reorder), stale_timeout=float(stale))
-        run_fusion_params = os.path.join(self.work, "fusion.yaml")
-        with open(run_fusion_params, "w") as f:
-            yaml.safe_dump(fusion, f, sort_keys=False)
+        run_fusion_params = self._params_file(fus_params, {"reorder_window": float(reorder),
+                                                           "stale_timeout": float(stale)})
         # the detectors of every UAV share this machine's cores (in flight each has its own): one
         # search thread each, where the shipped default takes every core
-        with open(det_params) as f:
-            detector = yaml.safe_load(f)
-        detector["/**"]["ros__parameters"].update(DETECTOR_OVERRIDES)
         self.info["detector_overrides"] = dict(DETECTOR_OVERRIDES)
-        det_params = os.path.join(self.work, "detector.yaml")
-        with open(det_params, "w") as f:
-            yaml.safe_dump(detector, f, sort_keys=False)
+        det_params = self._params_file(det_params, DETECTOR_OVERRIDES)
         with self.steps.step("start", f"starting {len(self.uavs)} detectors, the fusion and the recorder "
                              f"(atr launch {SWARM_LAUNCH})") as r:
             self._start("launch", [venv_bin("atr"), "launch", SWARM_LAUNCH, f"uavs:={len(self.uavs)}",
