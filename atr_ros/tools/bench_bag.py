@@ -39,6 +39,7 @@ class _BenchRun(DetectRun):
         self.warmup, self.max_frames, self.threads, self.repeat = warmup, max_frames, threads, repeat
         self.prepare = prepare
         self.prepared: list[float] = []           # seconds of each namespace's first view prepared
+        self._prepared_ns: set[str] = set()       # the namespaces whose first view was prepared
         self.frames: list[dict] = []              # timed frames (after each namespace's warm-up)
         self.first: list[dict] = []               # warm-up frames
         self.floor_s: list[float] = []
@@ -63,8 +64,8 @@ class _BenchRun(DetectRun):
         from atr_ros.nodes.detector_step import SkipFrame
         if self.max_frames is not None and len(self.frames) >= self.max_frames:
             return False
-        if self.prepare and run.processed == 0 and not getattr(run, "prepared", False):
-            run.prepared = True             # the node prepares the view while no image comes
+        if self.prepare and run.processed == 0 and run.ns not in self._prepared_ns:
+            self._prepared_ns.add(run.ns)       # the node prepares the view while no image comes
             t0 = time.perf_counter()
             if run.step.prepare_latest():
                 self.prepared.append(time.perf_counter() - t0)
