@@ -31,6 +31,8 @@ import numpy as np
 import scipy.fft as sfft
 from scipy import ndimage
 
+from atr_ros.core import contrast
+
 #: Gaussian scale (half-resolution pixels) of the gradients, the image's and the silhouettes'
 #: alike (the 2 x 2 block mean has smoothed both already).
 OUTLINE_SIGMA = 0.5
@@ -168,9 +170,7 @@ class OutlineField:
         self.shape = X.shape
         self.field = np.stack([C, S])
         self.h = half_reach(reach)
-        strong = (C * C + S * S) >= np.float32(STRONG_EDGE * STRONG_EDGE)
-        self._strong = np.zeros((C.shape[0] + 1, C.shape[1] + 1), np.int64)
-        np.cumsum(np.cumsum(strong, axis=0), axis=1, out=self._strong[1:, 1:])
+        self._strong = contrast.integral((C * C + S * S) >= np.float32(STRONG_EDGE * STRONG_EDGE))
         self._spectra: dict = {}
 
     def strong_edges(self, rect) -> int:
