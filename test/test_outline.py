@@ -80,6 +80,30 @@ def test_straight_edges_and_stripes_follow_only_part_of_a_closed_outline():
     assert best_over_frame(flat, kernels) == pytest.approx(0.0, abs=1e-6)
 
 
+def test_a_bar_end_matches_three_sides_of_a_box_but_not_every_sector_of_its_outline():
+    box = np.zeros((24, 24), np.float32)
+    box[2:22, 2:22] = 1                       # a 20 x 20 square, centre (12, 12)
+    kernels = outline.OutlineKernels([box], [(12, 12)])
+    yy, xx = np.mgrid[:H, :W]
+    square = np.where((abs(yy - 60) < 10) & (abs(xx - 80) < 10), 0.8, 0.3).astype(np.float32)
+    bar = np.where((abs(yy - 60) < 10) & (xx > 70), 0.8, 0.3).astype(np.float32)   # a key, its end at x 70
+    for X, closed in ((square, True), (bar, False), (1.0 - square, True)):
+        field = outline.OutlineField(X, kernels.reach)
+        best, _ = outline.outline_map(field, kernels, (0, H, 0, W))
+        u, v = np.unravel_index(best.argmax(), best.shape)
+        E = outline.outline_at(field, kernels, 0, int(u), int(v))
+        enclosed = outline.outline_enclosure(field, kernels, 0, int(u), int(v))
+        assert enclosed <= E + 1e-9
+        if closed:
+            assert E > 0.9 and enclosed > 0.8
+        else:           # the end matches three of the four sides: E high, the missing side's sector not
+            assert E > 0.6 and enclosed < 0.2
+    # the whole outline's match is the share-weighted mean of its sectors'
+    field = outline.OutlineField(bar, kernels.reach)
+    labels, share = kernels.sectors(field.h)
+    assert share.sum() == pytest.approx(1.0) and (labels[0] >= 0).sum() > 0
+
+
 def test_local_peaks_keep_one_maximum_per_neighbourhood():
     best = np.zeros((10, 12), np.float32)
     best[2, 3], best[2, 4], best[7, 9], best[7, 10] = 0.9, 0.8, 0.7, 0.7

@@ -1492,6 +1492,11 @@ OUTLINE_FLOOR = 0.5
 #: region that does; with 0.1 on the suite's tuning seeds the outline candidates rank under the
 #: region candidates of the same frames that are targets, above their false alarms.
 OUTLINE_DISCOUNT = 0.1
+#: Outline candidates whose least outline sector (`outline.outline_enclosure`) matches under this
+#: are not candidates: on the suite's tuning frames a runway key's or a stripe's square end
+#: matches a box's outline on three sides (E 0.7-0.8) and leaves a sector near 0, while a
+#: target's outline is there on every side, whatever lies under it.
+OUTLINE_ENCLOSURE_FLOOR = 0.2
 
 
 def outline_kernels(prep: PreparedClass):
@@ -1503,21 +1508,29 @@ def outline_kernels(prep: PreparedClass):
     return hit
 
 
-def outline_found(field: outline.OutlineField, tiles: list[TileClass], floor: float = OUTLINE_FLOOR) -> S1:
+def outline_found(field: outline.OutlineField, tiles: list[TileClass], floor: float = OUTLINE_FLOOR,
+                  enclosure_floor: float | None = None) -> S1:
     """The window centres of one class where its best template's outline match peaks at or above
     `floor` (`outline.outline_map` over each tile's rectangle, with the tile's templates, at the
-    even rows and columns; only tiles with outline.MIN_STRONG_EDGES strong edges in reach): an
-    S1 whose z1 holds the match (delta 0)."""
+    even rows and columns; only tiles with outline.MIN_STRONG_EDGES strong edges in reach), and
+    whose outline matches on every side (`outline.outline_enclosure` at least
+    OUTLINE_ENCLOSURE_FLOOR): an S1 whose z1 holds the match (delta 0)."""
+    if enclosure_floor is None:
+        enclosure_floor = OUTLINE_ENCLOSURE_FLOOR
     parts = []
     for t, tc in enumerate(tiles):
         if field.strong_edges(tc.rect) < outline.MIN_STRONG_EDGES:
             continue
-        best, which = outline.outline_map(field, outline_kernels(tc.prep), tc.rect)
+        kernels = outline_kernels(tc.prep)
+        best, which = outline.outline_map(field, kernels, tc.rect)
         radius = max(int(tc.prep.shapes.min()) // 4, 1)     # one peak within half a silhouette (half resolution)
         rows, cols = outline.local_peaks(best, floor, radius)
+        u0, _, v0, _ = field.grid(tc.rect)
+        closed = np.array([outline.outline_enclosure(field, kernels, int(which[r, c]), int(r + u0), int(c + v0))
+                           >= enclosure_floor for r, c in zip(rows, cols)], bool)
+        rows, cols = rows[closed], cols[closed]
         if not len(rows):
             continue
-        u0, _, v0, _ = field.grid(tc.rect)
         parts.append(S1(2 * (rows + u0), 2 * (cols + v0), np.full(len(rows), t, np.int64), which[rows, cols],
                         best[rows, cols].astype(np.float32), np.zeros(len(rows))))
     return S1.concat(parts)
@@ -1544,8 +1557,8 @@ def outline_records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.nd
     for j, i in enumerate(idx):
         prep = tiles[int(s1.tile[i])].prep
         a = int(s1.template[i])
-        anchor, margin = tuple(int(v) for v in prep.centres[a]), int(prep.margins[a])
         row, col = int(s1.rows[i]), int(s1.cols[i])
+        anchor, margin = tuple(int(v) for v in prep.centres[a]), int(prep.margins[a])
         inside, surround, frac = contrast.window_pixels(img.X, prep.masks[a], anchor, margin, row, col)
         s_in = float(inside.sum(dtype=np.float64))
         s_w = s_in + float(surround.sum(dtype=np.float64))

@@ -130,6 +130,7 @@ class OutlineKernels:
         self.reach = int(max(c.max(), (J - 1 - c).max())) if len(self.masks) else 0
         self._canvases: dict = {}
         self._spectra: dict = {}
+        self._sectors: dict = {}
 
     def canvas(self, h: int) -> np.ndarray:
         """(A, 2, 2h + 1, 2h + 1) float32 kernels (h at least half_reach(reach)): block (i, j)
@@ -151,6 +152,26 @@ class OutlineKernels:
         hit = self._spectra.get(key)
         if hit is None:
             hit = self._spectra[key] = np.conj(sfft.rfft2(self.canvas(h), shape)).astype(np.complex64)
+        return hit
+
+    def sectors(self, h: int) -> tuple[np.ndarray, np.ndarray]:
+        """Each kernel's outline cut into OUTLINE_SECTORS angular sectors about its own centroid
+        (of the outline's weight b): (A, 2h + 1, 2h + 1) int64 sector labels, -1 off the outline,
+        and (A, OUTLINE_SECTORS) each sector's share of the outline's weight."""
+        hit = self._sectors.get(h)
+        if hit is None:
+            k = self.canvas(h).astype(np.float64)
+            w = np.hypot(k[:, 0], k[:, 1])                       # b / sum b: each kernel's sums to 1
+            n = 2 * h + 1
+            I, J = np.mgrid[0:n, 0:n]
+            total = np.maximum(w.sum(axis=(1, 2)), 1e-12)
+            ci = (w * I).sum(axis=(1, 2)) / total
+            cj = (w * J).sum(axis=(1, 2)) / total
+            angle = np.arctan2(I[None] - ci[:, None, None], J[None] - cj[:, None, None])
+            labels = ((angle + np.pi) * (OUTLINE_SECTORS / (2 * np.pi))).astype(np.int64) % OUTLINE_SECTORS
+            labels = np.where(w > 0, labels, -1)
+            share = np.stack([np.where(labels == s, w, 0.0).sum(axis=(1, 2)) for s in range(OUTLINE_SECTORS)], axis=1)
+            hit = self._sectors[h] = (labels, share)
         return hit
 
 
@@ -268,6 +289,38 @@ def outline_at(field: OutlineField, kernels: OutlineKernels, a: int, u: int, v: 
             if 0 <= c < W:
                 total += k[0, i, j] * field.field[0, r, c] + k[1, i, j] * field.field[1, r, c]
     return total
+
+
+#: Angular sectors of a silhouette's outline that `outline_enclosure` judges one by one.
+OUTLINE_SECTORS = 6
+#: A sector holding less of the outline's weight than this is not judged (a thin silhouette's
+#: tips).
+SECTOR_MIN_SHARE = 0.02
+
+
+def outline_enclosure(field: OutlineField, kernels: OutlineKernels, a: int, u: int, v: int) -> float:
+    """The least outline match of template a's outline sectors (`OutlineKernels.sectors`) at the
+    half-resolution window centre (u, v): each sector's share of its outline lying along image
+    edges of its direction, as E is for the whole. A closed outline in the image has every
+    sector on edges; the square end of a runway key or a stripe, which matches three sides of a
+    box (E about 0.75), leaves the fourth side's sectors near 0."""
+    k = kernels.canvas(field.h)[a].astype(np.float64)
+    labels, share = kernels.sectors(field.h)
+    labels, share = labels[a], share[a]
+    h = field.h
+    n = 2 * h + 1
+    H, W = field.field.shape[1:]
+    crop = np.zeros((2, n, n))
+    a0, b0 = u - h, v - h
+    s0, s1, t0, t1 = max(a0, 0), min(a0 + n, H), max(b0, 0), min(b0 + n, W)
+    if s1 > s0 and t1 > t0:
+        crop[:, s0 - a0:s1 - a0, t0 - b0:t1 - b0] = field.field[:, s0:s1, t0:t1]
+    contrib = k[0] * crop[0] + k[1] * crop[1]
+    judged = np.flatnonzero(share >= SECTOR_MIN_SHARE)
+    if not len(judged):
+        return float(contrib.sum())
+    per = np.bincount(labels[labels >= 0], weights=contrib[labels >= 0], minlength=len(share))
+    return float(np.min(per[judged] / share[judged]))
 
 
 @numba.njit(cache=True, nogil=True)
