@@ -178,6 +178,35 @@ def test_targets_beside_runway_keys_are_found_by_their_outlines(tmp_path):
     assert np.array_equal(pipeline.process(gray, fr.camera, fr.pose), off)
 
 
+def test_the_screen_of_every_other_azimuth_finds_the_full_maps_outline_peaks(tmp_path, monkeypatch):
+    from atr_ros.core import contrast_search as cs
+    models = load_targets(SUITE_TARGETS)
+    doc = condition_scenario("thesis", 1013, models, SUITE_TARGETS, frames=2)
+    bag = tmp_path / "s1013.mcap"
+    simulate(scenario_from_dict(doc, source="s1013"), str(bag), progress=False)
+    fr, gray, _ = next(iter(TruthBag(str(bag)).images()))
+    pipeline = DetectorPipeline(models, detector_params({"outline_search": True}, models))
+    params = pipeline.params
+    box = [m.name for m in models].index("box")
+    tiles = pipeline._tiles(fr.camera, fr.pose, params)
+    tcs = [cs.TileClass((t.row0, t.row1, t.col0, t.col1),
+                        pipeline._tile_prepared(fr.camera, fr.pose, t, params, params.detector_config().margin)[box])
+           for t in tiles]
+    assert all(tc.prep.count > cs.OUTLINE_SCREEN_MIN_TEMPLATES for tc in tcs)       # the box's 9 azimuths
+    field = outline.OutlineField(gray, cs.outline_reach([tc.prep for tc in tcs]))
+    screened = cs.outline_found(field, tcs, 0.3, -1.0)      # every peak at 0.3, closed or not
+    monkeypatch.setattr(cs, "OUTLINE_SCREEN_MIN_TEMPLATES", 1000)
+    full = cs.outline_found(field, tcs, 0.3, -1.0)
+    clear = full.z1 >= 0.35            # a peak at the floor may give way to a neighbour as high
+    assert clear.sum() >= 5
+    for r, c, e in zip(full.rows[clear], full.cols[clear], full.z1[clear]):
+        d = np.hypot(screened.rows - r, screened.cols - c)
+        assert d.min() <= 2, (r, c, e)              # full-resolution pixels: one half-resolution step
+        k = int(np.argmin(d))
+        assert screened.z1[k] == pytest.approx(e, abs=0.02)
+    assert (screened.z1 >= 0.3).all()
+
+
 def test_the_shipped_outline_params_file_turns_on_the_outline_search_only():
     from atr_ros.core.detector_params import resolve_detector_values
     from atr_ros.core.params import load_params_file

@@ -1499,12 +1499,24 @@ OUTLINE_DISCOUNT = 0.1
 OUTLINE_ENCLOSURE_FLOOR = 0.2
 
 
-def outline_kernels(prep: PreparedClass):
-    """The class's outline kernels (`outline.OutlineKernels`), kept on its layout."""
+#: A class of more templates than this maps its outline match with every other one (azimuths
+#: twice the bank's step apart) and finds each peak's best template and place exactly
+#: (`outline.outline_near`): a silhouette turned by one step keeps most of its outline's match.
+OUTLINE_SCREEN_MIN_TEMPLATES = 4
+#: How far under OUTLINE_FLOOR a peak of that map may lie and still be looked at exactly.
+OUTLINE_SCREEN_SLACK = 0.1
+
+
+def outline_kernels(prep: PreparedClass, screen: bool = False):
+    """The class's outline kernels (`outline.OutlineKernels`), kept on its layout; with `screen`,
+    those of every other template when the class has more than OUTLINE_SCREEN_MIN_TEMPLATES (else
+    all)."""
     cache = prep.layout.derived
-    hit = cache.get("outline_kernels")
+    key = "outline_screen_kernels" if screen and prep.count > OUTLINE_SCREEN_MIN_TEMPLATES else "outline_kernels"
+    hit = cache.get(key)
     if hit is None:
-        hit = cache["outline_kernels"] = outline.OutlineKernels(prep.masks, prep.centres)
+        step = 2 if key == "outline_screen_kernels" else 1
+        hit = cache[key] = outline.OutlineKernels(prep.masks[::step], prep.centres[::step])
     return hit
 
 
@@ -1521,19 +1533,42 @@ def outline_found(field: outline.OutlineField, tiles: list[TileClass], floor: fl
     for t, tc in enumerate(tiles):
         if field.strong_edges(tc.rect) < outline.MIN_STRONG_EDGES:
             continue
-        kernels = outline_kernels(tc.prep)
-        best, which = outline.outline_map(field, kernels, tc.rect)
+        kernels, screen = outline_kernels(tc.prep), outline_kernels(tc.prep, screen=True)
+        best, which = outline.outline_map(field, screen, tc.rect)
         radius = max(int(tc.prep.shapes.min()) // 4, 1)     # one peak within half a silhouette (half resolution)
-        rows, cols = outline.local_peaks(best, floor, radius)
-        u0, _, v0, _ = field.grid(tc.rect)
-        closed = np.array([outline.outline_enclosure(field, kernels, int(which[r, c]), int(r + u0), int(c + v0))
-                           >= enclosure_floor for r, c in zip(rows, cols)], bool)
+        u0, u1, v0, v1 = field.grid(tc.rect)
+        if screen is kernels:
+            rows, cols = outline.local_peaks(best, floor, radius)
+            rows, cols, which, match = rows + u0, cols + v0, which[rows, cols], best[rows, cols]
+        else:
+            rows, cols, which, match = _outline_refined(field, kernels, best, floor, radius, (u0, u1, v0, v1))
+        closed = np.array([outline.outline_enclosure(field, kernels, int(a), int(r), int(c)) >= enclosure_floor
+                           for r, c, a in zip(rows, cols, which)], bool)
         rows, cols = rows[closed], cols[closed]
         if not len(rows):
             continue
-        parts.append(S1(2 * (rows + u0), 2 * (cols + v0), np.full(len(rows), t, np.int64), which[rows, cols],
-                        best[rows, cols].astype(np.float32), np.zeros(len(rows))))
+        parts.append(S1(2 * rows, 2 * cols, np.full(len(rows), t, np.int64), which[closed],
+                        match[closed].astype(np.float32), np.zeros(len(rows))))
     return S1.concat(parts)
+
+
+def _outline_refined(field: outline.OutlineField, kernels, screen_best: np.ndarray, floor: float, radius: int, grid):
+    """The peaks of a screen's outline map (every other template's) within OUTLINE_SCREEN_SLACK of
+    `floor`, each moved to the best of every template within a pixel of it (half resolution,
+    `outline.outline_near`) and kept where that reaches `floor`, one per place: (rows, cols in
+    the field's grid, template, match)."""
+    u0, u1, v0, v1 = grid
+    rows, cols = outline.local_peaks(screen_best, floor - OUTLINE_SCREEN_SLACK, radius)
+    found: dict[tuple[int, int], tuple[int, float]] = {}
+    for r, c in zip(rows + u0, cols + v0):
+        near = outline.outline_near(field, kernels, int(r), int(c))
+        a, i, j = np.unravel_index(int(np.argmax(near)), near.shape)
+        u, v, e = int(r) + int(i) - 1, int(c) + int(j) - 1, float(near[a, i, j])
+        if e >= floor and u0 <= u < u1 and v0 <= v < v1 and e > found.get((u, v), (0, -np.inf))[1]:
+            found[(u, v)] = (int(a), e)
+    keys = sorted(found)
+    return (np.array([k[0] for k in keys], np.int64), np.array([k[1] for k in keys], np.int64),
+            np.array([found[k][0] for k in keys], np.int64), np.array([found[k][1] for k in keys]))
 
 
 def outline_reach(preps: list[PreparedClass]) -> int:

@@ -59,7 +59,7 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
               "along the image's edges, polarity-free (a target on a runway stripe or beside a tree, whose "
               "surround is not one background, has an outline where its region does not stand out); a place "
               "the region search has no candidate for becomes a candidate scoring its outline match less 0.1. "
-              "Costs about 1.5x per frame with three classes, 2.6x with many azimuths (docs/detector.md)"),
+              "Costs about 1.5x per frame (docs/detector.md)"),
     ParamSpec("outline_t", 0.75, "contrast statistic, outline_search: an outline candidate is declared when its "
               "outline match (the share of the silhouette's outline lying along image edges of its direction, "
               "in [0, 1]) reaches this and its class's T1, and enough of its surround lies inside the image", range=(0.0, 1.0)),

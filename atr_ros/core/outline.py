@@ -291,6 +291,24 @@ def outline_at(field: OutlineField, kernels: OutlineKernels, a: int, u: int, v: 
     return total
 
 
+def outline_near(field: OutlineField, kernels: OutlineKernels, u: int, v: int, reach: int = 1) -> np.ndarray:
+    """E of every template at the half-resolution window centres within `reach` of (u, v), summed
+    directly: (A, 2 reach + 1, 2 reach + 1) float64, element [a, i, j] at (u - reach + i,
+    v - reach + j) (`outline_at` of each)."""
+    k = kernels.canvas(field.h)
+    h = field.h
+    n = 2 * h + 1
+    m = n + 2 * reach
+    H, W = field.field.shape[1:]
+    crop = np.zeros((2, m, m), np.float32)
+    a0, b0 = u - reach - h, v - reach - h
+    s0, s1, t0, t1 = max(a0, 0), min(a0 + m, H), max(b0, 0), min(b0 + m, W)
+    if s1 > s0 and t1 > t0:
+        crop[:, s0 - a0:s1 - a0, t0 - b0:t1 - b0] = field.field[:, s0:s1, t0:t1]
+    windows = np.lib.stride_tricks.sliding_window_view(crop, (n, n), axis=(1, 2))     # (2, d, d, n, n)
+    return np.einsum("acij,cxyij->axy", k.astype(np.float64), windows.astype(np.float64), optimize=True)
+
+
 #: Angular sectors of a silhouette's outline that `outline_enclosure` judges one by one.
 OUTLINE_SECTORS = 6
 #: A sector holding less of the outline's weight than this is not judged (a thin silhouette's
