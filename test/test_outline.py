@@ -149,14 +149,21 @@ def test_a_bad_outline_switch_is_refused_by_name():
         resolve_values(DETECTOR_PARAMS, {"outline_t": 2.0}, "test.yaml")
 
 
-def test_targets_beside_runway_keys_are_found_by_their_outlines(tmp_path):
-    # suite tuning seed 1013 (thesis condition): a box and a sphere stand on a runway beside its
-    # keys; the region statistic has no candidate at either, their outlines are declared
+@pytest.fixture(scope="module")
+def runway_keys_frame(tmp_path_factory):
+    """Suite tuning seed 1013 (thesis condition), its first frame: (models, frame, gray)."""
     models = load_targets(SUITE_TARGETS)
     doc = condition_scenario("thesis", 1013, models, SUITE_TARGETS, frames=2)
-    bag = tmp_path / "s1013.mcap"
+    bag = tmp_path_factory.mktemp("keys") / "s1013.mcap"
     simulate(scenario_from_dict(doc, source="s1013"), str(bag), progress=False)
     fr, gray, _ = next(iter(TruthBag(str(bag)).images()))
+    return models, fr, gray
+
+
+def test_targets_beside_runway_keys_are_found_by_their_outlines(runway_keys_frame):
+    # a box and a sphere stand on a runway beside its keys; the region statistic has no
+    # candidate at either, their outlines are declared
+    models, fr, gray = runway_keys_frame
     pipeline = DetectorPipeline(models, detector_params({"outline_search": False}, models))
     off = pipeline.process(gray, fr.camera, fr.pose)
     pipeline.update(outline_search=True)            # a run-time parameter
@@ -178,13 +185,9 @@ def test_targets_beside_runway_keys_are_found_by_their_outlines(tmp_path):
     assert np.array_equal(pipeline.process(gray, fr.camera, fr.pose), off)
 
 
-def test_the_screen_of_every_other_azimuth_finds_the_full_maps_outline_peaks(tmp_path, monkeypatch):
+def test_the_screen_of_every_other_azimuth_finds_the_full_maps_outline_peaks(runway_keys_frame, monkeypatch):
     from atr_ros.core import contrast_search as cs
-    models = load_targets(SUITE_TARGETS)
-    doc = condition_scenario("thesis", 1013, models, SUITE_TARGETS, frames=2)
-    bag = tmp_path / "s1013.mcap"
-    simulate(scenario_from_dict(doc, source="s1013"), str(bag), progress=False)
-    fr, gray, _ = next(iter(TruthBag(str(bag)).images()))
+    models, fr, gray = runway_keys_frame
     pipeline = DetectorPipeline(models, detector_params({"outline_search": True}, models))
     params = pipeline.params
     box = [m.name for m in models].index("box")
