@@ -425,14 +425,27 @@ class ShadedModel:
         self.col_mean = self.A.sum(axis=1) / n
         self.G = self.A @ self.A.T - n * (self.col_mean[:, None] * self.col_mean)
         self.empty = not regs[0].any()
-        self._products = None
+        self._integrals = None
 
     @property
-    def products(self) -> np.ndarray:
-        if self._products is None:
-            k = self.A.shape[0]
-            self._products = (self.A[:, None, :] * self.A[None, :, :]).reshape(k * k, -1)
-        return self._products
+    def integrals(self) -> tuple[np.ndarray, np.ndarray]:
+        """Integral images over the window of the regressors ((k, H + 1, W + 1)) and of their
+        pairwise products ((k * k, H + 1, W + 1)): any rectangle's sums in four lookups (a
+        window the border cuts sees a rectangle of itself)."""
+        if self._integrals is None:
+            k, H, W = self.shape
+            regs = self.A.reshape(k, H, W)
+            products = (regs[:, None] * regs[None, :]).reshape(k * k, H, W)
+            self._integrals = tuple(_stacked_integral(F) for F in (regs, products))
+        return self._integrals
+
+
+def _stacked_integral(F: np.ndarray) -> np.ndarray:
+    """`integral` of each of F's (m, H, W) maps: (m, H + 1, W + 1) float64."""
+    out = np.zeros((F.shape[0], F.shape[1] + 1, F.shape[2] + 1))
+    np.cumsum(F, axis=1, out=out[:, 1:, 1:])
+    np.cumsum(out[:, 1:, 1:], axis=2, out=out[:, 1:, 1:])
+    return out
 
 
 def shaded_model(mask: np.ndarray, normals: np.ndarray, margin: int) -> ShadedModel:
@@ -489,26 +502,31 @@ def _shaded_fits_at_border(X, model: ShadedModel, anchor, margin, row, col, reac
     r0, c0 = row - anchor[0] - margin - reach, col - anchor[1] - margin - reach
     PH, PW = H + 2 * reach, W + 2 * reach
     patch = np.zeros((PH, PW))
-    seen = np.zeros((PH, PW))
     a0, b0, a1, b1 = max(r0, 0), max(c0, 0), min(r0 + PH, M), min(c0 + PW, N)
     if a1 > a0 and b1 > b0:
         patch[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = X[a0:a1, b0:b1]
-        seen[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = 1.0
-    view = np.lib.stride_tricks.sliding_window_view
-    x = view(patch, (H, W)).reshape(-1, H * W)          # zero where unseen
-    v = view(seen, (H, W)).reshape(-1, H * W)
-    A = model.A
-    n = v.sum(axis=1)
-    ok = (n > 0) & (v @ A[0] > 0)                      # some of the window and of the silhouette seen
+    x = np.lib.stride_tricks.sliding_window_view(patch, (H, W)).reshape(-1, H * W)     # zero where unseen
+    # the pixels each window sees are a rectangle of it: rows [lo_r, hi_r), columns [lo_c, hi_c)
+    dr, dc = np.divmod(np.arange((2 * reach + 1) ** 2), 2 * reach + 1)
+    lo_r, hi_r = np.clip(a0 - r0 - dr, 0, H), np.clip(a1 - r0 - dr, 0, H)
+    lo_c, hi_c = np.clip(b0 - c0 - dc, 0, W), np.clip(b1 - c0 - dc, 0, W)
+    hi_r, hi_c = np.maximum(hi_r, lo_r), np.maximum(hi_c, lo_c)
+    regs, products = model.integrals
+
+    def rect_sums(I):
+        return (I[:, hi_r, hi_c] - I[:, lo_r, hi_c] - I[:, hi_r, lo_c] + I[:, lo_r, lo_c]).T
+
+    n = ((hi_r - lo_r) * (hi_c - lo_c)).astype(np.float64)
+    col = rect_sums(regs)                               # each regressor's sum over the seen pixels
+    ok = (n > 0) & (col[:, 0] > 0)                      # some of the window and of the silhouette seen
     if not ok.any():
         return 0.0, (0, 0)
     index = np.flatnonzero(ok)
-    x, v, n = x[ok], v[ok], n[ok]
+    x, n, col = x[ok], n[ok], col[ok]
     sums = x.sum(axis=1)
-    col = v @ A.T                                       # each regressor's sum over the seen pixels
-    # each window's normal equations as one product with the regressors' pairwise products
-    G = (v @ model.products.T).reshape(-1, k, k) - col[:, :, None] * col[:, None, :] / n[:, None, None]
-    b = x @ A.T - col * (sums / n)[:, None]
+    # each window's normal equations from the regressors' pairwise products over what it sees
+    G = rect_sums(products)[ok].reshape(-1, k, k) - col[:, :, None] * col[:, None, :] / n[:, None, None]
+    b = x @ model.A.T - col * (sums / n)[:, None]
     return _best_centre(_r_squared(G, b, np.square(x).sum(axis=1) - sums * sums / n, n), index, reach)
 
 
