@@ -15,7 +15,7 @@ import pytest
 from atr_ros.bag.writer import BagWriter
 from atr_ros.core.camera import CameraPose, PinholeCamera, project_world
 from atr_ros.core.records import DETECTION_DTYPE, FUSED_DTYPE, GROUND_TRUTH_DTYPE, empty
-from atr_ros.interfaces.convert import (camera_pose_to_pose, camera_to_camera_info, make_header,
+from atr_ros.interfaces.convert import (array_to_image, camera_pose_to_pose, camera_to_camera_info, make_header,
                                    records_to_pointcloud2)
 from atr_ros.tools.evaluate import main as evaluate_main
 
@@ -75,13 +75,24 @@ DETECTIONS = {
 }
 
 
-def write_truth(path, with_truth=True, scenario=None):
+def frame_image(gt):
+    """A mono8 frame with a bright disc at each target's pixel."""
+    yy, xx = np.mgrid[:CAMERA.height, :CAMERA.width]
+    img = np.full((CAMERA.height, CAMERA.width), 40, np.uint8)
+    for u, v in zip(gt["u"], gt["v"]):
+        img[(yy - v) ** 2 + (xx - u) ** 2 <= 16] = 220
+    return img
+
+
+def write_truth(path, with_truth=True, scenario=None, images=False):
     with BagWriter(path) as w:
         for k, gt in FRAMES.items():
             t = k * SEC
             h = make_header(t, "map")
             w.write("/uav1/camera/camera_info", camera_to_camera_info(CAMERA, h), t)
             w.write("/uav1/pose", camera_pose_to_pose(POSE, h), t)
+            if images:
+                w.write("/uav1/camera/image_raw", array_to_image(frame_image(gt), "mono8", h), t)
             if with_truth:
                 w.write("/uav1/ground_truth", records_to_pointcloud2(gt, h), t)
         if scenario is not None:
@@ -97,7 +108,7 @@ def write_detections(path):
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     d = tmp_path_factory.mktemp("eval")
-    write_truth(str(d / "truth.mcap"))
+    write_truth(str(d / "truth.mcap"), images=True)
     write_detections(str(d / "det.mcap"))
     # the known answers below are for T1 = 0.8, T2 = 0.7 in every class (not the shipped tuning)
     (d / "params.yaml").write_text("/**:\n  ros__parameters:\n    thresholds:\n" + "".join(
@@ -169,12 +180,27 @@ def test_report_files(report):
                  "summary.md", "summary.html", "points.csv", "table31.csv", "summary.json"):
         assert (report / name).stat().st_size > 0, name
     html = (report / "summary.html").read_text()
-    assert html.count("data:image/png;base64,") == 5
+    assert html.count("data:image/png;base64,") == 6
     md = (report / "summary.md").read_text()
     assert "![" in md and "Table 3.1" in md
     s = json.loads((report / "summary.json").read_text())
     # ROC area: best Pd within f FA/frame over [0, 1]: 0 below 1/3, 1/4 up to 2/3, 3/4 to 1
     assert s["methods"]["dual"]["auc"] == pytest.approx((1 / 3) * 0.25 + (1 / 3) * 0.75)
+
+
+def test_targets_no_candidate_came_near_are_counted_listed_and_shown(report):
+    s = json.loads((report / "summary.json").read_text())
+    # frame 1: A and C each have a candidate (C's of the wrong class counts: any class); frame 2:
+    # A's pixel-only candidate; frame 3: the detector published nothing for the sphere
+    assert s["never_proposed"] == {"count": 1, "by_class": {"box": 0, "sphere": 1, "truck": 0, "tank": 0,
+                                                            "tractor": 0}, "shown": 1}
+    with open(report / "never_proposed.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["source"], int(r["stamp_ns"]), r["class"]) for r in rows] == [("/uav1", 3 * SEC, "sphere")]
+    u, v = pixel(5.0, 5.0)
+    assert float(rows[0]["u"]) == pytest.approx(u, abs=1e-3) and float(rows[0]["v"]) == pytest.approx(v, abs=1e-3)
+    assert (report / "never_proposed.png").stat().st_size > 0
+    assert "1 of the 4 present targets have no candidate" in (report / "summary.md").read_text()
 
 
 def test_fused_scoring(tmp_path):

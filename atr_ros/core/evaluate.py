@@ -204,6 +204,15 @@ def match(frame: ScoredFrame, keep: np.ndarray | None = None,
     return assign(frame, keep, order)[0]
 
 
+def never_proposed(frame: ScoredFrame) -> np.ndarray:
+    """Indices of the frame's present targets that no candidate can match, whatever its score
+    (on a class-agnostic frame: no candidate of any class inside the target's gate): targets the
+    detector never proposed, which no threshold finds."""
+    if not len(frame.candidates):
+        return np.flatnonzero(frame.present)
+    return np.flatnonzero(frame.present & ~frame.can_match.any(axis=0))
+
+
 def assign(frame: ScoredFrame, keep: np.ndarray | None = None,
            order: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """`match`'s outcome per candidate, and the index of the target each HIT took (-1 for the

@@ -293,8 +293,9 @@ def evaluate(args) -> dict:
     methods: dict[str, MethodResult] = {}
     dual = _score_frames(frames, detections, models, args)
     methods["dual"] = _method("dual", dual, args, 0.0, 1.0)
-    _class_figures(methods["dual"], _score_frames(frames, detections, models, args, class_agnostic=True),
-                   len(models))
+    agnostic = _score_frames(frames, detections, models, args, class_agnostic=True)
+    _class_figures(methods["dual"], agnostic, len(models))
+    unproposed = _never_proposed(truth, frames, agnostic, [m.name for m in models])
     grid = np.append(np.linspace(0, 1, args.steps), np.inf)
     methods["dual"].sweeps = {
         "t1 (t2 fixed)": ev.sweep(dual, ev.field_of("z1"), grid, base_keep=ev.fixed_threshold("z2", t2s)),
@@ -335,7 +336,46 @@ def evaluate(args) -> dict:
             "max_false_alarms": float(np.sum([f.n_max_fa for f in dual])),
             "fa_max": args.fa_max, "fa_rate_max": args.fa_rate_max, "spacing": args.spacing,
             "dual_z1_floor": floor, "methods": methods, "table31": table, "common": common,
-            "haar": haar_meta, "notes": notes}
+            "haar": haar_meta, "notes": notes, "never_proposed": unproposed}
+
+
+#: `never_proposed.png` shows at most this many of the targets no candidate came near.
+NEVER_PROPOSED_SHOWN = 24
+#: Half the side (pixels) of each target's crop in `never_proposed.png`.
+NEVER_PROPOSED_HALF = 32
+
+
+def _never_proposed(truth, frames, agnostic, classes: list[str]) -> dict:
+    """The present targets no candidate of any class came near (`core.evaluate.never_proposed`):
+    their count by class, each one's frame and pixel, and crops of the first NEVER_PROPOSED_SHOWN
+    from the truth bag's images (`crops`: (title, uint8 crop) pairs; none when it has no images)."""
+    import numpy as np
+
+    from atr_ros.core import evaluate as ev
+    targets = []
+    for f in agnostic:
+        for t in ev.never_proposed(f):
+            g = f.truth[t]
+            targets.append({"source": f.source, "stamp_ns": f.stamp_ns, "class": classes[int(g["class_id"])],
+                            "u": float(g["u"]), "v": float(g["v"]), "visible": float(g["visible"])})
+    by_class = {c: sum(1 for t in targets if t["class"] == c) for c in classes}
+    shown = targets[:NEVER_PROPOSED_SHOWN]
+    wanted: dict = {}
+    for t in shown:
+        wanted.setdefault((t["source"], t["stamp_ns"]), []).append(t)
+    crops = {}
+    if wanted:
+        t0 = min(f.stamp_ns for f in frames)
+        for fr, gray, _ in truth.images(wanted):
+            h = NEVER_PROPOSED_HALF
+            padded = np.pad(np.clip(gray * 255.0 + 0.5, 0, 255).astype(np.uint8), h)
+            for t in wanted[fr.key]:
+                u, v = int(round(t["u"])), int(round(t["v"]))
+                if 0 <= u < gray.shape[1] and 0 <= v < gray.shape[0]:
+                    crops[id(t)] = (f"{t['class']} {t['source']} {(t['stamp_ns'] - t0) / 1e9:.1f} s",
+                                    padded[v:v + 2 * h, u:u + 2 * h])
+    return {"count": len(targets), "by_class": by_class, "targets": targets,
+            "crops": [crops[id(t)] for t in shown if id(t) in crops]}
 
 
 # --- output -------------------------------------------------------------------------------------
@@ -421,7 +461,17 @@ def write_report(res: dict, folder: str) -> None:
         report.confusion_figure(os.path.join(folder, "confusion.png"),
                                 [(f"{n} ({methods[n].confusion_at.split(' (')[0]})", c)
                                  for n, c in res["confusion"].items()])
-    summary = {k: v for k, v in res.items() if k not in ("methods", "confusion")}
+    unproposed = res["never_proposed"]
+    with open(os.path.join(folder, "never_proposed.csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["source", "stamp_ns", "class", "u", "v", "visible"])
+        w.writeheader()
+        w.writerows(unproposed["targets"])
+    if unproposed["crops"]:
+        report.crops_figure(os.path.join(folder, "never_proposed.png"), unproposed["crops"],
+                            "Targets no candidate came near (any class, any score)")
+    summary = {k: v for k, v in res.items() if k not in ("methods", "confusion", "never_proposed")}
+    summary["never_proposed"] = {"count": unproposed["count"], "by_class": unproposed["by_class"],
+                                 "shown": len(unproposed["crops"])}
     summary["methods"] = {n: {"auc": m.auc, "auc_normalised": m.auc_norm, "unit": m.unit,
                               "operating": _point_dict(m.operating),
                               "per_source": {s: _point_dict(p) for s, p in m.per_source.items()},

@@ -115,6 +115,27 @@ def confusion_grid(matrix, missed, false_alarms) -> "np.ndarray":
     return grid
 
 
+def crops_figure(path: str, crops: list[tuple[str, object]], title: str = "", per_row: int = 6) -> None:
+    """Image crops (title, uint8 2-D array) in a grid, grey levels as they are (no stretch), a
+    cross at each crop's centre."""
+    n = max(1, len(crops))
+    rows = -(-n // per_row)
+    cols = min(n, per_row)
+    fig, axes = plt.subplots(rows, cols, figsize=(1.7 * cols, 1.85 * rows + 0.3), dpi=110, squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, (label, crop) in zip(axes.ravel(), crops):
+        ax.imshow(crop, cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+        h, w = crop.shape
+        ax.plot([w / 2 - 0.5], [h / 2 - 0.5], "+", color="tab:red", markersize=8, markeredgewidth=0.8)
+        ax.set_title(label, fontsize=6)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def confusion_figure(path: str, panels: list[tuple[str, dict]], title: str = "") -> None:
     """One panel per (label, confusion) -- a confusion as atr evaluate's summary.json writes it
     (classes, matrix, missed, false_alarms): true class (rows) against declared class (columns),
@@ -285,6 +306,18 @@ def summary_blocks(res: dict, descriptions: dict) -> list[tuple]:
                    ("table", *confusion_table(c))]
     if confused:
         blocks.append(("img", "confusion.png", "Class confusion: true class against declared class"))
+    unproposed = res.get("never_proposed")
+    if unproposed is not None:
+        by_class = ", ".join(f"{c} {n}" for c, n in unproposed["by_class"].items() if n)
+        blocks += [("h2", "Targets never proposed"),
+                   ("p", f"{unproposed['count']} of the {res['present']} present targets have no candidate of any "
+                         "class inside their gate, at any score: no threshold finds them"
+                         + (f" ({by_class})" if by_class else "") + ". Every one is listed in "
+                         "`never_proposed.csv` (namespace, stamp, class, pixel)"
+                         + (f"; the first {len(unproposed['crops'])} are shown, 64 x 64 pixels around each."
+                            if unproposed["crops"] else "."))]
+        if unproposed["crops"]:
+            blocks.append(("img", "never_proposed.png", "Targets no candidate came near: the image around each"))
     blocks += [
         ("h2", "Dual statistic: one threshold varied, the other fixed"),
         ("p", "As in the thesis (section 3.4): t1 swept with each class's t2 fixed, and t2 swept with t1 "

@@ -132,10 +132,10 @@ def _why(aware, agnostic, cands, t: int, t1, t2) -> tuple[str, dict]:
         reason = ("z1 < t1 and z2 < t2" if low1 and low2 else "z1 < t1" if low1 else
                   "z2 < t2" if low2 else "passes t1 and t2, not declared")
         return reason, _z(cands, best)
-    if len(cands) and agnostic.can_match[:, t].any():
-        near = np.flatnonzero(agnostic.can_match[:, t])
-        return "only other classes' candidates", _z(cands, near[np.argmax(cands["score"][near])])
-    return "no candidate", _z(cands, None)
+    if t in ev.never_proposed(agnostic):
+        return "no candidate", _z(cands, None)
+    near = np.flatnonzero(agnostic.can_match[:, t])
+    return "only other classes' candidates", _z(cands, near[np.argmax(cands["score"][near])])
 
 
 def _z(cands, i) -> dict:
