@@ -193,7 +193,7 @@ def test_targets_no_candidate_came_near_are_counted_listed_and_shown(report):
     # frame 1: A and C each have a candidate (C's of the wrong class counts: any class); frame 2:
     # A's pixel-only candidate; frame 3: the detector published nothing for the sphere
     assert s["never_proposed"] == {"count": 1, "by_class": {"box": 0, "sphere": 1, "truck": 0, "tank": 0,
-                                                            "tractor": 0}, "shown": 1}
+                                                            "tractor": 0}, "shown": 1, "registered_off": 0}
     with open(report / "never_proposed.csv") as f:
         rows = list(csv.DictReader(f))
     assert [(r["source"], int(r["stamp_ns"]), r["class"]) for r in rows] == [("/uav1", 3 * SEC, "sphere")]

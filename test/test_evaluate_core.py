@@ -86,6 +86,22 @@ def test_pixel_matching_without_world_coordinates():
         ev.prepare_frame("/uav1", 0, t, d, ev.ground_gates(t["class_id"], MODELS), ev.pixel_gates(t, MODELS))
 
 
+def test_targets_never_proposed_and_those_the_pose_registers_off_their_gate():
+    # three present targets (gate 2 m): one with a candidate in its gate, one with a candidate on
+    # its pixel but registered 5 m away, one with nothing near; one don't care with nothing
+    t = gt([(0, 0, 0, 1.0), (20, 0, 0, 1.0), (40, 0, 0, 1.0), (60, 0, 0, 0.2)])
+    d = det([(0.5, 0, 0, 0.9), (25, 0, 0, 0.8)])
+    d["u"][1], d["v"][1] = 200.0 + 2.0, 0.0               # 2 px from target 1's pixel (200, 0)
+    pixel_gate = np.full(len(t), 5.0)
+    fr = ev.prepare_frame("/uav1", 0, t, d, ev.ground_gates(t["class_id"], MODELS), pixel_gate, class_agnostic=True)
+    assert ev.never_proposed(fr).tolist() == [1, 2]
+    assert ev.never_proposed(fr, pixel_gate).tolist() == [2]
+    assert ev.registered_off(fr, pixel_gate).tolist() == [1]
+    empty_frame = ev.prepare_frame("/uav1", 0, t, det([]), ev.ground_gates(t["class_id"], MODELS), pixel_gate)
+    assert ev.never_proposed(empty_frame, pixel_gate).tolist() == [0, 1, 2]
+    assert ev.registered_off(empty_frame, pixel_gate).tolist() == []
+
+
 def test_bad_records_are_refused():
     t = gt([(0, 0, 0, np.nan)])
     with pytest.raises(ValueError, match="NaN visible"):

@@ -204,13 +204,35 @@ def match(frame: ScoredFrame, keep: np.ndarray | None = None,
     return assign(frame, keep, order)[0]
 
 
-def never_proposed(frame: ScoredFrame) -> np.ndarray:
+def never_proposed(frame: ScoredFrame, pixel_gate: np.ndarray | None = None) -> np.ndarray:
     """Indices of the frame's present targets that no candidate can match, whatever its score
     (on a class-agnostic frame: no candidate of any class inside the target's gate): targets the
-    detector never proposed, which no threshold finds."""
+    detector never proposed, which no threshold finds. With `pixel_gate` (per target, pixels)
+    also none within it of the target's pixel in the image: a candidate on the target in the
+    image that the frame's pose registers outside its ground gate was proposed."""
+    unmatched = frame.present & ~frame.can_match.any(axis=0) if len(frame.candidates) else frame.present.copy()
+    if pixel_gate is not None and len(frame.candidates):
+        unmatched &= ~_in_image(frame, pixel_gate)
+    return np.flatnonzero(unmatched)
+
+
+def registered_off(frame: ScoredFrame, pixel_gate: np.ndarray) -> np.ndarray:
+    """Indices of the frame's present targets that a candidate lies on in the image (within
+    `pixel_gate` of the target's pixel) while none can match it: the frame's pose registers the
+    candidates outside the target's ground gate (the pose's error, not the detector's)."""
     if not len(frame.candidates):
-        return np.flatnonzero(frame.present)
-    return np.flatnonzero(frame.present & ~frame.can_match.any(axis=0))
+        return np.zeros(0, np.int64)
+    return np.flatnonzero(frame.present & ~frame.can_match.any(axis=0) & _in_image(frame, pixel_gate))
+
+
+def _in_image(frame: ScoredFrame, pixel_gate: np.ndarray) -> np.ndarray:
+    """Per target: some candidate (of the frame's class rule) lies within `pixel_gate` of its pixel."""
+    c, t = frame.candidates, frame.truth
+    d = np.hypot(c["u"][:, None].astype(float) - t["u"][None, :], c["v"][:, None].astype(float) - t["v"][None, :])
+    near = d <= np.asarray(pixel_gate, float)[None, :]
+    if not frame.class_agnostic:
+        near &= c["class_id"][:, None].astype(int) == t["class_id"][None, :].astype(int)
+    return near.any(axis=0)
 
 
 def assign(frame: ScoredFrame, keep: np.ndarray | None = None,

@@ -295,7 +295,7 @@ def evaluate(args) -> dict:
     methods["dual"] = _method("dual", dual, args, 0.0, 1.0)
     agnostic = _score_frames(frames, detections, models, args, class_agnostic=True)
     _class_figures(methods["dual"], agnostic, len(models))
-    unproposed = _never_proposed(truth, frames, agnostic, [m.name for m in models])
+    unproposed = _never_proposed(truth, frames, agnostic, models, args.pixel_gate)
     grid = np.append(np.linspace(0, 1, args.steps), np.inf)
     methods["dual"].sweeps = {
         "t1 (t2 fixed)": ev.sweep(dual, ev.field_of("z1"), grid, base_keep=ev.fixed_threshold("z2", t2s)),
@@ -345,19 +345,24 @@ NEVER_PROPOSED_SHOWN = 24
 NEVER_PROPOSED_HALF = 32
 
 
-def _never_proposed(truth, frames, agnostic, classes: list[str]) -> dict:
-    """The present targets no candidate of any class came near (`core.evaluate.never_proposed`):
-    their count by class, each one's frame and pixel, and crops of the first NEVER_PROPOSED_SHOWN
-    from the truth bag's images (`crops`: (title, uint8 crop) pairs; none when it has no images)."""
+def _never_proposed(truth, frames, agnostic, models, pixel_gate=None) -> dict:
+    """The present targets no candidate of any class came near, on the ground or in the image
+    (`core.evaluate.never_proposed` with the pixel gates): their count by class, each one's frame
+    and pixel, and crops of the first NEVER_PROPOSED_SHOWN from the truth bag's images (`crops`:
+    (title, uint8 crop) pairs; none when it has no images); and how many more a candidate lies on
+    in the image that the frame's pose registers outside the ground gate (`registered_off`)."""
     import numpy as np
 
     from atr_ros.core import evaluate as ev
-    targets = []
-    for f in agnostic:
-        for t in ev.never_proposed(f):
+    classes = [m.name for m in models]
+    targets, off = [], []
+    for fr, f in zip(frames, agnostic):
+        gate = ev.pixel_gates(fr.truth, models, fr.camera, fr.pose, pixel_gate)
+        for t in ev.never_proposed(f, gate):
             g = f.truth[t]
             targets.append({"source": f.source, "stamp_ns": f.stamp_ns, "class": classes[int(g["class_id"])],
                             "u": float(g["u"]), "v": float(g["v"]), "visible": float(g["visible"])})
+        off.extend(ev.registered_off(f, gate))
     by_class = {c: sum(1 for t in targets if t["class"] == c) for c in classes}
     shown = targets[:NEVER_PROPOSED_SHOWN]
     wanted: dict = {}
@@ -374,7 +379,7 @@ def _never_proposed(truth, frames, agnostic, classes: list[str]) -> dict:
                 if 0 <= u < gray.shape[1] and 0 <= v < gray.shape[0]:
                     crops[id(t)] = (f"{t['class']} {t['source']} {(t['stamp_ns'] - t0) / 1e9:.1f} s",
                                     padded[v:v + 2 * h, u:u + 2 * h])
-    return {"count": len(targets), "by_class": by_class, "targets": targets,
+    return {"count": len(targets), "by_class": by_class, "targets": targets, "registered_off": len(off),
             "crops": [crops[id(t)] for t in shown if id(t) in crops]}
 
 
@@ -471,7 +476,7 @@ def write_report(res: dict, folder: str) -> None:
                             "Targets no candidate came near (any class, any score)")
     summary = {k: v for k, v in res.items() if k not in ("methods", "confusion", "never_proposed")}
     summary["never_proposed"] = {"count": unproposed["count"], "by_class": unproposed["by_class"],
-                                 "shown": len(unproposed["crops"])}
+                                 "shown": len(unproposed["crops"]), "registered_off": unproposed["registered_off"]}
     summary["methods"] = {n: {"auc": m.auc, "auc_normalised": m.auc_norm, "unit": m.unit,
                               "operating": _point_dict(m.operating),
                               "per_source": {s: _point_dict(p) for s, p in m.per_source.items()},

@@ -309,13 +309,18 @@ def summary_blocks(res: dict, descriptions: dict) -> list[tuple]:
     unproposed = res.get("never_proposed")
     if unproposed is not None:
         by_class = ", ".join(f"{c} {n}" for c, n in unproposed["by_class"].items() if n)
+        off = unproposed.get("registered_off", 0)
         blocks += [("h2", "Targets never proposed"),
                    ("p", f"{unproposed['count']} of the {res['present']} present targets have no candidate of any "
-                         "class inside their gate, at any score: no threshold finds them"
+                         "class near them, on the ground (their gate) or in the image (their pixel gate), at any "
+                         "score: no threshold finds them"
                          + (f" ({by_class})" if by_class else "") + ". Every one is listed in "
                          "`never_proposed.csv` (namespace, stamp, class, pixel)"
                          + (f"; the first {len(unproposed['crops'])} are shown, 64 x 64 pixels around each."
-                            if unproposed["crops"] else "."))]
+                            if unproposed["crops"] else ".")
+                         + (f" {off} more have a candidate on them in the image that the frame's pose registers "
+                            "outside their ground gate: scored as missed, an error of the pose, not of the search."
+                            if off else ""))]
         if unproposed["crops"]:
             blocks.append(("img", "never_proposed.png", "Targets no candidate came near: the image around each"))
     blocks += [
