@@ -56,6 +56,11 @@ def test_the_fft_search_equals_the_direct_sum_also_at_the_borders():
             direct = [outline.outline_at(field, kernels, a, u0 + i, v0 + j) for a in range(2)]
             assert best[i, j] == pytest.approx(max(direct), abs=2e-5)
             assert which[i, j] == int(np.argmax(direct)) or abs(direct[0] - direct[1]) < 1e-5
+    for u, v in [(0, 0), (20, 25), (59, 79), (3, 70)]:      # every template within a pixel, summed directly
+        near = outline.outline_near(field, kernels, u, v)
+        assert near.shape == (2, 3, 3)
+        for a, i, j in np.ndindex(near.shape):
+            assert near[a, i, j] == pytest.approx(outline.outline_at(field, kernels, a, u - 1 + i, v - 1 + j), abs=1e-9)
 
 
 def test_a_disk_matches_itself_whatever_its_gain_offset_or_polarity():

@@ -1494,7 +1494,7 @@ OUTLINE_FLOOR = 0.5
 OUTLINE_DISCOUNT = 0.1
 #: Outline candidates whose least outline sector (`outline.outline_enclosure`) matches under this
 #: are not candidates: on the suite's tuning frames a runway key's or a stripe's square end
-#: matches a box's outline on three sides (E 0.7-0.8) and leaves a sector near 0, while a
+#: matches a box's outline on three sides (E 0.6-0.8) and leaves a sector near 0, while a
 #: target's outline is there on every side, whatever lies under it.
 OUTLINE_ENCLOSURE_FLOOR = 0.2
 
@@ -1592,8 +1592,8 @@ def outline_records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.nd
     for j, i in enumerate(idx):
         prep = tiles[int(s1.tile[i])].prep
         a = int(s1.template[i])
-        row, col = int(s1.rows[i]), int(s1.cols[i])
         anchor, margin = tuple(int(v) for v in prep.centres[a]), int(prep.margins[a])
+        row, col = int(s1.rows[i]), int(s1.cols[i])
         inside, surround, frac = contrast.window_pixels(img.X, prep.masks[a], anchor, margin, row, col)
         s_in = float(inside.sum(dtype=np.float64))
         s_w = s_in + float(surround.sum(dtype=np.float64))

@@ -295,18 +295,23 @@ def outline_near(field: OutlineField, kernels: OutlineKernels, u: int, v: int, r
     """E of every template at the half-resolution window centres within `reach` of (u, v), summed
     directly: (A, 2 reach + 1, 2 reach + 1) float64, element [a, i, j] at (u - reach + i,
     v - reach + j) (`outline_at` of each)."""
-    k = kernels.canvas(field.h)
-    h = field.h
-    n = 2 * h + 1
-    m = n + 2 * reach
+    n = 2 * field.h + 1
+    crop = _field_around(field, u, v, field.h + reach)
+    windows = np.lib.stride_tricks.sliding_window_view(crop, (n, n), axis=(1, 2))     # (2, d, d, n, n)
+    return np.einsum("acij,cxyij->axy", kernels.canvas(field.h).astype(np.float64), windows, optimize=True)
+
+
+def _field_around(field: OutlineField, u: int, v: int, half: int) -> np.ndarray:
+    """The field's (2, 2 half + 1, 2 half + 1) float64 square centred at (u, v), zero beyond the
+    frame."""
+    n = 2 * half + 1
     H, W = field.field.shape[1:]
-    crop = np.zeros((2, m, m), np.float32)
-    a0, b0 = u - reach - h, v - reach - h
-    s0, s1, t0, t1 = max(a0, 0), min(a0 + m, H), max(b0, 0), min(b0 + m, W)
+    crop = np.zeros((2, n, n))
+    a0, b0 = u - half, v - half
+    s0, s1, t0, t1 = max(a0, 0), min(a0 + n, H), max(b0, 0), min(b0 + n, W)
     if s1 > s0 and t1 > t0:
         crop[:, s0 - a0:s1 - a0, t0 - b0:t1 - b0] = field.field[:, s0:s1, t0:t1]
-    windows = np.lib.stride_tricks.sliding_window_view(crop, (n, n), axis=(1, 2))     # (2, d, d, n, n)
-    return np.einsum("acij,cxyij->axy", k.astype(np.float64), windows.astype(np.float64), optimize=True)
+    return crop
 
 
 #: Angular sectors of a silhouette's outline that `outline_enclosure` judges one by one.
@@ -325,14 +330,7 @@ def outline_enclosure(field: OutlineField, kernels: OutlineKernels, a: int, u: i
     k = kernels.canvas(field.h)[a].astype(np.float64)
     labels, share = kernels.sectors(field.h)
     labels, share = labels[a], share[a]
-    h = field.h
-    n = 2 * h + 1
-    H, W = field.field.shape[1:]
-    crop = np.zeros((2, n, n))
-    a0, b0 = u - h, v - h
-    s0, s1, t0, t1 = max(a0, 0), min(a0 + n, H), max(b0, 0), min(b0 + n, W)
-    if s1 > s0 and t1 > t0:
-        crop[:, s0 - a0:s1 - a0, t0 - b0:t1 - b0] = field.field[:, s0:s1, t0:t1]
+    crop = _field_around(field, u, v, field.h)
     contrib = k[0] * crop[0] + k[1] * crop[1]
     judged = np.flatnonzero(share >= SECTOR_MIN_SHARE)
     if not len(judged):

@@ -355,14 +355,14 @@ def _never_proposed(truth, frames, agnostic, models, pixel_gate=None) -> dict:
 
     from atr_ros.core import evaluate as ev
     classes = [m.name for m in models]
-    targets, off = [], []
+    targets, registered_off = [], 0
     for fr, f in zip(frames, agnostic):
         gate = ev.pixel_gates(fr.truth, models, fr.camera, fr.pose, pixel_gate)
         for t in ev.never_proposed(f, gate):
             g = f.truth[t]
             targets.append({"source": f.source, "stamp_ns": f.stamp_ns, "class": classes[int(g["class_id"])],
                             "u": float(g["u"]), "v": float(g["v"]), "visible": float(g["visible"])})
-        off.extend(ev.registered_off(f, gate))
+        registered_off += len(ev.registered_off(f, gate))
     by_class = {c: sum(1 for t in targets if t["class"] == c) for c in classes}
     shown = targets[:NEVER_PROPOSED_SHOWN]
     wanted: dict = {}
@@ -379,7 +379,7 @@ def _never_proposed(truth, frames, agnostic, models, pixel_gate=None) -> dict:
                 if 0 <= u < gray.shape[1] and 0 <= v < gray.shape[0]:
                     crops[id(t)] = (f"{t['class']} {t['source']} {(t['stamp_ns'] - t0) / 1e9:.1f} s",
                                     padded[v:v + 2 * h, u:u + 2 * h])
-    return {"count": len(targets), "by_class": by_class, "targets": targets, "registered_off": len(off),
+    return {"count": len(targets), "by_class": by_class, "targets": targets, "registered_off": registered_off,
             "crops": [crops[id(t)] for t in shown if id(t) in crops]}
 
 
