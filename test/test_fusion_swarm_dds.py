@@ -99,7 +99,14 @@ def test_swarm_over_dds_survives_a_killed_detector(swarm_bag, tmp_path):
             # the surviving UAVs went on being fused after the kill
             assert all(int(s["frames_fused"]) >= at_kill[ns] + MIN_FRAMES_AFTER for ns, s in others.items()), \
                 (at_kill, others)
-            assert int(peer.statuses[KILLED]["frames_fused"]) == frames_at_stale
+            # nothing new from the dead detector: what the fusion took from it after calling it stale
+            # can only be frames it had published before the kill, still queued (a busy machine
+            # delivers the stale timer's turn before them), and it stays stale
+            with peer.lock:
+                published = sum(1 for ns, _ in received if ns == KILLED)
+            assert frames_at_stale <= int(peer.statuses[KILLED]["frames_fused"]) <= published, \
+                (frames_at_stale, peer.statuses[KILLED], published)
+            assert peer.statuses[KILLED]["stale"] == "true", peer.statuses[KILLED]
             final = peer.latest_fused()[1]
         finally:
             peer.close()
