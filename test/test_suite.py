@@ -157,8 +157,11 @@ def test_tiny_split_end_to_end_and_reuse(tmp_path):
     # no params file: the detector's own defaults (the suite's targets file gives no thresholds)
     assert "probe" not in cond["failures"]
     assert fm["thresholds"]["box"] == [SPECS["default_t1"].default, SPECS["default_t2"].default]
+    unproposed = cond["methods"]["dual: default"]["never_proposed"]
+    assert 0 <= unproposed["count"] <= cond["present"] and unproposed["count"] == sum(unproposed["by_class"].values())
     md = (rep / "summary.md").read_text()
     assert "| thesis | dual: default |" in md and "tuning / thesis" in md
+    assert f"| {unproposed['count']} / {cond['present']} |" in md
     again = subprocess.run(cmd + ["--reuse"], capture_output=True, text=True, env=env, timeout=60)
     assert again.returncode == 0, again.stderr
     assert "0 steps run, 6 kept" in again.stderr

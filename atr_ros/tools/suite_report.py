@@ -179,6 +179,13 @@ def _operating(d: dict | None, max_fa: float) -> SweepPoint | None:
     return SweepPoint(float("nan"), d["hits"], d["present"], d["false_alarms"], d["frames"], max_fa)
 
 
+def _never_proposed(e: dict, present) -> str:
+    """A detector variant's targets that no candidate came near (`atr evaluate`'s
+    never_proposed), of the condition's present targets; empty for a comparator."""
+    n = e.get("never_proposed")
+    return "" if not n else f"{n['count']} / {present}"
+
+
 def _method_entry(summary: dict, name: str, sweeps: dict, curve: str) -> dict:
     m = summary["methods"][name]
     pts = sweeps[curve]
@@ -214,6 +221,7 @@ def collect(suite) -> dict:
             name = f"dual: {variant}"
             e = entry["methods"][name] = _method_entry(summary, "dual", sweeps, "dual")
             e["thresholds"] = dict(zip(summary["classes"], summary["thresholds"]))
+            e["never_proposed"] = summary.get("never_proposed")
             op = _operating(summary["methods"]["dual"]["operating"], summary["max_false_alarms"])
             if variant == PROBE_VARIANT:
                 # diagnostic: its "declared" detections are every candidate above the lowered thresholds
@@ -348,13 +356,13 @@ def _blocks(res: dict) -> list[tuple]:
                 e = c["methods"].get(m)
                 if e:
                     rows.append([cname, m, _declared(e), _f(e["pd_at_fa"].get("0.05")), _f(e["pd_at_fa"].get("0.1")),
-                                 _f(e["auc"], ".3f"), _class_pd(e)])
+                                 _f(e["auc"], ".3f"), _class_pd(e), _never_proposed(e, c["present"])])
         n_frames = {c["frames"] for c in conds.values()}
         blocks += [("h2", f"{split} split"),
                    ("p", f"Seeds {sd['seeds'][0]}-{sd['seeds'][-1]} ({len(sd['seeds'])} seeds), "
                          f"{'/'.join(str(n) for n in sorted(n_frames))} frames per condition."),
                    ("table", ["condition", "method", "declared Pd / FA per frame", "Pd ≤ 0.05", "Pd ≤ 0.1",
-                              "ROC area", "Pd class-correct / any class"], rows),
+                              "ROC area", "Pd class-correct / any class", "never proposed / present"], rows),
                    ("img", f"{split}_overview.png", f"{split}: every condition at a glance"),
                    ("img", f"{split}_roc.png", f"{split}: every condition's ROC")]
         blocks += [("img", f"{split}_confusion_{m.split(': ')[1]}.png", f"{split}: {m}, class confusion in every condition")
