@@ -95,11 +95,11 @@ def test_targets_never_proposed_and_those_the_pose_registers_off_their_gate():
     pixel_gate = np.full(len(t), 5.0)
     fr = ev.prepare_frame("/uav1", 0, t, d, ev.ground_gates(t["class_id"], MODELS), pixel_gate, class_agnostic=True)
     assert ev.never_proposed(fr).tolist() == [1, 2]
-    assert ev.never_proposed(fr, pixel_gate).tolist() == [2]
-    assert ev.registered_off(fr, pixel_gate).tolist() == [1]
+    assert ev.never_proposed(fr, in_image=True).tolist() == [2]
+    assert ev.registered_off(fr).tolist() == [1]
     empty_frame = ev.prepare_frame("/uav1", 0, t, det([]), ev.ground_gates(t["class_id"], MODELS), pixel_gate)
-    assert ev.never_proposed(empty_frame, pixel_gate).tolist() == [0, 1, 2]
-    assert ev.registered_off(empty_frame, pixel_gate).tolist() == []
+    assert ev.never_proposed(empty_frame, in_image=True).tolist() == [0, 1, 2]
+    assert ev.registered_off(empty_frame).tolist() == []
 
 
 def test_bad_records_are_refused():

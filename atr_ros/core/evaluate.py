@@ -143,6 +143,9 @@ class ScoredFrame:
     n_max_fa: float = float("nan")
     meta: dict = field(default_factory=dict)
     class_agnostic: bool = False
+    #: per target, the image gate (pixels) `prepare_frame` was given (NaN: unknown); None when
+    #: the frame was made otherwise
+    pixel_gate: np.ndarray | None = None
 
     @property
     def n_present(self) -> int:
@@ -193,7 +196,8 @@ def prepare_frame(source: str, stamp_ns: int, truth: np.ndarray, candidates: np.
         dist = np.where(ok, np.where(world[:, None], gdist, pdist), np.inf)
     return ScoredFrame(source=source, stamp_ns=int(stamp_ns), truth=truth, candidates=cands,
                        present=present, can_match=np.isfinite(dist), distance=dist,
-                       n_max_fa=float(n_max_fa), class_agnostic=bool(class_agnostic))
+                       n_max_fa=float(n_max_fa), class_agnostic=bool(class_agnostic),
+                       pixel_gate=np.broadcast_to(np.asarray(pixel_gate, float), (nt,)).copy())
 
 
 def match(frame: ScoredFrame, keep: np.ndarray | None = None,
@@ -204,32 +208,35 @@ def match(frame: ScoredFrame, keep: np.ndarray | None = None,
     return assign(frame, keep, order)[0]
 
 
-def never_proposed(frame: ScoredFrame, pixel_gate: np.ndarray | None = None) -> np.ndarray:
+def never_proposed(frame: ScoredFrame, in_image: bool = False) -> np.ndarray:
     """Indices of the frame's present targets that no candidate can match, whatever its score
     (on a class-agnostic frame: no candidate of any class inside the target's gate): targets the
-    detector never proposed, which no threshold finds. With `pixel_gate` (per target, pixels)
-    also none within it of the target's pixel in the image: a candidate on the target in the
-    image that the frame's pose registers outside its ground gate was proposed."""
+    detector never proposed, which no threshold finds. With `in_image` also none within the
+    frame's pixel gate of the target's pixel: a candidate on the target in the image that the
+    frame's pose registers outside its ground gate was proposed."""
     unmatched = frame.present & ~frame.can_match.any(axis=0) if len(frame.candidates) else frame.present.copy()
-    if pixel_gate is not None and len(frame.candidates):
-        unmatched &= ~_in_image(frame, pixel_gate)
+    if in_image and len(frame.candidates):
+        unmatched &= ~_in_image(frame)
     return np.flatnonzero(unmatched)
 
 
-def registered_off(frame: ScoredFrame, pixel_gate: np.ndarray) -> np.ndarray:
-    """Indices of the frame's present targets that a candidate lies on in the image (within
-    `pixel_gate` of the target's pixel) while none can match it: the frame's pose registers the
-    candidates outside the target's ground gate (the pose's error, not the detector's)."""
+def registered_off(frame: ScoredFrame) -> np.ndarray:
+    """Indices of the frame's present targets that a candidate lies on in the image (within the
+    frame's pixel gate of the target's pixel) while none can match it: the frame's pose registers
+    the candidates outside the target's ground gate (the pose's error, not the detector's)."""
     if not len(frame.candidates):
         return np.zeros(0, np.int64)
-    return np.flatnonzero(frame.present & ~frame.can_match.any(axis=0) & _in_image(frame, pixel_gate))
+    return np.flatnonzero(frame.present & ~frame.can_match.any(axis=0) & _in_image(frame))
 
 
-def _in_image(frame: ScoredFrame, pixel_gate: np.ndarray) -> np.ndarray:
-    """Per target: some candidate (of the frame's class rule) lies within `pixel_gate` of its pixel."""
+def _in_image(frame: ScoredFrame) -> np.ndarray:
+    """Per target: some candidate (of the frame's class rule) lies within the frame's pixel gate
+    of its pixel (none where the gate is unknown)."""
     c, t = frame.candidates, frame.truth
+    gate = frame.pixel_gate if frame.pixel_gate is not None else np.full(len(t), np.nan)
     d = np.hypot(c["u"][:, None].astype(float) - t["u"][None, :], c["v"][:, None].astype(float) - t["v"][None, :])
-    near = d <= np.asarray(pixel_gate, float)[None, :]
+    with np.errstate(invalid="ignore"):
+        near = d <= gate[None, :]
     if not frame.class_agnostic:
         near &= c["class_id"][:, None].astype(int) == t["class_id"][None, :].astype(int)
     return near.any(axis=0)

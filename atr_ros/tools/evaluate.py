@@ -295,7 +295,7 @@ def evaluate(args) -> dict:
     methods["dual"] = _method("dual", dual, args, 0.0, 1.0)
     agnostic = _score_frames(frames, detections, models, args, class_agnostic=True)
     _class_figures(methods["dual"], agnostic, len(models))
-    unproposed = _never_proposed(truth, frames, agnostic, models, args.pixel_gate)
+    unproposed = _never_proposed(truth, frames, agnostic, [m.name for m in models])
     grid = np.append(np.linspace(0, 1, args.steps), np.inf)
     methods["dual"].sweeps = {
         "t1 (t2 fixed)": ev.sweep(dual, ev.field_of("z1"), grid, base_keep=ev.fixed_threshold("z2", t2s)),
@@ -345,24 +345,22 @@ NEVER_PROPOSED_SHOWN = 24
 NEVER_PROPOSED_HALF = 32
 
 
-def _never_proposed(truth, frames, agnostic, models, pixel_gate=None) -> dict:
+def _never_proposed(truth, frames, agnostic, classes: list[str]) -> dict:
     """The present targets no candidate of any class came near, on the ground or in the image
-    (`core.evaluate.never_proposed` with the pixel gates): their count by class, each one's frame
+    (`core.evaluate.never_proposed` in the image too): their count by class, each one's frame
     and pixel, and crops of the first NEVER_PROPOSED_SHOWN from the truth bag's images (`crops`:
     (title, uint8 crop) pairs; none when it has no images); and how many more a candidate lies on
     in the image that the frame's pose registers outside the ground gate (`registered_off`)."""
     import numpy as np
 
     from atr_ros.core import evaluate as ev
-    classes = [m.name for m in models]
     targets, registered_off = [], 0
-    for fr, f in zip(frames, agnostic):
-        gate = ev.pixel_gates(fr.truth, models, fr.camera, fr.pose, pixel_gate)
-        for t in ev.never_proposed(f, gate):
+    for f in agnostic:
+        for t in ev.never_proposed(f, in_image=True):
             g = f.truth[t]
             targets.append({"source": f.source, "stamp_ns": f.stamp_ns, "class": classes[int(g["class_id"])],
                             "u": float(g["u"]), "v": float(g["v"]), "visible": float(g["visible"])})
-        registered_off += len(ev.registered_off(f, gate))
+        registered_off += len(ev.registered_off(f))
     by_class = {c: sum(1 for t in targets if t["class"] == c) for c in classes}
     shown = targets[:NEVER_PROPOSED_SHOWN]
     wanted: dict = {}
