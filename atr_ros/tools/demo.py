@@ -357,6 +357,21 @@ class Demo:
             time.sleep(0.1)
         return False
 
+    def _wait_until_none(self, pending, timeout: float, every=None, period: float = 0.2) -> list:
+        """Poll `pending()` (what is still awaited, a list) every `period` s, the nodes checked alive
+        each time, until it is empty or `timeout` s have passed; `every(now, pending)` runs on each
+        round that goes on waiting. Returns what is still pending (empty: done)."""
+        end = time.monotonic() + timeout
+        while True:
+            self._check_alive(self.node_names)
+            left = pending()
+            now = time.monotonic()
+            if not left or now > end:
+                return left
+            if every is not None:
+                every(now, left)
+            time.sleep(period)
+
     # -- steps --------------------------------------------------------------------------------
 
     def simulate(self) -> None:
@@ -432,16 +447,10 @@ class Demo:
             for ns in self.uavs:
                 needs.update({f"{ns}/camera/image_raw": 1, f"{ns}/camera/camera_info": 2, f"{ns}/pose": 2,
                               f"{ns}/atr/detections": 2})   # detector (+ fusion); fusion and recorder
-            end = time.monotonic() + GRAPH_TIMEOUT_S
-            while True:
-                self._check_alive(self.node_names)
-                missing = watch.missing(needs)
-                if not missing:
-                    break
-                if time.monotonic() > end:
-                    raise DemoError(f"the nodes did not connect within {GRAPH_TIMEOUT_S:.0f} s; still waiting for: "
-                                    + ", ".join(missing))
-                time.sleep(0.2)
+            missing = self._wait_until_none(lambda: watch.missing(needs), GRAPH_TIMEOUT_S)
+            if missing:
+                raise DemoError(f"the nodes did not connect within {GRAPH_TIMEOUT_S:.0f} s; still waiting for: "
+                                + ", ".join(missing))
             r["done"] = "every node is up and every input subscribed"
 
     def prime(self, watch: GraphWatch) -> None:
@@ -462,24 +471,22 @@ class Demo:
                              "prepare those views") as r:
             pubs = {t: watch.publisher(type(m), t) for t, m in first.items()}
             t0 = time.monotonic()
-            end, resend = t0 + PRIME_TIMEOUT_S, 0.0
-            while True:
-                self._check_alive(self.node_names)
-                waiting = [ns for ns in self.uavs
-                           if int((watch.detector(ns, newer_than=t0) or {}).get("views_prepared", 0)) < 1]
-                if not waiting:
-                    break
-                now = time.monotonic()
-                if now > end:
-                    self.steps.say(f"  warning: {', '.join(waiting)} prepared no view within {PRIME_TIMEOUT_S:.0f} s; "
-                                   "its first frame renders its templates")
-                    break
-                if now >= resend:
-                    resend = now + PRIME_RESEND_S
+            resend = [0.0]
+
+            def send(now: float, waiting: list[str]) -> None:
+                if now >= resend[0]:
+                    resend[0] = now + PRIME_RESEND_S
                     for t, m in first.items():
                         if pubs[t].get_subscription_count():
                             pubs[t].publish(m)
-                time.sleep(0.1)
+
+            waiting = self._wait_until_none(
+                lambda: [ns for ns in self.uavs
+                         if int((watch.detector(ns, newer_than=t0) or {}).get("views_prepared", 0)) < 1],
+                PRIME_TIMEOUT_S, send, period=0.1)
+            if waiting:
+                self.steps.say(f"  warning: {', '.join(waiting)} prepared no view within {PRIME_TIMEOUT_S:.0f} s; "
+                               "its first frame renders its templates")
             for pub in pubs.values():
                 watch.node.destroy_publisher(pub)
             times = [(watch.detector(ns) or {}).get("prepare_ms") for ns in self.uavs]
@@ -533,25 +540,25 @@ class Demo:
         final map."""
         with self.steps.step("drain", "waiting for the detectors to finish their last frames") as r:
             t_end_play = time.monotonic()
-            end = t_end_play + DRAIN_TIMEOUT_S
-            next_note = time.monotonic() + PROGRESS_PERIOD_S
-            while True:
-                self._check_alive(self.node_names)
-                busy = []
+            next_note = [t_end_play + PROGRESS_PERIOD_S]
+
+            def busy() -> list[str]:
+                out = []
                 for ns in self.uavs:
                     st = watch.detector(ns, newer_than=t_end_play + 0.5)
                     if st is None or _handled(st) < int(st.get("frames_received", 0)):
-                        busy.append(ns)
-                if not busy:
-                    break
-                if time.monotonic() > end:
-                    self.steps.say(f"  warning: {', '.join(busy)} still busy after {DRAIN_TIMEOUT_S:.0f} s; "
-                                   "its last frames are not in the report")
-                    break
-                if time.monotonic() > next_note:
-                    next_note = time.monotonic() + PROGRESS_PERIOD_S
-                    self.steps.say(f"  busy: {', '.join(busy)}; {self._processed_line(watch)}")
-                time.sleep(0.2)
+                        out.append(ns)
+                return out
+
+            def note(now: float, still: list[str]) -> None:
+                if now > next_note[0]:
+                    next_note[0] = now + PROGRESS_PERIOD_S
+                    self.steps.say(f"  busy: {', '.join(still)}; {self._processed_line(watch)}")
+
+            still = self._wait_until_none(busy, DRAIN_TIMEOUT_S, note)
+            if still:
+                self.steps.say(f"  warning: {', '.join(still)} still busy after {DRAIN_TIMEOUT_S:.0f} s; "
+                               "its last frames are not in the report")
             t_idle = time.monotonic()
             processed = sum(int((watch.detector(ns) or {}).get("frames_processed", 0)) for ns in self.uavs)
             self._wait_fused(watch, t_idle, processed)
