@@ -48,6 +48,11 @@ def blas_controller() -> ThreadpoolController:
     return ThreadpoolController()
 
 
+def one_blas_thread():
+    """The context a search runs in: BLAS_THREADS BLAS threads (see DetectorFrameStep.process_image)."""
+    return blas_controller().limit(limits=BLAS_THREADS, user_api="blas")
+
+
 #: glibc's mallopt parameters (malloc.h) and its largest mmap threshold on 64-bit machines
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 _MMAP_THRESHOLD_MAX = 32 * 1024 * 1024
@@ -277,7 +282,7 @@ class DetectorFrameStep:
             # one BLAS thread: the search's small matrix products gain nothing from OpenBLAS'
             # threads, whose busy-waiting on a shared CPU (several detectors, a recorder, other
             # nodes) cost up to 4x the CPU time and made first frames take 10-30 s instead of 2
-            with blas_controller().limit(limits=BLAS_THREADS, user_api="blas"):
+            with one_blas_thread():
                 detections = self.pipeline.process(gray, camera, pose)
         except NoGroundInView as e:
             raise SkipFrame(e.reason, str(e)) from None
@@ -304,7 +309,7 @@ class DetectorFrameStep:
         if unusable_geometry(camera, pose, self.pipeline.params.ground_height):
             return False
         try:
-            with blas_controller().limit(limits=BLAS_THREADS, user_api="blas"):
+            with one_blas_thread():
                 return self.pipeline.prepare_view(camera, pose)
         except NoGroundInView:
             return False
