@@ -306,3 +306,53 @@ def test_a_dark_disk_s_joined_shadow_is_left_out_of_the_shaded_fit(shift):
     assert 0.9 < cut <= 1.0
     # a flat window explains nothing, trimmed or not
     assert contrast.shaded_fit(np.full((120, 120), 0.5), top, flat, (12, 12), 5, 60, 60, 2, 0.25) == 0.0
+
+
+def _trimmed_by_least_squares(X, model, anchor, margin, row, col, trim):
+    """The shaded fit's two passes spelt out: the seen pixels fitted by least squares, the
+    surround's `trim` share of the largest residuals left out (a stable sort: ties in pixel
+    order), fitted again; R^2 of the second fit."""
+    k, H, W = model.shape
+    r0, c0 = row - anchor[0] - margin, col - anchor[1] - margin
+    rr, cc = np.mgrid[r0:r0 + H, c0:c0 + W]
+    seen = ((rr >= 0) & (rr < X.shape[0]) & (cc >= 0) & (cc < X.shape[1])).ravel()
+    A = model.A.T[seen]
+    x = X[np.clip(rr, 0, X.shape[0] - 1), np.clip(cc, 0, X.shape[1] - 1)].ravel()[seen].astype(np.float64)
+
+    def fit(use):
+        D, y = A[use] - A[use].mean(axis=0), x[use] - x[use].mean()
+        coef = np.linalg.lstsq(D, y, rcond=None)[0]
+        return 1.0 - np.sum((y - D @ coef) ** 2) / np.sum(y ** 2), coef, A[use].mean(axis=0), x[use].mean()
+
+    _, coef, am, xm = fit(np.ones(len(x), bool))
+    surround = np.flatnonzero(A[:, 0] == 0)
+    worst = np.abs(x[surround] - xm - (A[surround] - am) @ coef)
+    use = np.ones(len(x), bool)
+    use[surround[np.argsort(-worst, kind="stable")[:int(trim * len(surround))]]] = False
+    return fit(use)[0]
+
+
+@pytest.mark.parametrize("row, col", [(60, 60), (14, 60), (60, 108), (8, 8)])
+@pytest.mark.parametrize("quantised", [False, True])
+def test_the_trimmed_fit_is_two_least_squares_passes(row, col, quantised):
+    """contrast._trimmed_fit (normal equations from running sums, the left-out pixels chosen by a
+    selection) gives the R^2 of two plain least-squares passes, wholly inside the image and where
+    its border cuts the window; an 8-bit window's ties in the residuals break in pixel order."""
+    size, radius = 25, 10.4
+    yy, xx = np.mgrid[:size, :size] - (size - 1) / 2
+    sphere = (yy ** 2 + xx ** 2 <= radius ** 2).astype(np.float64)
+    nz = np.sqrt(np.clip(1 - (yy ** 2 + xx ** 2) / radius ** 2, 0, 1))
+    normals = (np.stack([xx / radius, yy / radius, nz], -1) * sphere[..., None]).astype(np.float32)
+    model = contrast.shaded_model(sphere, normals, 6)
+    rng = np.random.default_rng(11)
+    rr, cc = np.mgrid[:120, :120]
+    X = 0.4 + 0.001 * cc + 0.3 * ((rr - row) ** 2 + (cc - col) ** 2 <= radius ** 2)
+    X[rr > cc + 30] += 0.2                                          # an edge across part of the surround
+    X = ndimage.gaussian_filter(X, 1.0) + rng.normal(0, 0.02, X.shape)
+    if quantised:
+        X = np.round(X * 255) / 255
+    X = X.astype(np.float32)
+    got = contrast._trimmed_fit(X, model, (12, 12), 6, row, col, contrast.SHADED_TRIM)
+    assert 0.0 < got <= 1.0
+    assert got == pytest.approx(_trimmed_by_least_squares(X, model, (12, 12), 6, row, col, contrast.SHADED_TRIM),
+                                abs=1e-9)

@@ -413,16 +413,19 @@ def _regressors(mask: np.ndarray, normals: np.ndarray, margin: int) -> np.ndarra
 
 class ShadedModel:
     """One template's regressors for `shaded_fit` ((k, H, W), `_regressors`) as its fits use them:
-    flattened (k, H*W), their means and centred normal equations over the whole window (the same
-    at every window inside the image), and their pairwise products (k*k, H*W) for the windows
-    the border cuts (made on first use)."""
+    flattened (k, H*W) and pixel by pixel (H*W, k), their sums, means, pairwise products' sums and
+    centred normal equations over the whole window (the same at every window inside the image),
+    and their pairwise products (k*k, H*W) for the windows the border cuts (made on first use)."""
 
     def __init__(self, regs: np.ndarray):
         k = regs.shape[0]
         self.shape = regs.shape
         self.A = regs.reshape(k, -1)
+        self.by_pixel = np.ascontiguousarray(self.A.T)
         n = self.A.shape[1]
-        self.col_mean = self.A.sum(axis=1) / n
+        self.sums = self.A.sum(axis=1)
+        self.products = self.A @ self.A.T
+        self.col_mean = self.sums / n
         self.G = self.A @ self.A.T - n * (self.col_mean[:, None] * self.col_mean)
         self.empty = not regs[0].any()
         self._integrals = None
@@ -533,59 +536,66 @@ def _shaded_fits_at_border(X, model: ShadedModel, anchor, margin, row, col, reac
 def _trimmed_fit(X, model: ShadedModel, anchor, margin, row, col, trim: float) -> float:
     """`shaded_fit`'s second pass at one centre: the window's seen pixels fitted, then fitted
     again without the `trim` share of the surround's seen pixels of the largest residuals."""
-    return float(_trimmed_r_squared(X, model.A, model.shape[1], model.shape[2], int(row - anchor[0] - margin),
-                                    int(col - anchor[1] - margin), float(trim), FLAT_VARIANCE))
+    return float(_trimmed_r_squared(X, model.by_pixel, model.sums, model.products, model.shape[1], model.shape[2],
+                                    int(row - anchor[0] - margin), int(col - anchor[1] - margin), float(trim),
+                                    FLAT_VARIANCE))
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _trimmed_r_squared(X, A, H, W, r0, c0, trim, flat_variance):
-    """`_trimmed_fit` on the window of top-left (r0, c0) and the regressors A ((k, H*W)): R^2 as
-    `_r_squared` gives it (the same rank cut of collinear regressors and flatness test), after
-    the second pass."""
+def _trimmed_r_squared(X, P, sums, products, H, W, r0, c0, trim, flat_variance):
+    """`_trimmed_fit` on the window of top-left (r0, c0), the regressors P ((H*W, k), a pixel's
+    k values side by side) and their sums (k) and pairwise products' sums ((k, k)) over the whole
+    window: R^2 as `_r_squared` gives it (the same rank cut of collinear regressors and flatness
+    test), after the second pass. Each pass's normal equations come from the used pixels' sums
+    (the second's: the first's less the pixels left out), so a pixel costs a few products, not
+    a pass of k^2 per round."""
     M, N = X.shape
-    k = A.shape[0]
-    idx = np.empty(H * W, np.int64)                    # the window's seen pixels (flat window index)
-    x = np.empty(H * W)
-    n = 0
-    for i in range(max(r0, 0), min(r0 + H, M)):
-        for j in range(max(c0, 0), min(c0 + W, N)):
-            idx[n] = (i - r0) * W + (j - c0)
-            x[n] = X[i, j]
-            n += 1
-    used = np.ones(n, np.bool_)
-    r2 = 0.0
-    for rnd in range(2):
-        # centred normal equations of the used pixels, solved by eigen-decomposition
-        m = 0.0
-        xm = 0.0
-        am = np.zeros(k)
+    k = P.shape[1]
+    i0, i1, j0, j1 = max(r0, 0), min(r0 + H, M), max(c0, 0), min(c0 + W, N)
+    n = max(i1 - i0, 0) * max(j1 - j0, 0)
+    if n == 0:
+        return 0.0
+    idx = np.empty(n, np.int64)                        # the seen pixels (flat window index)
+    x = np.empty(n)
+    q = 0
+    for i in range(i0, i1):
+        for j in range(j0, j1):
+            idx[q] = (i - r0) * W + (j - c0)
+            x[q] = X[i, j]
+            q += 1
+    s_d = sums.copy()
+    s_dd = products.copy()
+    if n < H * W:                                      # the border cuts the window: its own sums
+        s_d[:] = 0.0
+        s_dd[:, :] = 0.0
         for q in range(n):
-            if used[q]:
-                m += 1.0
-                xm += x[q]
-                for a in range(k):
-                    am[a] += A[a, idx[q]]
-        if m == 0:
-            return 0.0
-        xm /= m
-        am /= m
-        G = np.zeros((k, k))
-        bv = np.zeros(k)
-        total = 0.0
-        d = np.empty(k)
-        for q in range(n):
-            if used[q]:
-                xc = x[q] - xm
-                total += xc * xc
-                for a in range(k):
-                    d[a] = A[a, idx[q]] - am[a]
-                    bv[a] += d[a] * xc
-                for a in range(k):
-                    for c in range(a, k):
-                        G[a, c] += d[a] * d[c]
+            p = idx[q]
+            for a in range(k):
+                s_d[a] += P[p, a]
+                for c in range(a, k):
+                    s_dd[a, c] += P[p, a] * P[p, c]
         for a in range(k):
             for c in range(a):
-                G[a, c] = G[c, a]
+                s_dd[a, c] = s_dd[c, a]
+    s_x = 0.0
+    s_xx = 0.0
+    s_dx = np.zeros(k)
+    for q in range(n):
+        v = x[q]
+        s_x += v
+        s_xx += v * v
+        p = idx[q]
+        for a in range(k):
+            s_dx[a] += P[p, a] * v
+    m = float(n)
+    r2 = 0.0
+    for rnd in range(2):
+        # centred normal equations from the sums, solved by eigen-decomposition
+        xm = s_x / m
+        am = s_d / m
+        G = s_dd - m * np.outer(am, am)
+        bv = s_dx - m * am * xm
+        total = s_xx - m * xm * xm
         w, V = np.linalg.eigh(G)
         proj = V.T @ bv
         explained = 0.0
@@ -601,21 +611,53 @@ def _trimmed_r_squared(X, A, H, W, r0, c0, trim, flat_variance):
         if rnd == 1:
             break
         # the surround's pixels of the largest residuals left out (ties in pixel order)
-        worst = np.full(n, -1.0)                       # |residual| in the surround, -1 inside
+        offset = xm
+        for a in range(k):
+            offset -= coef[a] * am[a]
+        at = np.empty(n, np.int64)                     # the surround's seen pixels
+        worst = np.empty(n)                            # and their |residual|
         ns = 0
         for q in range(n):
-            if A[0, idx[q]] == 0:
-                e = x[q] - xm
+            p = idx[q]
+            if P[p, 0] == 0:
+                e = x[q] - offset
                 for a in range(k):
-                    e -= coef[a] * (A[a, idx[q]] - am[a])
-                worst[q] = abs(e)
+                    e -= coef[a] * P[p, a]
+                at[ns] = q
+                worst[ns] = abs(e)
                 ns += 1
         dropped = int(trim * ns)
         if dropped == 0:
             break
-        order = np.argsort(-worst, kind="mergesort")
-        for t in range(dropped):
-            used[order[t]] = False
+        # the `dropped` largest, first come first among equals: those above the dropped-th
+        # largest value, then those equal to it in pixel order
+        level = np.partition(worst[:ns], ns - dropped)[ns - dropped]
+        left = dropped
+        for t in range(ns):
+            if worst[t] > level:
+                worst[t] = -1.0
+                left -= 1
+        for t in range(ns):
+            if left == 0:
+                break
+            if worst[t] == level:
+                worst[t] = -1.0
+                left -= 1
+        for t in range(ns):
+            if worst[t] == -1.0:
+                q = at[t]
+                p = idx[q]
+                v = x[q]
+                s_x -= v
+                s_xx -= v * v
+                for a in range(k):
+                    s_d[a] -= P[p, a]
+                    s_dx[a] -= P[p, a] * v
+                    for c in range(k):
+                        s_dd[a, c] -= P[p, a] * P[p, c]
+        m -= dropped
+        if m <= 0:
+            return 0.0
     return r2
 
 
