@@ -324,15 +324,10 @@ class Demo:
     def _run_tool(self, name: str, argv: list[str], timeout: float, label: str) -> None:
         """Run one command to completion as a named process; DemoError unless it exits 0."""
         proc = self._start(name, argv)
-        end, next_note = time.monotonic() + timeout, time.monotonic() + PROGRESS_PERIOD_S * 3
-        while proc.alive():
-            if time.monotonic() > end:
-                self.procs.stop(name)
-                raise self._failed(name, f"{name} did not finish within {timeout:.0f} s")
-            if time.monotonic() > next_note:
-                next_note = time.monotonic() + PROGRESS_PERIOD_S * 3
-                self.steps.say(f"  {label} ...")
-            time.sleep(0.2)
+        notes = _Every(PROGRESS_PERIOD_S * 3, lambda now, left: self.steps.say(f"  {label} ..."))
+        if self._wait_until_none(lambda: [name] if proc.alive() else [], timeout, notes, alive=()):
+            self.procs.stop(name)
+            raise self._failed(name, f"{name} did not finish within {timeout:.0f} s")
         rc = proc.popen.returncode
         if rc != 0:
             raise self._failed(name, f"{name} failed (exit {rc})")
@@ -348,22 +343,21 @@ class Demo:
 
     def _wait_for_log(self, name: str, text: str, timeout: float) -> bool:
         """True once `text` is in the log of `name` (a process `atr launch` started)."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            self._check_alive(["launch"])
+        def pending():
             proc = self._log_of(name)
-            if proc is not None and text in proc.tail(200):
-                return True
-            time.sleep(0.1)
-        return False
+            return [] if proc is not None and text in proc.tail(200) else [name]
+        return not self._wait_until_none(pending, timeout, period=0.1, alive=["launch"])
 
-    def _wait_until_none(self, pending, timeout: float, every=None, period: float = 0.2) -> list:
-        """Poll `pending()` (what is still awaited, a list) every `period` s, the nodes checked alive
-        each time, until it is empty or `timeout` s have passed; `every(now, pending)` runs on each
-        round that goes on waiting. Returns what is still pending (empty: done)."""
+    def _wait_until_none(self, pending, timeout: float, every=None, period: float = 0.2, alive=None) -> list:
+        """Poll `pending()` (what is still awaited, a list) every `period` s, the processes named
+        `alive` (default: the nodes; none checked when empty) checked alive each time, until it is
+        empty or `timeout` s have passed; `every(now, pending)` runs on each round that goes on
+        waiting. Returns what is still pending (empty: done)."""
         end = time.monotonic() + timeout
+        alive = self.node_names if alive is None else alive
         while True:
-            self._check_alive(self.node_names)
+            if alive:
+                self._check_alive(alive)
             left = pending()
             now = time.monotonic()
             if not left or now > end:
@@ -471,19 +465,16 @@ class Demo:
                              "prepare those views") as r:
             pubs = {t: watch.publisher(type(m), t) for t, m in first.items()}
             t0 = time.monotonic()
-            resend = [0.0]
 
             def send(now: float, waiting: list[str]) -> None:
-                if now >= resend[0]:
-                    resend[0] = now + PRIME_RESEND_S
-                    for t, m in first.items():
-                        if pubs[t].get_subscription_count():
-                            pubs[t].publish(m)
+                for t, m in first.items():
+                    if pubs[t].get_subscription_count():
+                        pubs[t].publish(m)
 
             waiting = self._wait_until_none(
                 lambda: [ns for ns in self.uavs
                          if int((watch.detector(ns, newer_than=t0) or {}).get("views_prepared", 0)) < 1],
-                PRIME_TIMEOUT_S, send, period=0.1)
+                PRIME_TIMEOUT_S, _Every(PRIME_RESEND_S, send, now_first=True), period=0.1)
             if waiting:
                 self.steps.say(f"  warning: {', '.join(waiting)} prepared no view within {PRIME_TIMEOUT_S:.0f} s; "
                                "its first frame renders its templates")
@@ -510,19 +501,15 @@ class Demo:
             proc = self._start("play", [venv_bin("atr"), "play", self.sim_bag, "--rate", f"{self.args.rate:g}",
                                              "--topics", *topics, "--wait-for-subscribers", "10",
                                              "--stats", stats_file])
-            end = time.monotonic() + wall + 60.0
-            next_note = time.monotonic() + PROGRESS_PERIOD_S
-            while proc.alive():
-                self._check_alive(self.node_names)
-                if time.monotonic() > end:
-                    self.procs.stop("play")
-                    raise self._failed("play", f"atr play did not finish within {wall + 60:.0f} s")
-                if time.monotonic() > next_note:
-                    next_note = time.monotonic() + PROGRESS_PERIOD_S
-                    played = PLAY_PROGRESS.findall(proc.tail(5))
-                    self.steps.say(f"  bag {float(played[-1]) if played else 0.0:5.1f} / {self.span_s:.1f} s; "
-                                   f"{self._processed_line(watch)}")
-                time.sleep(0.2)
+
+            def note(now, left):
+                played = PLAY_PROGRESS.findall(proc.tail(5))
+                self.steps.say(f"  bag {float(played[-1]) if played else 0.0:5.1f} / {self.span_s:.1f} s; "
+                               f"{self._processed_line(watch)}")
+            if self._wait_until_none(lambda: ["play"] if proc.alive() else [], wall + 60.0,
+                                     _Every(PROGRESS_PERIOD_S, note)):
+                self.procs.stop("play")
+                raise self._failed("play", f"atr play did not finish within {wall + 60:.0f} s")
             if proc.popen.returncode != 0:
                 raise self._failed("play", f"atr play failed (exit {proc.popen.returncode})")
             if "no subscriber yet" in proc.tail(200):
@@ -540,7 +527,6 @@ class Demo:
         final map."""
         with self.steps.step("drain", "waiting for the detectors to finish their last frames") as r:
             t_end_play = time.monotonic()
-            next_note = [t_end_play + PROGRESS_PERIOD_S]
 
             def busy() -> list[str]:
                 out = []
@@ -551,11 +537,9 @@ class Demo:
                 return out
 
             def note(now: float, still: list[str]) -> None:
-                if now > next_note[0]:
-                    next_note[0] = now + PROGRESS_PERIOD_S
-                    self.steps.say(f"  busy: {', '.join(still)}; {self._processed_line(watch)}")
+                self.steps.say(f"  busy: {', '.join(still)}; {self._processed_line(watch)}")
 
-            still = self._wait_until_none(busy, DRAIN_TIMEOUT_S, note)
+            still = self._wait_until_none(busy, DRAIN_TIMEOUT_S, _Every(PROGRESS_PERIOD_S, note))
             if still:
                 self.steps.say(f"  warning: {', '.join(still)} still busy after {DRAIN_TIMEOUT_S:.0f} s; "
                                "its last frames are not in the report")
@@ -581,23 +565,22 @@ class Demo:
         """Wait until the fusion has taken every detection message (none pending in its reorder
         window, which it flushes once its input is quiet) and has published a map after that."""
         # the node flushes its reorder window once no frame came for `reorder_window` seconds
-        end = t_idle + self.info["fusion_overrides"]["reorder_window"] + 30.0
-        taken = 0
-        while True:
-            self._check_alive(["launch"])
+        limit = self.info["fusion_overrides"]["reorder_window"] + 30.0
+        state = {"flushed": False, "taken": 0}
+
+        def pending():
             got = watch.fusion_status(newer_than=t_idle)
-            flushed = got is not None and got[1].get("pending") == "0" and watch.fused_since(got[0]) >= 1
-            taken = sum(int((watch.fusion_uav(ns) or {}).get(k, 0)) for ns in self.uavs
-                        for k in ("frames_fused", "dropped_late", "duplicates"))
-            if flushed and taken >= processed:
-                return
-            if time.monotonic() > end:
-                if flushed:      # best-effort input: a detection message may be lost on the way
-                    self.steps.say(f"  warning: the fusion received {taken} of {processed} detection messages")
-                    return
-                raise self._failed("fusion", f"the fusion did not publish its final map within "
-                                             f"{end - t_idle:.0f} s of the last detection")
-            time.sleep(0.1)
+            state["flushed"] = got is not None and got[1].get("pending") == "0" and watch.fused_since(got[0]) >= 1
+            state["taken"] = sum(int((watch.fusion_uav(ns) or {}).get(k, 0)) for ns in self.uavs
+                                 for k in ("frames_fused", "dropped_late", "duplicates"))
+            return [] if state["flushed"] and state["taken"] >= processed else ["fusion"]
+        if not self._wait_until_none(pending, t_idle + limit - time.monotonic(), period=0.1, alive=["launch"]):
+            return
+        if state["flushed"]:      # best-effort input: a detection message may be lost on the way
+            self.steps.say(f"  warning: the fusion received {state['taken']} of {processed} detection messages")
+            return
+        raise self._failed("fusion", f"the fusion did not publish its final map within "
+                                     f"{limit:.0f} s of the last detection")
 
     def stop_nodes(self) -> None:
         with self.steps.step("stop", "stopping the nodes and the recorder (SIGINT to atr launch)") as r:
@@ -747,6 +730,20 @@ class Demo:
             if ok or not self.args.keep_bags:
                 shutil.rmtree(self.work, ignore_errors=True)
         return None
+
+
+class _Every:
+    """A round action for `Demo._wait_until_none` that runs `action(now, pending)` at most once
+    every `period` s: the first time at once with `now_first`, else a period from its making."""
+
+    def __init__(self, period: float, action, now_first: bool = False):
+        self.period, self.action = period, action
+        self.next = 0.0 if now_first else time.monotonic() + period
+
+    def __call__(self, now: float, pending: list) -> None:
+        if now >= self.next:
+            self.next = now + self.period
+            self.action(now, pending)
 
 
 def _handled(status: dict) -> int:
