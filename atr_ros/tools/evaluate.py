@@ -133,18 +133,25 @@ def _pipeline(args):
     return step_from_params_file_values(load_params_file(path, "detector"), path, args.targets, warn=warn).pipeline
 
 
-def _score_frames(frames: list[Frame], records: dict, models, args,
+def _frame_gates(frames: list[Frame], models, args) -> list[tuple]:
+    """Each frame's (ground gates, pixel gates, most false alarms) of its targets: the same for
+    every method and matching rule scored on it."""
+    from atr_ros.core import evaluate as ev
+    return [(ev.ground_gates(fr.truth["class_id"], models),
+             ev.pixel_gates(fr.truth, models, fr.camera, fr.pose, args.pixel_gate),
+             ev.max_false_alarms(fr.camera, fr.pose, models, args.spacing)) for fr in frames]
+
+
+def _score_frames(frames: list[Frame], gates: list[tuple], records: dict,
                   class_agnostic: bool = False) -> list[ev.ScoredFrame]:
+    """The frames scored with their `_frame_gates`, against one method's records."""
     from atr_ros.core.records import DETECTION_DTYPE, empty
     from atr_ros.core import evaluate as ev
     out = []
-    for fr in frames:
+    for fr, (ground, pixel, most) in zip(frames, gates):
         cands = records.get(fr.key)
         cands = empty(DETECTION_DTYPE, 0) if cands is None else cands
-        out.append(ev.prepare_frame(fr.source, fr.stamp_ns, fr.truth, cands,
-                                    ev.ground_gates(fr.truth["class_id"], models),
-                                    ev.pixel_gates(fr.truth, models, fr.camera, fr.pose, args.pixel_gate),
-                                    ev.max_false_alarms(fr.camera, fr.pose, models, args.spacing),
+        out.append(ev.prepare_frame(fr.source, fr.stamp_ns, fr.truth, cands, ground, pixel, most,
                                     class_agnostic=class_agnostic))
     return out
 
@@ -291,9 +298,10 @@ def evaluate(args) -> dict:
         notes.append(f"{extra} detections message(s) have no ground-truth frame with their stamp and were ignored")
 
     methods: dict[str, MethodResult] = {}
-    dual = _score_frames(frames, detections, models, args)
+    gates = _frame_gates(frames, models, args)
+    dual = _score_frames(frames, gates, detections)
     methods["dual"] = _method("dual", dual, args, 0.0, 1.0)
-    agnostic = _score_frames(frames, detections, models, args, class_agnostic=True)
+    agnostic = _score_frames(frames, gates, detections, class_agnostic=True)
     _class_figures(methods["dual"], agnostic, len(models))
     unproposed = _never_proposed(truth, frames, agnostic, [m.name for m in models])
     grid = np.append(np.linspace(0, 1, args.steps), np.inf)
@@ -305,12 +313,12 @@ def evaluate(args) -> dict:
     if args.compare:
         found = _run_comparisons(truth, frames, pipeline, args, models, notes)
         for name, recs in found.items():
-            scored = _score_frames(frames, recs, models, args)
+            scored = _score_frames(frames, gates, recs)
             # fixed ranges, so that sweeps of different bags can be pooled threshold by threshold
             # (atr thesis-report); the cascade's score (last-stage sum - threshold) / vote is in [-2, 2]
             lo_hi = {"single": (0.0, 1.0), "matchtemplate": (-1.0, 1.0), "haar": (-2.0, 2.0)}[name]
             methods[name] = _method(name, scored, args, *lo_hi, operating=(name == "haar"))
-            _class_figures(methods[name], _score_frames(frames, recs, models, args, class_agnostic=True),
+            _class_figures(methods[name], _score_frames(frames, gates, recs, class_agnostic=True),
                            len(models))
     haar_meta = None
     if "haar" in methods:
