@@ -87,6 +87,36 @@ def test_bench_bag_times_every_stage_of_the_pipeline_the_node_runs():
         assert r3["declared_per_frame"] == r2["declared_per_frame"]
 
 
+def test_bench_bag_writes_every_timed_frame(tmp_path):
+    """`atr bench --bag -o DIR`: each timed frame's namespace, stamp, stages and candidates in
+    frames.csv and bench.json, drawn in frames.png; the figures the same as without -o."""
+    import csv
+    out_dir = tmp_path / "bench"
+    out = subprocess.run([ATR, "bench", "--bag", BAG, "-o", str(out_dir), "--quiet"], capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "frames.png" in out.stdout and (out_dir / "frames.png").stat().st_size > 10_000
+    r = json.loads((out_dir / "bench.json").read_text())
+    rows = list(csv.DictReader(open(out_dir / "frames.csv")))
+    assert len(rows) == len(r["per_frame"]) == r["frames"] == 4
+    assert {row["ns"] for row in rows} == {"/uav1", "/uav2"}
+    stamps = [int(row["stamp_ns"]) for row in rows]
+    assert all(s > 1_600_000_000 * 10 ** 9 for s in stamps)
+    for row, fr in zip(rows, r["per_frame"]):
+        stages = sum(float(row[f"{n}_ms"]) for n in r["stages"])
+        assert 0.9 * float(row["ms"]) <= stages <= float(row["ms"]) + 1e-3
+        assert int(row["candidates"]) == fr["candidates"] and abs(float(row["ms"]) - fr["ms"]) < 1e-3
+    assert abs(sum(fr["ms"] for fr in r["per_frame"]) / 4 - r["frame_ms"]["mean"]) < 1e-6
+    # a folder holding other files is refused before the work, one line
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    refused = subprocess.run([ATR, "bench", "--bag", BAG, "-o", str(other), "--quiet"], capture_output=True,
+                             text=True, timeout=120)
+    assert refused.returncode == 1 and len(refused.stderr.strip().splitlines()) == 1
+    assert sorted(p.name for p in other.iterdir()) == ["notes.txt"]
+
+
 def test_bench_bag_refuses_what_it_cannot_run(tmp_path):
     out = subprocess.run([ATR, "bench", "--params", "config/detector.yaml"], capture_output=True, text=True,
                          timeout=60)
@@ -97,6 +127,7 @@ def test_bench_bag_refuses_what_it_cannot_run(tmp_path):
                                                                          "without --live"),
                        (["--live", "--bag", BAG, "--threads", "2"], "--threads does not apply to --live"),
                        (["--live", "--bag", BAG, "--repeat", "2"], "--repeat does not apply to --live"),
+                       (["-o", str(tmp_path / "b")], "--output does not apply to the fixed benchmark"),
                        (["--bag", BAG, "--repeat", "0"], "--repeat must be at least 1"),
                        (["--live", "--bag", BAG, "--ns", "uav1", "uav2"], "--live times one namespace")):
         out = subprocess.run([ATR, "bench", *args], capture_output=True, text=True, timeout=60)

@@ -219,7 +219,8 @@ def format_table(r: dict) -> str:
 
 #: The options each way of running the bench reads, and the defaults of those given none.
 MODE_OPTIONS = {"fixed": ("frames", "exhaustive_frames", "seed"),
-                "bag": ("frames", "params", "targets", "ns", "warmup", "threads", "repeat", "prepare", "quiet"),
+                "bag": ("frames", "params", "targets", "ns", "warmup", "threads", "repeat", "prepare", "quiet",
+                        "output"),
                 "live": ("params", "targets", "ns", "rate", "seconds", "quiet")}
 MODE_DEFAULTS = {"exhaustive_frames": 3, "seed": 7, "warmup": 1, "threads": 1, "repeat": 1, "rate": 10.0,
                  "seconds": 20.0}
@@ -270,6 +271,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--seconds", type=float,
                     help="with --live: seconds measured after the first detections (default 20)")
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
+    ap.add_argument("-o", "--output", metavar="DIR",
+                    help="with --bag: also write every timed frame there (bench.json, frames.csv, frames.png)")
     ap.add_argument("--quiet", action="store_true", help="with --bag: no progress line")
     args = ap.parse_args(argv)
     bag_only = [o for o, v in (("--params", args.params), ("--targets", args.targets), ("--ns", args.ns))
@@ -298,14 +301,29 @@ def main(argv: list[str]) -> int:
     if args.bag is not None:
         from atr_ros.bag import BagError
         from atr_ros.tools import bench_bag
+        from atr_ros.outputs import Stopped, check_output_dir, output_dir, signals_raise
+        inputs = [args.bag, args.params, args.targets]
         try:
-            result = bench_bag.run_bag_benchmark(args.bag, args.params, args.targets, args.ns, args.frames,
-                                                 args.warmup, args.threads, quiet=args.quiet, repeat=args.repeat,
-                                                 prepare=args.prepare)
+            with signals_raise():
+                if args.output is not None:
+                    check_output_dir(args.output, inputs, make_parents=True)      # before the work
+                result = bench_bag.run_bag_benchmark(args.bag, args.params, args.targets, args.ns, args.frames,
+                                                     args.warmup, args.threads, quiet=args.quiet, repeat=args.repeat,
+                                                     prepare=args.prepare, per_frame=args.output is not None)
+                if args.output is not None:
+                    with output_dir(args.output, inputs, tool="atr bench", make_parents=True) as tmp:
+                        bench_bag.write_frames(result, tmp)
+        except Stopped as e:
+            print(f"atr bench: {e}; nothing written", file=sys.stderr)
+            return e.exit_status
         except (BagError, ValueError, OSError) as e:
             print(f"atr bench: {e}", file=sys.stderr)
             return 1
+        if args.json:
+            result.pop("per_frame", None)
         print(json.dumps(result, indent=2) if args.json else bench_bag.format_table(result))
+        if args.output is not None:
+            print(f"frames: {os.path.abspath(os.path.join(args.output, 'frames.png'))}")
         return 0
     result = run_benchmark(args.frames or 20, args.exhaustive_frames, args.seed)
     print(json.dumps(result, indent=2) if args.json else format_table(result))

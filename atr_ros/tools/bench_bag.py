@@ -12,6 +12,10 @@ Between the frames the FFT floor is measured under the same load and thread limi
 the frame and one irfft2 per class, float32, at the frame size. The run is pinned to `--threads`
 CPUs (the first ones this process may use) with as many BLAS and scipy.fft threads; with more
 than one, the detector searches with as many worker threads too (its `threads` parameter).
+With `-o DIR` the run also writes every timed frame: bench.json (the figures and each frame's),
+frames.csv (a row a frame: namespace, stamp, ms, CPU ms, each stage's ms, candidates, declared)
+and frames.png (each frame's stages stacked in processing order against the FFT floor, twice
+it and a 30 Hz camera's period; each stage's median beside).
 """
 from __future__ import annotations
 
@@ -80,6 +84,7 @@ class _BenchRun(DetectRun):
         serialize_message(run.step.markers_message(result))
         t2 = time.perf_counter()
         frame = dict(result.stage_s, message=t2 - t1)
+        frame["ns"], frame["stamp_ns"] = run.ns, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         frame["total"] = t2 - t0
         frame["cpu"] = time.process_time() - c0
         frame["candidates"] = len(result.detections)
@@ -123,9 +128,11 @@ def _pin(threads: int) -> list[int]:
 
 def run_bag_benchmark(bag: str, params: str | None = None, targets: str | None = None,
                       namespaces: list[str] | None = None, frames: int | None = None, warmup: int = 1,
-                      threads: int = 1, quiet: bool = True, repeat: int = 1, prepare: bool = False) -> dict:
-    """The numbers of `atr bench --bag` (see the module docstring). Raises BagError or
-    ValueError for a bag, params or targets file the detector refuses."""
+                      threads: int = 1, quiet: bool = True, repeat: int = 1, prepare: bool = False,
+                      per_frame: bool = False) -> dict:
+    """The numbers of `atr bench --bag` (see the module docstring); with `per_frame` each timed
+    frame's too (`per_frame`: namespace, stamp, ms, CPU ms, stages' ms, candidates, declared).
+    Raises BagError or ValueError for a bag, params or targets file the detector refuses."""
     import scipy.fft as sfft
     from threadpoolctl import threadpool_limits
     from atr_ros.core.pipeline import STAGES
@@ -152,7 +159,7 @@ def run_bag_benchmark(bag: str, params: str | None = None, targets: str | None =
                   "mean_ms": 1e3 * float(np.mean([f[k] for f in timed])),
                   "share": float(np.mean([f[k] for f in timed])) / mean_total} for k in names}
     median = stats.median(totals)
-    return {
+    result = {
         "bag": str(bag), "params": params, "threads": threads, "cpus": cpus, "repeat": repeat,
         "namespaces": sorted(run.runs), "frame": list(timed[0]["shape"][::-1]),
         "classes": [m.name for m in next(iter(run.runs.values())).step.pipeline.models],
@@ -174,6 +181,58 @@ def run_bag_benchmark(bag: str, params: str | None = None, targets: str | None =
         "declared_per_frame": float(np.mean([f["declared"] for f in timed])),
         "load_average": [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None,
     }
+    if per_frame:
+        result["per_frame"] = [{"ns": f["ns"], "stamp_ns": f["stamp_ns"], "ms": 1e3 * f["total"],
+                                "cpu_ms": 1e3 * f["cpu"], "stages_ms": {k: 1e3 * f[k] for k in names},
+                                "candidates": f["candidates"], "declared": f["declared"]} for f in timed]
+    return result
+
+
+#: A camera's frame period the frames are drawn against (30 Hz).
+CAMERA_PERIOD_MS = 1e3 / 30
+
+
+def write_frames(result: dict, folder: str) -> None:
+    """bench.json, frames.csv and frames.png of a `run_bag_benchmark(per_frame=True)` result
+    into `folder` (module docstring)."""
+    import csv
+    import json
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    frames, names = result["per_frame"], list(result["stages"])
+    with open(os.path.join(folder, "bench.json"), "w") as f:
+        json.dump(result, f, indent=1)
+    with open(os.path.join(folder, "frames.csv"), "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["ns", "stamp_ns", "ms", "cpu_ms", *(f"{n}_ms" for n in names), "candidates", "declared"])
+        for fr in frames:
+            w.writerow([fr["ns"], fr["stamp_ns"], f"{fr['ms']:.3f}", f"{fr['cpu_ms']:.3f}",
+                        *(f"{fr['stages_ms'][n]:.3f}" for n in names), fr["candidates"], fr["declared"]])
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 4.8), gridspec_kw={"width_ratios": [3.2, 1]})
+    x = np.arange(len(frames))
+    bottom = np.zeros(len(frames))
+    colours = plt.get_cmap("tab20").colors
+    for i, n in enumerate(names):
+        v = np.array([fr["stages_ms"][n] for fr in frames])
+        if v.any():
+            ax.bar(x, v, bottom=bottom, width=1.0, color=colours[i % len(colours)], label=n, linewidth=0)
+        bottom += v
+    floor = result["fft_floor_ms"]
+    for y, style, label in ((floor, "--", f"FFT floor {floor:.1f} ms"), (2 * floor, ":", "2x the floor"),
+                            (CAMERA_PERIOD_MS, "-", "30 Hz")):
+        ax.axhline(y, color="k", linestyle=style, linewidth=1, label=label, zorder=3)
+    fm = result["frame_ms"]
+    ax.set(xlabel="timed frame (processing order)", ylabel="ms", xlim=(-0.5, len(frames) - 0.5),
+           title=f"{os.path.join(*os.path.normpath(result['bag']).split(os.sep)[-2:])}: median {fm['median']:.1f} ms ({result['over_floor']:.1f}x the "
+                 f"floor), p95 {fm['p95']:.1f} ms, {len(result['classes'])} classes, {result['threads']} thread(s)")
+    ax.legend(fontsize=7, ncol=2, loc="upper right")
+    med = [result["stages"][n]["median_ms"] for n in names]
+    bx.barh(names[::-1], med[::-1], color=[colours[i % len(colours)] for i in range(len(names))][::-1])
+    bx.set(xlabel="median ms", title="per stage")
+    fig.tight_layout()
+    fig.savefig(os.path.join(folder, "frames.png"), dpi=110)
+    plt.close(fig)
 
 
 def format_table(r: dict) -> str:
