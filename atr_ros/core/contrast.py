@@ -415,7 +415,8 @@ class ShadedModel:
     """One template's regressors for `shaded_fit` ((k, H, W), `_regressors`) as its fits use them:
     flattened (k, H*W) and pixel by pixel (H*W, k), their sums, means, pairwise products' sums and
     centred normal equations over the whole window (the same at every window inside the image),
-    and their pairwise products (k*k, H*W) for the windows the border cuts (made on first use)."""
+    and integral images of them and of their pairwise products for the windows the border cuts
+    (made on first use)."""
 
     def __init__(self, regs: np.ndarray):
         k = regs.shape[0]
@@ -433,14 +434,24 @@ class ShadedModel:
     @property
     def integrals(self) -> tuple[np.ndarray, np.ndarray]:
         """Integral images over the window of the regressors ((k, H + 1, W + 1)) and of their
-        pairwise products ((k * k, H + 1, W + 1)): any rectangle's sums in four lookups (a
-        window the border cuts sees a rectangle of itself)."""
+        pairwise products a <= c ((k (k + 1) / 2, H + 1, W + 1), in `pair_index` order): any
+        rectangle's sums in four lookups (a window the border cuts sees a rectangle of itself)."""
         if self._integrals is None:
             k, H, W = self.shape
-            regs = self.A.reshape(k, H, W)
-            products = (regs[:, None] * regs[None, :]).reshape(k * k, H, W)
-            self._integrals = tuple(_stacked_integral(F) for F in (regs, products))
+            self._integrals = (_stacked_integral(self.A.reshape(k, H, W)), _product_integrals(self.A, H, W))
         return self._integrals
+
+
+def pair_index(k: int) -> np.ndarray:
+    """(k, k): the index of the pair (a, c) among the k (k + 1) / 2 pairs a <= c taken row by
+    row (symmetric: (c, a) is (a, c)'s)."""
+    out = np.zeros((k, k), np.int64)
+    t = 0
+    for a in range(k):
+        for c in range(a, k):
+            out[a, c] = out[c, a] = t
+            t += 1
+    return out
 
 
 def _stacked_integral(F: np.ndarray) -> np.ndarray:
@@ -448,6 +459,28 @@ def _stacked_integral(F: np.ndarray) -> np.ndarray:
     out = np.zeros((F.shape[0], F.shape[1] + 1, F.shape[2] + 1))
     np.cumsum(F, axis=1, out=out[:, 1:, 1:])
     np.cumsum(out[:, 1:, 1:], axis=2, out=out[:, 1:, 1:])
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _product_integrals(A, H, W):
+    """`_stacked_integral` of the products A[a] A[c] (a <= c, `pair_index` order) of the
+    regressors A ((k, H*W)), each product formed as it is summed: down the columns, then along the
+    rows, the same additions in the same order."""
+    k = A.shape[0]
+    out = np.zeros((k * (k + 1) // 2, H + 1, W + 1))
+    t = 0
+    for a in range(k):
+        for c in range(a, k):
+            I = out[t]
+            for i in range(H):
+                for j in range(W):
+                    p = i * W + j
+                    I[i + 1, j + 1] = I[i, j + 1] + A[a, p] * A[c, p]
+            for i in range(1, H + 1):
+                for j in range(1, W + 1):
+                    I[i, j] += I[i, j - 1]
+            t += 1
     return out
 
 
@@ -528,7 +561,7 @@ def _shaded_fits_at_border(X, model: ShadedModel, anchor, margin, row, col, reac
     x, n, col = x[ok], n[ok], col[ok]
     sums = x.sum(axis=1)
     # each window's normal equations from the regressors' pairwise products over what it sees
-    G = rect_sums(products)[ok].reshape(-1, k, k) - col[:, :, None] * col[:, None, :] / n[:, None, None]
+    G = rect_sums(products)[ok][:, pair_index(k)] - col[:, :, None] * col[:, None, :] / n[:, None, None]
     b = x @ model.A.T - col * (sums / n)[:, None]
     return _best_centre(_r_squared(G, b, np.square(x).sum(axis=1) - sums * sums / n, n), index, reach)
 
