@@ -427,7 +427,7 @@ class ShadedModel:
         self.sums = self.A.sum(axis=1)
         self.products = self.A @ self.A.T
         self.col_mean = self.sums / n
-        self.G = self.A @ self.A.T - n * (self.col_mean[:, None] * self.col_mean)
+        self.G = self.products - n * (self.col_mean[:, None] * self.col_mean)
         self.empty = not regs[0].any()
         self._integrals = None
 
