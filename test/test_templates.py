@@ -421,6 +421,36 @@ def test_pooling_the_samples_counts_each_pixel_s_samples():
         assert got.dtype == bool and np.array_equal(got, counts * 2 >= S * S)
 
 
+@pytest.mark.parametrize("S", [1, 2, 3, 4])
+def test_pooled_coverage_is_the_fine_coverage_pooled(S):
+    """`coverage(pooled=True)` (each fine row's intervals merged and counted into whole pixels)
+    gives `pool_half_covered` of the fine coverage, canvas by canvas: overlapping polygons of one
+    view (a union, not a sum), concave and self-crossing ones (even-odd), vertices on sample
+    centres (the top-left rule), empty views."""
+    from atr_ros.core.raster import coverage, flatten, pool_half_covered
+    rng = np.random.default_rng(20 + S)
+    for _ in range(40):
+        n_views = int(rng.integers(1, 6))
+        polys, view = [], []
+        for w in range(n_views):
+            for _ in range(int(rng.integers(0, 5))):
+                n = int(rng.integers(3, 9))
+                centre, radius = rng.uniform(0, 60, 2) * S, rng.uniform(1, 25, n) * S
+                angle = np.sort(rng.uniform(0, 2 * np.pi, n)) if rng.random() < 0.7 else rng.uniform(0, 2 * np.pi, n)
+                pts = np.stack([centre[0] + radius * np.cos(angle), centre[1] + radius * np.sin(angle)], 1)
+                polys.append(np.round(pts) if rng.random() < 0.3 else pts)
+                view.append(w)
+        if not polys:
+            continue
+        pts, lengths = flatten(polys)
+        fine = coverage(pts, lengths, np.array(view), n_views, align=S)
+        pooled = coverage(pts, lengths, np.array(view), n_views, align=S, pooled=True)
+        assert np.array_equal(fine.live, pooled.live)
+        for w in np.flatnonzero(fine.live):
+            assert (pooled.r0[w], pooled.c0[w]) == (fine.r0[w] // S, fine.c0[w] // S)
+            assert np.array_equal(pooled.canvas(w), pool_half_covered(fine.canvas(w), S))
+
+
 def test_rasteriser_samples_pixel_centres_with_the_top_left_rule():
     sq = np.array([[-0.4, -0.4], [2.4, -0.4], [2.4, 1.4], [-0.4, 1.4]])   # centres (0..2, 0..1)
     exact = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]])    # edges through centres

@@ -95,11 +95,16 @@ class Coverage:
 
 
 def coverage(pts: np.ndarray, lengths: np.ndarray, view: np.ndarray, n_views: int,
-             max_shape: tuple[int, int] | None = None, align: int = 1) -> Coverage:
+             max_shape: tuple[int, int] | None = None, align: int = 1, pooled: bool = False) -> Coverage:
     """The union of flattened simple polygons per view, on canvases whose origin and size are
     multiples of `align` (so that blocks of align x align cells pool into coarser pixels).
     Views spanning more than `max_shape` (rows, cols) are not drawn: `too_large[i]` = their span.
-    Polygons with fewer than 3 or non-finite vertices are ignored."""
+    Polygons with fewer than 3 or non-finite vertices are ignored.
+
+    With `pooled`, the canvases are of the coarse pixels instead (origin, size and buffer in
+    them): a pixel is covered where at least half its align x align cells are
+    (`pool_half_covered` of the fine canvas, counted from each fine row's covered intervals
+    without drawing the fine canvas)."""
     pts = np.asarray(pts, dtype=float).reshape(-1, 2)
     lengths = np.asarray(lengths, dtype=np.int64)
     view = np.asarray(view, dtype=np.int64)
@@ -124,18 +129,73 @@ def coverage(pts: np.ndarray, lengths: np.ndarray, view: np.ndarray, n_views: in
     r0, c0 = (r_lo // A) * A, (c_lo // A) * A
     rows = np.where(live, -((r0 - r_hi) // A) * A, 0)                 # ceil to a multiple of A
     cols = np.where(live, -((c0 - c_hi) // A) * A, 0)
-    size = rows * cols
-    base = np.cumsum(size) - size
+    if pooled:
+        size = (rows // A) * (cols // A)
+        result = Coverage(np.zeros(int(size.sum()), bool), r0 // A, c0 // A, rows // A, cols // A,
+                          np.cumsum(size) - size, live, too_large)
+    else:
+        size = rows * cols
+        result = Coverage(np.zeros(int(size.sum()), bool), r0, c0, rows, cols, np.cumsum(size) - size, live,
+                          too_large)
     n_cells = int(size.sum())
-    result = Coverage(np.zeros(n_cells, bool), r0, c0, rows, cols, base, live, too_large)
     if len(lengths) and not live[view].all():
         keep = live[view]
         pts, lengths, view = pts[np.repeat(keep, lengths)], lengths[keep], view[keep]
     if len(lengths) == 0 or n_cells == 0:
         return result
     starts = np.cumsum(lengths) - lengths
-    result.covered = _scan(pts[:, 0].copy(), pts[:, 1].copy(), starts, lengths, view, r0, c0, cols, base, n_cells)
+    if pooled:
+        result.covered = _scan_pooled(pts[:, 0].copy(), pts[:, 1].copy(), starts, lengths, view, r0, c0, rows, cols,
+                                      A, result.base, n_cells)
+    else:
+        result.covered = _scan(pts[:, 0].copy(), pts[:, 1].copy(), starts, lengths, view, r0, c0, cols,
+                               result.base, n_cells)
     return result
+
+
+@numba.njit(cache=True, nogil=True)
+def _row_crossings(u, v, s, n):
+    """One polygon's (vertices s .. s + n - 1) edge crossings with the rows y_low <= y < y_high
+    each edge owns: (its first row, the crossings' start per row (n_rows + 1, a prefix sum), the
+    crossings' x, sorted within each row)."""
+    y_lo, y_hi = np.inf, -np.inf
+    for k in range(s, s + n):
+        y_lo, y_hi = min(y_lo, v[k]), max(y_hi, v[k])
+    first_row = int(np.ceil(y_lo))
+    n_rows = max(int(np.ceil(y_hi)) - first_row, 0)
+    count = np.zeros(n_rows + 1, np.int64)
+    xs = np.empty(0)
+    if n_rows == 0:
+        return first_row, count, xs
+    for pass_no in range(2):        # count each row's crossings, then place them
+        if pass_no == 1:
+            for i in range(n_rows):
+                count[i + 1] += count[i]
+            xs = np.empty(count[n_rows])
+            fill = count[:n_rows].copy()
+        for k in range(s, s + n):
+            nk = k + 1 if k + 1 < s + n else s
+            a, b = (k, nk) if v[k] <= v[nk] else (nk, k)
+            ya, yb, xa = v[a], v[b], u[a]
+            e0 = int(np.ceil(ya))
+            e1 = int(np.ceil(yb))
+            slope = (u[b] - xa) / (yb - ya if yb > ya else 1.0)
+            for row in range(e0, e1):
+                i = row - first_row
+                if pass_no == 0:
+                    count[i + 1] += 1
+                else:
+                    xs[fill[i]] = xa + (row - ya) * slope
+                    fill[i] += 1
+    for i in range(n_rows):
+        j0, j1 = count[i], count[i + 1]
+        for j in range(j0 + 1, j1):         # insertion sort: a row has few crossings
+            x, m = xs[j], j - 1
+            while m >= j0 and xs[m] > x:
+                xs[m + 1] = xs[m]
+                m -= 1
+            xs[m + 1] = x
+    return first_row, count, xs
 
 
 @numba.njit(cache=True, nogil=True)
@@ -147,45 +207,11 @@ def _scan(u, v, starts, lengths, view, r0, c0, cols, base, n_cells):
     column puts its -1 on the next row's first cell, where it belongs)."""
     diff = np.zeros(n_cells + 1, np.int32)
     for q in range(len(lengths)):
-        s, n, w = starts[q], lengths[q], view[q]
-        y_lo, y_hi = np.inf, -np.inf
-        for k in range(s, s + n):
-            y_lo, y_hi = min(y_lo, v[k]), max(y_hi, v[k])
-        first_row = int(np.ceil(y_lo))
-        n_rows = int(np.ceil(y_hi)) - first_row
-        if n_rows <= 0:
-            continue
-        count = np.zeros(n_rows + 1, np.int64)
-        for pass_no in range(2):        # count each row's crossings, then place them
-            if pass_no == 1:
-                for i in range(n_rows):
-                    count[i + 1] += count[i]
-                xs = np.empty(count[n_rows])
-                fill = count[:n_rows].copy()
-            for k in range(s, s + n):
-                nk = k + 1 if k + 1 < s + n else s
-                a, b = (k, nk) if v[k] <= v[nk] else (nk, k)
-                ya, yb, xa = v[a], v[b], u[a]
-                e0 = int(np.ceil(ya))
-                e1 = int(np.ceil(yb))
-                slope = (u[b] - xa) / (yb - ya if yb > ya else 1.0)
-                for row in range(e0, e1):
-                    i = row - first_row
-                    if pass_no == 0:
-                        count[i + 1] += 1
-                    else:
-                        xs[fill[i]] = xa + (row - ya) * slope
-                        fill[i] += 1
-        for i in range(n_rows):
-            j0, j1 = count[i], count[i + 1]
-            for j in range(j0 + 1, j1):         # insertion sort: a row has few crossings
-                x, m = xs[j], j - 1
-                while m >= j0 and xs[m] > x:
-                    xs[m + 1] = xs[m]
-                    m -= 1
-                xs[m + 1] = x
+        w = view[q]
+        first_row, count, xs = _row_crossings(u, v, starts[q], lengths[q])
+        for i in range(len(count) - 1):
             line = base[w] + (first_row + i - r0[w]) * cols[w]        # the row's first cell
-            for j in range(j0, j1 - 1, 2):
+            for j in range(count[i], count[i + 1] - 1, 2):
                 lo = int(np.ceil(xs[j])) - c0[w]
                 hi = int(np.ceil(xs[j + 1])) - c0[w]                  # exclusive
                 if lo < hi:
@@ -197,6 +223,102 @@ def _scan(u, v, starts, lengths, view, r0, c0, cols, base, n_cells):
         total += diff[i]
         covered[i] = total > 0
     return covered
+
+
+@numba.njit(cache=True, nogil=True)
+def _scan_pooled(u, v, starts, lengths, view, r0, c0, rows, cols, S, base, n_px):
+    """`_scan`'s coverage pooled into S x S blocks (`pool_half_covered`), without the fine
+    buffer: every polygon's inside intervals per fine row (as `_scan` finds them) are gathered
+    row by row, each row's merged into their union, and each block counts the fine cells of
+    its S rows that the union covers (the whole blocks an interval spans through a difference
+    array, the partly covered ones at its two ends directly): O(crossings + blocks), not
+    O(fine cells). `rows`, `cols`, `r0`, `c0`: the fine canvases (multiples of S); `base`: the
+    pooled buffer's view offsets."""
+    n_views = len(r0)
+    row_base = np.zeros(n_views + 1, np.int64)         # each view's fine rows, numbered on
+    for w in range(n_views):
+        row_base[w + 1] = row_base[w] + rows[w]
+    bound = 0                                          # crossings, at most
+    for q in range(len(lengths)):
+        s, n = starts[q], lengths[q]
+        for k in range(s, s + n):
+            nk = k + 1 if k + 1 < s + n else s
+            bound += max(int(np.ceil(max(v[k], v[nk]))) - int(np.ceil(min(v[k], v[nk]))), 0)
+    key = np.empty(bound // 2 + 1, np.int64)
+    ilo = np.empty(bound // 2 + 1, np.int64)
+    ihi = np.empty(bound // 2 + 1, np.int64)
+    m = 0
+    for q in range(len(lengths)):
+        w = view[q]
+        first_row, count, xs = _row_crossings(u, v, starts[q], lengths[q])
+        for i in range(len(count) - 1):
+            for j in range(count[i], count[i + 1] - 1, 2):
+                lo = int(np.ceil(xs[j])) - c0[w]
+                hi = int(np.ceil(xs[j + 1])) - c0[w]                  # exclusive
+                if lo < hi:
+                    key[m] = row_base[w] + first_row + i - r0[w]
+                    ilo[m] = lo
+                    ihi[m] = hi
+                    m += 1
+    # the intervals bucketed by fine row
+    n_fine = row_base[n_views]
+    at = np.zeros(n_fine + 1, np.int64)
+    for t in range(m):
+        at[key[t] + 1] += 1
+    for r in range(n_fine):
+        at[r + 1] += at[r]
+    put = at[:n_fine].copy()
+    blo = np.empty(m, np.int64)
+    bhi = np.empty(m, np.int64)
+    for t in range(m):
+        p = put[key[t]]
+        blo[p] = ilo[t]
+        bhi[p] = ihi[t]
+        put[key[t]] += 1
+    out = np.zeros(n_px, np.bool_)
+    widest = 0
+    for w in range(n_views):
+        widest = max(widest, cols[w] // S)
+    direct = np.zeros(widest + 1, np.int64)
+    whole = np.zeros(widest + 1, np.int64)
+    for w in range(n_views):
+        width = cols[w] // S
+        for pr in range(rows[w] // S):
+            for sr in range(S):
+                r = row_base[w] + pr * S + sr
+                j0, j1 = at[r], at[r + 1]
+                for j in range(j0 + 1, j1):     # by start (few per row)
+                    x, y, mm = blo[j], bhi[j], j - 1
+                    while mm >= j0 and blo[mm] > x:
+                        blo[mm + 1] = blo[mm]
+                        bhi[mm + 1] = bhi[mm]
+                        mm -= 1
+                    blo[mm + 1] = x
+                    bhi[mm + 1] = y
+                j = j0
+                while j < j1:                   # the union, interval by interval
+                    lo, hi = blo[j], bhi[j]
+                    j += 1
+                    while j < j1 and blo[j] <= hi:
+                        hi = max(hi, bhi[j])
+                        j += 1
+                    p_lo, p_hi = lo // S, (hi - 1) // S
+                    if p_lo == p_hi:
+                        direct[p_lo] += hi - lo
+                    else:
+                        direct[p_lo] += S * (p_lo + 1) - lo
+                        direct[p_hi] += hi - S * p_hi
+                        whole[p_lo + 1] += S
+                        whole[p_hi] -= S
+            line = base[w] + pr * width
+            run = 0
+            for p in range(width):
+                run += whole[p]
+                out[line + p] = 2 * (run + direct[p]) >= S * S
+                direct[p] = 0
+                whole[p] = 0
+            whole[width] = 0
+    return out
 
 
 def rasterise_flat(pts: np.ndarray, lengths: np.ndarray, view: np.ndarray, n_views: int,

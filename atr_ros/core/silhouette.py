@@ -33,7 +33,7 @@ import trimesh
 
 from atr_ros.core.camera import CameraPose, PinholeCamera
 from atr_ros.core.models import TargetModel
-from atr_ros.core.raster import coverage, crop, flatten, next_vertex, pool_half_covered, view_bounds
+from atr_ros.core.raster import coverage, crop, flatten, next_vertex, view_bounds
 from atr_ros.core.types import Template
 
 #: Points nearer than this (metres, along the optical axis) are behind the camera's near plane.
@@ -242,14 +242,13 @@ def render_silhouettes(model: RenderModel, camera: PinholeCamera, pose: CameraPo
     # sample j of pixel p sits at p - 1/2 + (j + 1/2)/S: integer S*p + j on the fine grid, and
     # canvases aligned to multiples of S pool into whole pixels
     fine = S * (pts + 0.5) - 0.5 if S > 1 else pts
-    cov = coverage(fine, lengths, view, 2 * n, align=S)
+    cov = coverage(fine, lengths, view, 2 * n, align=S, pooled=True)       # whole pixels, half covered
     uv_g = camera.project(gc[None, :])[0][0]
     need = max(1, int(min_pixels))
     for y in range(n):
         if out[y] is not None:
             continue
-        cropped = crop(pool_half_covered(cov.canvas(y), S), int(cov.r0[y]) // S,
-                       int(cov.c0[y]) // S) if cov.live[y] else None
+        cropped = crop(cov.canvas(y), int(cov.r0[y]), int(cov.c0[y])) if cov.live[y] else None
         mask, row0, col0 = (None, 0, 0) if cropped is None else cropped
         count = 0 if mask is None else int(mask.sum())
         if count < need:
@@ -261,7 +260,7 @@ def render_silhouettes(model: RenderModel, camera: PinholeCamera, pose: CameraPo
         m.flags.writeable = False  # templates are shared between cache hits
         out[y] = Template(mask=m, azimuth=azimuths[y],
                           offset=(float(uv_g[1] - (row0 + wr)), float(uv_g[0] - (col0 + wc))),
-                          top=_top_region(cov, n + y, S, mask, row0, col0),
+                          top=_top_region(cov, n + y, mask, row0, col0),
                           surface=Surface(model, camera, pose, g, yaws[y], m, (row0, col0)))
     return out
 
@@ -366,13 +365,13 @@ def _nearest_faces(uv, z, unit_normal, mask, out):
                     out[row, col, 2] = unit_normal[f, 2]
 
 
-def _top_region(cov, view: int, S: int, mask: np.ndarray, row0: int, col0: int):
-    """The top region of a silhouette (`mask` at pixel (row0, col0)) from the coverage of its
-    up-facing faces, on the mask's own grid; None when it covers under MIN_TOP_SHARE of it."""
+def _top_region(cov, view: int, mask: np.ndarray, row0: int, col0: int):
+    """The top region of a silhouette (`mask` at pixel (row0, col0)) from the pixel coverage of
+    its up-facing faces, on the mask's own grid; None when it covers under MIN_TOP_SHARE of it."""
     if not cov.live[view]:
         return None
-    fine = pool_half_covered(cov.canvas(view), S)
-    tr0, tc0 = int(cov.r0[view]) // S, int(cov.c0[view]) // S
+    fine = cov.canvas(view)
+    tr0, tc0 = int(cov.r0[view]), int(cov.c0[view])
     top = np.zeros(mask.shape, bool)
     r_a, r_b = max(row0, tr0), min(row0 + mask.shape[0], tr0 + fine.shape[0])
     c_a, c_b = max(col0, tc0), min(col0 + mask.shape[1], tc0 + fine.shape[1])
