@@ -12,7 +12,10 @@ x_left <= x < x_right), so shapes whose edges fall on pixel centres keep their e
 polygons sharing an edge leave no crack. Every edge is walked over the pixel rows it spans; per
 polygon and row the sorted crossings pair up into inside intervals (even-odd rule), and the
 intervals are summed into a per-row difference array whose running sum is the coverage:
-O(edge crossings * log + area), one compiled loop over the polygons.
+O(edge crossings * log + area), one compiled loop over the polygons. Supersampled silhouettes
+(S x S samples a pixel, pixels at least half covered) are counted from the sample rows'
+intervals, merged per row, into whole pixels: O(edge crossings + pixels), the sample canvas never
+drawn.
 """
 from __future__ import annotations
 
