@@ -256,6 +256,16 @@ def test_a_screened_grid_keeps_exactly_the_centres_that_reach_its_fit():
         cut = ~keep & (r == 0)
         assert np.all(cut | (r == dense_r))
         assert cut.sum() > 0.9 * (~keep).sum()
+    # on every other centre (the proxies' grid), the sums read from full resolution or from
+    # that grid itself
+    for step_args in ((2, s_in), (2, s_in[::2, ::2], 1)):
+        args2 = args[:7] + (step_args[0], step_args[1])
+        extra = {"sums_step": step_args[2]} if len(step_args) > 2 else {}
+        dense_r, dense_d = cs.grid_fits(*args2, **extra)
+        r, d = cs.grid_fits(*args2, screen_fit=0.6, **extra)
+        keep = np.abs(dense_r) >= 0.6
+        assert keep.any() and np.array_equal(r[keep], dense_r[keep]) and np.array_equal(d, dense_d)
+        assert np.all((r == 0) | (r == dense_r))
     with pytest.raises(ValueError, match="one-region"):
         cs.grid_fits(*args, s_top=s_in, top_inside=10.0, screen_fit=0.5)
 
