@@ -550,7 +550,7 @@ def _shaded_fits_at_border(X, model: ShadedModel, anchor, margin, row, col, reac
     regs, products = model.integrals
 
     def rect_sums(I):
-        return (I[:, hi_r, hi_c] - I[:, lo_r, hi_c] - I[:, hi_r, lo_c] + I[:, lo_r, lo_c]).T
+        return _rect_sums(I, lo_r, hi_r, lo_c, hi_c).T
 
     n = ((hi_r - lo_r) * (hi_c - lo_c)).astype(np.float64)
     col = rect_sums(regs)                               # each regressor's sum over the seen pixels
@@ -566,22 +566,40 @@ def _shaded_fits_at_border(X, model: ShadedModel, anchor, margin, row, col, reac
     return _best_centre(_r_squared(G, b, np.square(x).sum(axis=1) - sums * sums / n, n), index, reach)
 
 
+def _rect_sums(I: np.ndarray, lo_r, hi_r, lo_c, hi_c) -> np.ndarray:
+    """Each of the stacked integral images I's ((m, H + 1, W + 1)) sums over the rectangle rows
+    [lo_r, hi_r), columns [lo_c, hi_c) of its map (scalars, or arrays of rectangles: (m, ...))."""
+    return I[:, hi_r, hi_c] - I[:, lo_r, hi_c] - I[:, hi_r, lo_c] + I[:, lo_r, lo_c]
+
+
 def _trimmed_fit(X, model: ShadedModel, anchor, margin, row, col, trim: float) -> float:
     """`shaded_fit`'s second pass at one centre: the window's seen pixels fitted, then fitted
-    again without the `trim` share of the surround's seen pixels of the largest residuals."""
-    return float(_trimmed_r_squared(X, model.by_pixel, model.sums, model.products, model.shape[1], model.shape[2],
-                                    int(row - anchor[0] - margin), int(col - anchor[1] - margin), float(trim),
-                                    FLAT_VARIANCE))
+    again without the `trim` share of the surround's seen pixels of the largest residuals. The
+    seen pixels' regressor sums and products are the template's own for a window inside the
+    image, else its border integrals' over the rectangle the image covers."""
+    M, N = X.shape
+    k, H, W = model.shape
+    r0, c0 = int(row - anchor[0] - margin), int(col - anchor[1] - margin)
+    lo_r, hi_r, lo_c, hi_c = min(max(-r0, 0), H), min(max(M - r0, 0), H), min(max(-c0, 0), W), min(max(N - c0, 0), W)
+    if hi_r <= lo_r or hi_c <= lo_c:
+        return 0.0
+    if (lo_r, hi_r, lo_c, hi_c) == (0, H, 0, W):
+        sums, products = model.sums, model.products
+    else:
+        regs, pairs = model.integrals
+        sums = _rect_sums(regs, lo_r, hi_r, lo_c, hi_c)
+        products = _rect_sums(pairs, lo_r, hi_r, lo_c, hi_c)[pair_index(k)]
+    return float(_trimmed_r_squared(X, model.by_pixel, sums, products, H, W, r0, c0, float(trim), FLAT_VARIANCE))
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _trimmed_r_squared(X, P, sums, products, H, W, r0, c0, trim, flat_variance):
     """`_trimmed_fit` on the window of top-left (r0, c0), the regressors P ((H*W, k), a pixel's
-    k values side by side) and their sums (k) and pairwise products' sums ((k, k)) over the whole
-    window: R^2 as `_r_squared` gives it (the same rank cut of collinear regressors and flatness
-    test), after the second pass. Each pass's normal equations come from the used pixels' sums
-    (the second's: the first's less the pixels left out), so a pixel costs a few products, not
-    a pass of k^2 per round."""
+    k values side by side) and their sums (k) and pairwise products' sums ((k, k)) over the
+    window's pixels inside the image: R^2 as `_r_squared` gives it (the same rank cut of collinear
+    regressors and flatness test), after the second pass. Each pass's normal equations come from
+    the used pixels' sums (the second's: the first's less the pixels left out), so a pixel costs a
+    few products, not a pass of k^2 per round."""
     M, N = X.shape
     k = P.shape[1]
     i0, i1, j0, j1 = max(r0, 0), min(r0 + H, M), max(c0, 0), min(c0 + W, N)
@@ -598,18 +616,6 @@ def _trimmed_r_squared(X, P, sums, products, H, W, r0, c0, trim, flat_variance):
             q += 1
     s_d = sums.copy()
     s_dd = products.copy()
-    if n < H * W:                                      # the border cuts the window: its own sums
-        s_d[:] = 0.0
-        s_dd[:, :] = 0.0
-        for q in range(n):
-            p = idx[q]
-            for a in range(k):
-                s_d[a] += P[p, a]
-                for c in range(a, k):
-                    s_dd[a, c] += P[p, a] * P[p, c]
-        for a in range(k):
-            for c in range(a):
-                s_dd[a, c] = s_dd[c, a]
     s_x = 0.0
     s_xx = 0.0
     s_dx = np.zeros(k)
