@@ -132,14 +132,10 @@ def coverage(pts: np.ndarray, lengths: np.ndarray, view: np.ndarray, n_views: in
     r0, c0 = (r_lo // A) * A, (c_lo // A) * A
     rows = np.where(live, -((r0 - r_hi) // A) * A, 0)                 # ceil to a multiple of A
     cols = np.where(live, -((c0 - c_hi) // A) * A, 0)
-    if pooled:
-        size = (rows // A) * (cols // A)
-        result = Coverage(np.zeros(int(size.sum()), bool), r0 // A, c0 // A, rows // A, cols // A,
-                          np.cumsum(size) - size, live, too_large)
-    else:
-        size = rows * cols
-        result = Coverage(np.zeros(int(size.sum()), bool), r0, c0, rows, cols, np.cumsum(size) - size, live,
-                          too_large)
+    q = A if pooled else 1                                           # the canvases' cells: pixels or samples
+    size = (rows // q) * (cols // q)
+    result = Coverage(np.zeros(int(size.sum()), bool), r0 // q, c0 // q, rows // q, cols // q,
+                      np.cumsum(size) - size, live, too_large)
     n_cells = int(size.sum())
     if len(lengths) and not live[view].all():
         keep = live[view]
