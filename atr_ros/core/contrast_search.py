@@ -336,21 +336,29 @@ def _tile_run_sums(C, rows, cols, tile, dr, dc, run_row, run_first, run_stop, bo
     """The sums of X (C: the zero-padded frame's row-wise cumulative sums, padded by dr, dc) inside
     the silhouettes of each centre p's own tile (their runs along rows: `_tiles_runs`, tile
     tile[p]'s template a the runs bounds[tile[p], a]:bounds[tile[p], a + 1]) into out[p, a]."""
+    flat = C.ravel()
+    first, stop = _flat_runs(C.shape[1], run_row, run_first, run_stop)
     for p in range(len(rows)):
-        r0, c0 = rows[p] + dr, cols[p] + dc
+        base = (rows[p] + dr) * C.shape[1] + cols[p] + dc
         b = bounds[tile[p]]
         for a in range(len(b) - 1):
-            out[p, a] = _run_sum(C, r0, c0, run_row, run_first, run_stop, b[a], b[a + 1])
+            out[p, a] = _run_sum(flat, base, first, stop, b[a], b[a + 1])
+
+
+@numba.njit(cache=True, nogil=True)
+def _flat_runs(stride, run_row, run_first, run_stop):
+    """Runs along rows as offsets into a row-major array of `stride` columns: one index a read
+    instead of a row and a column."""
+    return run_row * stride + run_first, run_row * stride + run_stop
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _run_sum(C, r0, c0, run_row, run_first, run_stop, k0, k1):
-    """The sum of X over runs k0:k1 (along rows, relative to padded element (r0, c0) of C, the
-    row-wise cumulative sums)."""
+def _run_sum(flat, base, first, stop, k0, k1):
+    """The sum of X over runs k0:k1 (`_flat_runs` offsets from element `base` of the row-wise
+    cumulative sums, raveled)."""
     s = 0.0
     for k in range(k0, k1):
-        i = r0 + run_row[k]
-        s += C[i, c0 + run_stop[k]] - C[i, c0 + run_first[k]]
+        s += flat[base + stop[k]] - flat[base + first[k]]
     return s
 
 
@@ -785,9 +793,11 @@ def _proxy_fits_at(C, I1, I2, pad, M, N, rows, cols, run_row, run_first, run_sto
     operations in the same order)."""
     h, w = J + 2 * m, K + 2 * m
     full = float(h * w)
+    flat = C.ravel()
+    first, stop = _flat_runs(C.shape[1], run_row, run_first, run_stop)
     for p in range(len(rows)):
         row, col = rows[p], cols[p]
-        s_in = _run_sum(C, row + pad, col + pad, run_row, run_first, run_stop, 0, len(run_row))
+        s_in = _run_sum(flat, (row + pad) * C.shape[1] + col + pad, first, stop, 0, len(run_row))
         top, left = row - (ar + m), col - (ac + m)
         s_w, q_w, n_w = _window_sums(I1, I2, pad, M, N, top, left, h, w)
         n_in = inside
