@@ -635,8 +635,13 @@ def cluster_s1(s1, tiles, radius_factor: float) -> np.ndarray:
     footprint centres, visited by decreasing z1 (ties: raster order)."""
     if not len(s1.rows):
         return np.zeros(0, np.int64)
-    off = np.array([tiles[t].prep.offsets[a] for t, a in zip(s1.tile, s1.template)])
-    size = np.array([tiles[t].prep.shapes[a].sum() for t, a in zip(s1.tile, s1.template)], np.float64)
+    off = np.empty((len(s1.rows), 2), np.float64)
+    size = np.empty(len(s1.rows), np.float64)
+    for t in np.unique(s1.tile):
+        at = np.flatnonzero(s1.tile == t)
+        prep, a = tiles[int(t)].prep, s1.template[at]
+        off[at] = prep.offsets[a]
+        size[at] = prep.shapes[a].sum(axis=1)
     order_key = s1.rows * (1 << 20) + s1.cols
     # z1 to 1e-4: the FFT (exhaustive) and the gathered (fast) sums differ in their last float
     # digits, which must not decide between two neighbouring centres of one target
