@@ -248,6 +248,34 @@ def test_held_views_prepare_their_classes_once_and_turn_only_the_azimuths(models
     assert changed
 
 
+def test_a_view_held_while_the_pose_turns_keeps_its_search_caches_bounded(models):
+    # in flight the azimuth labels of a held view turn a little every frame, and with them the
+    # template subsets the vehicle's azimuth runs pick in the other tiles: the caches those keys
+    # fill on the class layouts stay within their bounds instead of growing frame after frame
+    from atr_ros.core import contrast_search as cs
+    pose = CameraPose.looking_down([0.0, 0.0, 40.0], 55.0)
+    gray = synthetic_frame(models[2:3], CAM, pose, [(0, 1.0, 28.0, 0.4)], seed=7)
+    pipe = DetectorPipeline(models[2:3], DetectorParams())
+
+    def caches():
+        layouts = {id(p.layout): p.layout for view in pipe._tile_views.values()
+                   for prepared in view.prepared.values() for p in prepared if p is not None}
+        return [layout.derived for layout in layouts.values()]
+
+    sizes = []
+    for k in range(40):
+        yawed = CameraPose(pose.R @ euler_to_matrix(0.0, 0.0, math.radians(0.02 * k)), pose.t)
+        pipe.process(gray, CAM, yawed)
+        sizes.append(sum(len(d) for d in caches()))
+    assert pipe.bank.stats.misses == len(pipe.last_report.tiles)        # every view was held
+    assert len(pipe.last_report.tiles) > 1 and sizes[-1] == sizes[10]   # no new keys at the top level
+    bounds = {"runs": cs.TEMPLATE_RUNS_KEPT, "band_tables": cs.BAND_TABLES_KEPT,
+              "run_templates": cs.RUN_TEMPLATES_KEPT}
+    for derived in caches():
+        for name, kept in bounds.items():
+            assert len(derived.get(name, {})) <= kept, name
+
+
 def test_thresholds_and_weight_change_at_run_time(models):
     pose = CameraPose.looking_down([0.0, 0.0, 40.0], 90.0)
     truth = [(0, 2.0, 1.0, 0.2), (1, -3.0, -2.0, 0.0)]

@@ -296,13 +296,31 @@ def _template_runs(prep: PreparedClass, templates: tuple[int, ...]) -> tuple:
     """The runs along rows (`search.Layout.runs`) of some of a class's templates, and of their top
     regions (None when the class has none), cached on the class's layout by the templates'
     indices."""
-    key = ("runs", templates)
-    cache = prep.layout.derived
-    hit = cache.get(key)
+    cache = kept_cache(prep.layout, "runs", TEMPLATE_RUNS_KEPT)
+    hit = cache.get(templates)
     if hit is None:
         masks, tops = prep.layout.full.runs
-        hit = cache[key] = (_select_runs(masks, templates), None if tops is None else _select_runs(tops, templates))
+        hit = cache[templates] = (_select_runs(masks, templates),
+                                  None if tops is None else _select_runs(tops, templates))
     return hit
+
+
+def kept_cache(layout, name: str, kept: int) -> dict:
+    """The class layout's cache `name` (a dict in `layout.derived`), emptied when it holds `kept`
+    entries: a held view reuses a few of them frame after frame, while in flight the azimuth
+    labels turn a little every frame and the template subsets they pick would pile up without
+    end."""
+    cache = layout.derived.setdefault(name, {})
+    if len(cache) >= kept:
+        cache.clear()
+    return cache
+
+
+#: Entries kept per class layout: template subsets' runs, the band tables of subsets of a band's
+#: tiles, and the runs' templates in the other tiles (a held view needs a few of each).
+TEMPLATE_RUNS_KEPT = 64
+BAND_TABLES_KEPT = 32
+RUN_TEMPLATES_KEPT = 64
 
 
 def _select_runs(runs, templates):
@@ -492,16 +510,11 @@ class BandTables:
     runs: tuple
 
 
-#: BandTables kept with a band's first tile's layout, at most this many (a band's runs and
-#: neighbouring views; the lot is dropped when full and made anew).
-BAND_TABLES_KEPT = 256
-
-
 def band_tables(preps: list[PreparedClass], idx: tuple) -> BandTables:
     """The BandTables of templates idx[t] of each tile's class preps[t]. They depend only on the
     tiles' layouts and margins, which a held view keeps frame after frame, so they are kept with
     the first tile's layout (checked by identity: a layout or margins made anew make them anew)."""
-    cache = preps[0].layout.derived.setdefault("band_tables", {})
+    cache = kept_cache(preps[0].layout, "band_tables", BAND_TABLES_KEPT)
     key = (tuple((id(p.layout), id(p.margins)) for p in preps), idx)
     hit = cache.get(key)
     if hit is not None and all(a is p.layout and b is p.margins for (a, b), p in zip(hit[0], preps)):
@@ -510,8 +523,6 @@ def band_tables(preps: list[PreparedClass], idx: tuple) -> BandTables:
     band = BandTables(*(np.stack([get(p)[i] for p, i in zip(preps, rows)]) for get in (
         lambda p: p.margins, lambda p: p.shapes, lambda p: p.centres, lambda p: p.inside,
         lambda p: p.layout.full.top_inside)), runs=_tiles_runs(preps, idx))
-    if len(cache) >= BAND_TABLES_KEPT:
-        cache.clear()
     cache[key] = (tuple((p.layout, p.margins) for p in preps), band)
     return band
 
@@ -716,13 +727,13 @@ def proxies_of(prep: PreparedClass) -> list[Proxy]:
 def run_templates(prep: PreparedClass, azimuths: np.ndarray, runs: list, period: float, tolerance: float) -> list:
     """Per run (indices into `azimuths`, the central tile's), the templates of `prep` (another
     tile's) whose azimuth lies within `tolerance` of one of the run's azimuths, modulo the
-    class's symmetry period (0: every template); kept on the class's layout, for the views
-    held frame after frame."""
+    class's symmetry period (0: every template); kept on the class's layout for the views held
+    frame after frame (`kept_cache`)."""
     if period <= 0 or prep.count == 1:
         return [tuple(range(prep.count))] * len(runs)
-    key = ("run_templates", np.asarray(azimuths, np.float64).tobytes(), tuple(tuple(run) for run in runs),
-           float(period), float(tolerance))
-    cache = prep.layout.derived
+    key = (np.asarray(prep.azimuths, np.float64).tobytes(), np.asarray(azimuths, np.float64).tobytes(),
+           tuple(tuple(run) for run in runs), float(period), float(tolerance))
+    cache = kept_cache(prep.layout, "run_templates", RUN_TEMPLATES_KEPT)
     hit = cache.get(key)
     if hit is None:
         diff = np.abs(np.remainder(prep.azimuths[:, None] - azimuths[None, :] + period / 2, period) - period / 2)
