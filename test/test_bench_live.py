@@ -5,6 +5,11 @@ from __future__ import annotations
 import json
 import subprocess
 
+import numpy as np
+import pytest
+
+from atr_ros.core.camera import quaternion_to_matrix
+from atr_ros.tools.bench_live import yawed
 from atr_ros.tools.procs import venv_bin
 from test_detector_support import REPO
 
@@ -16,12 +21,14 @@ def atr(*args, timeout=240):
                           timeout=timeout)
 
 
-def test_the_live_bench_counts_what_a_detector_process_answered_and_how_late():
+@pytest.mark.parametrize("yaw_rate", [0.0, 40.0])
+def test_the_live_bench_counts_what_a_detector_process_answered_and_how_late(yaw_rate):
     rate, seconds = 5.0, 3.0
-    out = atr("--live", "--bag", BAG, "--rate", str(rate), "--seconds", str(seconds), "--quiet", "--json")
+    out = atr("--live", "--bag", BAG, "--rate", str(rate), "--seconds", str(seconds), "--yaw-rate", str(yaw_rate),
+              "--quiet", "--json")
     assert out.returncode == 0, out.stderr
     r = json.loads(out.stdout)
-    assert r["namespace"] == "/uav1" and r["detector_alive"]
+    assert r["namespace"] == "/uav1" and r["detector_alive"] and r["yaw_rate_deg_s"] == yaw_rate
     assert r["sent"] == int(rate * seconds)
     assert 1 <= r["answered"] <= r["sent"]
     assert r["processed_share"] == r["answered"] / r["sent"]
@@ -36,8 +43,24 @@ def test_the_live_bench_counts_what_a_detector_process_answered_and_how_late():
     assert m["change_percent"] == round(100.0 * (m["last_kib"] - m["first_kib"]) / m["first_kib"], 2)
 
 
+def test_a_turned_pose_is_the_pose_turned_about_the_world_vertical():
+    rng = np.random.default_rng(4)
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    angle = 0.7
+    turned = yawed(tuple(q), angle)
+    c, s = np.cos(angle), np.sin(angle)
+    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(quaternion_to_matrix(turned), turn @ quaternion_to_matrix(q), atol=1e-12)
+    assert yawed(tuple(q), 0.0) == pytest.approx(tuple(q), abs=0.0)
+
+
 def test_the_live_bench_refuses_a_namespace_the_bag_lacks_and_needs_a_bag():
     out = atr("--live", "--bag", BAG, "--ns", "/nowhere", "--seconds", "1")
     assert out.returncode == 1 and "no namespace /nowhere" in out.stderr and len(out.stderr.strip().splitlines()) == 1
     out = atr("--live")
     assert out.returncode == 2 and "--live needs --bag" in out.stderr
+    out = atr("--bag", BAG, "--yaw-rate", "10")
+    assert out.returncode == 2 and "--yaw-rate does not apply to --bag without --live" in out.stderr
+    out = atr("--live", "--bag", BAG, "--yaw-rate", "nan")
+    assert out.returncode == 2 and "--yaw-rate must be a finite" in out.stderr

@@ -221,9 +221,9 @@ def format_table(r: dict) -> str:
 MODE_OPTIONS = {"fixed": ("frames", "exhaustive_frames", "seed"),
                 "bag": ("frames", "params", "targets", "ns", "warmup", "threads", "repeat", "prepare", "quiet",
                         "output"),
-                "live": ("params", "targets", "ns", "rate", "seconds", "quiet")}
+                "live": ("params", "targets", "ns", "rate", "seconds", "yaw_rate", "quiet")}
 MODE_DEFAULTS = {"exhaustive_frames": 3, "seed": 7, "warmup": 1, "threads": 1, "repeat": 1, "rate": 10.0,
-                 "seconds": 20.0}
+                 "seconds": 20.0, "yaw_rate": 0.0}
 _MODE_NAMES = {"fixed": "the fixed benchmark (no --bag)", "bag": "--bag without --live", "live": "--live"}
 
 
@@ -270,6 +270,9 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--rate", type=float, help="with --live: images per second (default 10)")
     ap.add_argument("--seconds", type=float,
                     help="with --live: seconds measured after the first detections (default 20)")
+    ap.add_argument("--yaw-rate", type=float, metavar="DEG_S",
+                    help="with --live: turn each published pose about the vertical by this many degrees a second "
+                         "(the image unchanged): held views whose azimuth labels turn, as in flight (default 0)")
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     ap.add_argument("-o", "--output", metavar="DIR",
                     help="with --bag: also write every timed frame there (bench.json, frames.csv, frames.png)")

@@ -1,4 +1,4 @@
-"""`atr bench --live --bag BAG [--rate HZ] [--seconds S] [--ns NS] [--params FILE] [--targets FILE]`
+"""`atr bench --live --bag BAG [--rate HZ] [--seconds S] [--yaw-rate DEG_S] [--ns NS] [--params FILE] [--targets FILE]`
 
 The detector as users run it, timed from outside: a real `detector` process and this process
 (one rclpy node on its own thread) talk over DDS. This process publishes one namespace's frames
@@ -12,9 +12,16 @@ window, the share processed (the detector keeps only the newest image, so the ot
 by design), the latency of the answered ones (median, p95, p99, max), and the detector's resident
 memory over the window (sampled every RSS_SAMPLE_S: first, last and largest after the first
 RSS_SETTLE_S, and every sample), so a long run at camera rate shows whether it stays flat.
+
+Looped frames repeat a few poses, which a flight never does. With `--yaw-rate` each published pose
+is turned about the vertical through the camera by that many degrees a second since the first
+frame (the image itself unchanged): the views stay held while their azimuth labels turn frame
+after frame, as a UAV that yaws or circles sees them, so the memory figure covers the caches such
+frames fill.
 """
 from __future__ import annotations
 
+import math
 import os
 import sys
 import tempfile
@@ -56,13 +63,17 @@ def bag_frames(path: str, ns: str | None) -> tuple[str, list[tuple]]:
 class LiveDriver:
     """Publishes the frames and keeps the arrival time of each detections message by stamp."""
 
-    def __init__(self, ns: str, frames):
+    def __init__(self, ns: str, frames, yaw_rate_deg_s: float = 0.0):
         from geometry_msgs.msg import PoseStamped
         from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
         from atr_ros.interfaces.qos import reliable_qos, sensor_data_qos
         from atr_ros.tools.demo import GraphWatch
         self.frames = frames
+        self.yaw_rate = math.radians(yaw_rate_deg_s)
+        self.poses = [(p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w)
+                      for _, p, _ in frames]
+        self.t0_ns: int | None = None
         self.watch = GraphWatch()
         n = self.watch.node
         self.pubs = {"info": n.create_publisher(CameraInfo, f"{ns}/camera/camera_info", reliable_qos(10)),
@@ -89,6 +100,11 @@ class LiveDriver:
         stamp = ns_to_stamp(stamp_ns)
         for msg in (info, pose, image):
             msg.header.stamp = stamp
+        if self.yaw_rate:
+            self.t0_ns = stamp_ns if self.t0_ns is None else self.t0_ns
+            turned = yawed(self.poses[k % len(self.frames)], self.yaw_rate * (stamp_ns - self.t0_ns) / 1e9)
+            o = pose.pose.orientation
+            o.x, o.y, o.z, o.w = turned
         self.pubs["info"].publish(info)
         self.pubs["pose"].publish(pose)
         self.pubs["image"].publish(image)
@@ -106,8 +122,17 @@ class LiveDriver:
         self.watch.close()
 
 
+def yawed(q: tuple[float, float, float, float], angle: float) -> tuple[float, float, float, float]:
+    """The orientation (x, y, z, w) turned by `angle` radians about the world's vertical (the
+    Hamilton product of that turn's quaternion and q)."""
+    x, y, z, w = q
+    s, c = math.sin(angle / 2.0), math.cos(angle / 2.0)
+    return (c * x - s * y, c * y + s * x, c * z + s * w, c * w - s * z)
+
+
 def run_live_benchmark(bag: str, rate: float = 10.0, seconds: float = 20.0, ns: str | None = None,
-                       params: str | None = None, targets: str | None = None, progress=None) -> dict:
+                       params: str | None = None, targets: str | None = None, progress=None,
+                       yaw_rate: float = 0.0) -> dict:
     """The numbers of `atr bench --live` (module docstring). Raises BagError, ValueError (a bag
     without usable frames) or RuntimeError (the detector did not start or answer)."""
     import numpy as np
@@ -128,7 +153,7 @@ def run_live_benchmark(bag: str, rate: float = 10.0, seconds: float = 20.0, ns: 
             procs.start("detector", cmd)
             if not procs.wait_for_log("detector", "detector ready", START_S):
                 raise RuntimeError(f"the detector did not start:\n{procs.procs['detector'].tail(20)}")
-            driver = LiveDriver(ns, frames)
+            driver = LiveDriver(ns, frames, yaw_rate)
             try:
                 end = time.monotonic() + START_S
                 while not driver.matched():
@@ -174,7 +199,8 @@ def run_live_benchmark(bag: str, rate: float = 10.0, seconds: float = 20.0, ns: 
     def pct(q):
         return float(np.percentile(lat, q)) if len(lat) else float("nan")
     return {"bag": str(bag), "namespace": ns, "frames_in_bag": len(frames), "params": params, "targets": targets,
-            "rate_hz": rate, "seconds": seconds, "sent_rate_hz": len(stamps) / sent_s if sent_s > 0 else float("nan"),
+            "rate_hz": rate, "seconds": seconds, "yaw_rate_deg_s": yaw_rate,
+            "sent_rate_hz": len(stamps) / sent_s if sent_s > 0 else float("nan"),
             "warmup_s": warmup_s, "sent": len(stamps), "answered": len(answers),
             "processed_share": len(answers) / len(stamps) if stamps else 0.0,
             "latency_ms": {"median": pct(50), "p95": pct(95), "p99": pct(99),
@@ -191,8 +217,9 @@ def format_table(r: dict) -> str:
                  f"last {m['last_kib'] / 1024:.1f} MiB, largest {m['max_kib'] / 1024:.1f} MiB "
                  f"({m['change_percent']:+.1f} %, {m['samples']} samples)"] if m else []
     return "\n".join([
-        f"atr bench --live {r['bag']}: {r['namespace']} ({r['frames_in_bag']} frames looped) to a detector process "
-        f"over DDS, params {r['params'] or '(defaults)'}",
+        f"atr bench --live {r['bag']}: {r['namespace']} ({r['frames_in_bag']} frames looped"
+        + (f", the pose turning {r['yaw_rate_deg_s']:g} deg/s" if r.get("yaw_rate_deg_s") else "")
+        + f") to a detector process over DDS, params {r['params'] or '(defaults)'}",
         f"sent {r['sent']} images at {r['sent_rate_hz']:.1f} Hz for {r['seconds']:g} s (after {r['warmup_s']:.1f} s "
         f"of warm-up); answered {r['answered']} ({100 * r['processed_share']:.0f} % processed, the rest dropped "
         f"as superseded)",
@@ -205,10 +232,14 @@ def main_live(args) -> int:
     if args.rate <= 0 or args.seconds <= 0:
         print("atr bench: --rate and --seconds must be positive", file=sys.stderr)
         return 2
+    if not math.isfinite(args.yaw_rate):
+        print("atr bench: --yaw-rate must be a finite number of degrees a second", file=sys.stderr)
+        return 2
     try:
         result = run_live_benchmark(args.bag, args.rate, args.seconds, (args.ns or [None])[0], args.params,
                                     args.targets, progress=None if args.quiet else
-                                    (lambda text: print(f"atr bench --live: {text}", file=sys.stderr)))
+                                    (lambda text: print(f"atr bench --live: {text}", file=sys.stderr)),
+                                    yaw_rate=args.yaw_rate)
     except (BagError, ValueError, OSError, RuntimeError) as e:
         print(f"atr bench: {e}", file=sys.stderr)
         return 1
