@@ -317,10 +317,12 @@ def kept_cache(layout, name: str, kept: int) -> dict:
 
 
 #: Entries kept per class layout: template subsets' runs, the band tables of subsets of a band's
-#: tiles, and the runs' templates in the other tiles (a held view needs a few of each).
-TEMPLATE_RUNS_KEPT = 64
+#: tiles, and the runs' templates in the other tiles. A held view needs up to about 20 subsets'
+#: runs and 30 band tables on a layout (swarm3's vehicles: no entry made anew in its held frames
+#: with these bounds, some with 24 band tables); every held view's layout keeps its own.
+TEMPLATE_RUNS_KEPT = 24
 BAND_TABLES_KEPT = 32
-RUN_TEMPLATES_KEPT = 64
+RUN_TEMPLATES_KEPT = 16
 
 
 def _select_runs(runs, templates):
