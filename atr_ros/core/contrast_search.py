@@ -327,9 +327,12 @@ RUN_TEMPLATES_KEPT = 16
 
 def _select_runs(runs, templates):
     row, first, stop, bounds = runs
-    take = [np.arange(bounds[a], bounds[a + 1]) for a in templates]
-    at = np.concatenate(take)
-    return row[at], first[at], stop[at], np.cumsum([0] + [len(t) for t in take]).astype(np.int64)
+    t = np.asarray(templates, np.int64)
+    counts = bounds[t + 1] - bounds[t]
+    starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    # each template's runs in turn: its first run's index plus the place within its own runs
+    at = np.repeat(bounds[t] - starts[:-1], counts) + np.arange(starts[-1])
+    return row[at], first[at], stop[at], starts
 
 
 def _tiles_runs(preps: list[PreparedClass], idx: list[tuple[int, ...]]) -> tuple:
