@@ -207,3 +207,25 @@ def test_the_bank_keys_each_class_of_each_view_apart():
     assert [x.meta["layout_key"] for x in a] == [x.meta["layout_key"] for x in b]
     assert a[0].meta["layout_key"] != a[1].meta["layout_key"]
     assert not {x.meta["layout_key"] for x in a} & {x.meta["layout_key"] for x in c}
+
+
+def test_row_runs_cover_each_mask_exactly_once_in_raster_order():
+    # the exact evaluation sums a silhouette run by run: every pixel in exactly one run, the runs
+    # mask after mask, row by row, left to right, relative to the anchor
+    rng = np.random.default_rng(8)
+    masks = (rng.random((5, 9, 13)) > 0.45).astype(np.float32)
+    masks[1] = 0.0
+    masks[2] = 1.0
+    anchor = (4, 6)
+    row, first, stop, bounds = search.row_runs(masks, anchor)
+    assert bounds[0] == 0 and bounds[-1] == len(row) and np.all(np.diff(bounds) >= 0)
+    assert bounds[2] == bounds[1] and bounds[3] - bounds[2] == 9      # no runs; one a row
+    for a in range(len(masks)):
+        drawn = np.zeros(masks.shape[1:], int)
+        k = slice(bounds[a], bounds[a + 1])
+        for r, c0, c1 in zip(row[k] + anchor[0], first[k] + anchor[1], stop[k] + anchor[1]):
+            assert c1 > c0 and (c0 == 0 or masks[a, r, c0 - 1] == 0) and (c1 == 13 or masks[a, r, c1] == 0)
+            drawn[r, c0:c1] += 1
+        np.testing.assert_array_equal(drawn, masks[a] > 0)
+        keys = list(zip(row[k], first[k]))
+        assert keys == sorted(keys)

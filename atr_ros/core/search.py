@@ -122,14 +122,38 @@ def row_runs(masks: np.ndarray, anchor: tuple[int, int]) -> tuple:
     """The pixels of (A, J, K) masks as runs along their rows, relative to the element `anchor`:
     (row, first column, one-past-last column) arrays of all runs, mask after mask, and each
     mask's first run (A + 1 bounds)."""
-    A, J, K = masks.shape
-    m = np.zeros((A, J, K + 2), np.int8)
-    m[:, :, 1:-1] = masks > 0
-    edge = np.diff(m, axis=2)
-    a, row, first = np.nonzero(edge == 1)
-    stop = np.nonzero(edge == -1)[2]
-    bounds = np.searchsorted(a, np.arange(A + 1))
-    return row - anchor[0], first - anchor[1], stop - anchor[1], bounds.astype(np.int64)
+    inside = np.ascontiguousarray(np.asarray(masks) > 0)
+    return _row_runs(inside, int(anchor[0]), int(anchor[1]))
+
+
+@numba.njit(cache=True, nogil=True)
+def _row_runs(inside, ar, ac):
+    """`row_runs` of a boolean (A, J, K) stack: one scan counts the runs, a second lists them."""
+    A, J, K = inside.shape
+    n = 0
+    for a in range(A):
+        for r in range(J):
+            for c in range(K):
+                if inside[a, r, c] and (c == 0 or not inside[a, r, c - 1]):
+                    n += 1
+    row, first, stop = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
+    bounds = np.empty(A + 1, np.int64)
+    k = 0
+    for a in range(A):
+        bounds[a] = k
+        for r in range(J):
+            c = 0
+            while c < K:
+                if inside[a, r, c]:
+                    c0 = c
+                    while c < K and inside[a, r, c]:
+                        c += 1
+                    row[k], first[k], stop[k] = r - ar, c0 - ac, c - ac
+                    k += 1
+                else:
+                    c += 1
+    bounds[A] = k
+    return row, first, stop, bounds
 
 
 @dataclass
