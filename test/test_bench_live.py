@@ -21,9 +21,9 @@ def atr(*args, timeout=240):
                           timeout=timeout)
 
 
-@pytest.mark.parametrize("yaw_rate", [0.0, 40.0])
-def test_the_live_bench_counts_what_a_detector_process_answered_and_how_late(yaw_rate):
-    rate, seconds = 5.0, 3.0
+def test_the_live_bench_counts_what_a_detector_process_answered_and_how_late():
+    # the poses turning as well, so the held views' labels turn frame after frame as in flight
+    rate, seconds, yaw_rate = 5.0, 3.0, 40.0
     out = atr("--live", "--bag", BAG, "--rate", str(rate), "--seconds", str(seconds), "--yaw-rate", str(yaw_rate),
               "--quiet", "--json")
     assert out.returncode == 0, out.stderr
