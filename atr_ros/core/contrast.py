@@ -35,6 +35,7 @@ make a temporary array per operation): no ROS here.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numba
@@ -442,15 +443,17 @@ class ShadedModel:
         return self._integrals
 
 
+@functools.lru_cache(maxsize=None)
 def pair_index(k: int) -> np.ndarray:
     """(k, k): the index of the pair (a, c) among the k (k + 1) / 2 pairs a <= c taken row by
-    row (symmetric: (c, a) is (a, c)'s)."""
+    row (symmetric: (c, a) is (a, c)'s). Made once per k (every border fit asks), read-only."""
     out = np.zeros((k, k), np.int64)
     t = 0
     for a in range(k):
         for c in range(a, k):
             out[a, c] = out[c, a] = t
             t += 1
+    out.flags.writeable = False
     return out
 
 

@@ -134,9 +134,9 @@ def coverage(pts: np.ndarray, lengths: np.ndarray, view: np.ndarray, n_views: in
     cols = np.where(live, -((c0 - c_hi) // A) * A, 0)
     q = A if pooled else 1                                           # the canvases' cells: pixels or samples
     size = (rows // q) * (cols // q)
-    result = Coverage(np.zeros(int(size.sum()), bool), r0 // q, c0 // q, rows // q, cols // q,
-                      np.cumsum(size) - size, live, too_large)
     n_cells = int(size.sum())
+    result = Coverage(np.zeros(n_cells, bool), r0 // q, c0 // q, rows // q, cols // q,
+                      np.cumsum(size) - size, live, too_large)
     if len(lengths) and not live[view].all():
         keep = live[view]
         pts, lengths, view = pts[np.repeat(keep, lengths)], lengths[keep], view[keep]

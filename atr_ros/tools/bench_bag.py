@@ -223,9 +223,10 @@ def write_frames(result: dict, folder: str) -> None:
                             (CAMERA_PERIOD_MS, "-", "30 Hz")):
         ax.axhline(y, color="k", linestyle=style, linewidth=1, label=label, zorder=3)
     fm = result["frame_ms"]
+    bag = os.path.join(*os.path.normpath(result["bag"]).split(os.sep)[-2:])      # its folder and name
     ax.set(xlabel="timed frame (processing order)", ylabel="ms", xlim=(-0.5, len(frames) - 0.5),
-           title=f"{os.path.join(*os.path.normpath(result['bag']).split(os.sep)[-2:])}: median {fm['median']:.1f} ms ({result['over_floor']:.1f}x the "
-                 f"floor), p95 {fm['p95']:.1f} ms, {len(result['classes'])} classes, {result['threads']} thread(s)")
+           title=f"{bag}: median {fm['median']:.1f} ms ({result['over_floor']:.1f}x the floor), p95 "
+                 f"{fm['p95']:.1f} ms, {len(result['classes'])} classes, {result['threads']} thread(s)")
     ax.legend(fontsize=7, ncol=2, loc="upper right")
     med = [result["stages"][n]["median_ms"] for n in names]
     bx.barh(names[::-1], med[::-1], color=[colours[i % len(colours)] for i in range(len(names))][::-1])
