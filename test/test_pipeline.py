@@ -276,6 +276,33 @@ def test_a_view_held_while_the_pose_turns_keeps_its_search_caches_bounded(models
             assert len(derived.get(name, {})) <= kept, name
 
 
+def test_a_climbing_view_s_layouts_go_with_the_views_the_bank_lets_go(models):
+    # a climbing UAV sees new range bands: new views rendered, old ones let go. What the search
+    # made of the old views (class layouts and their caches, tens of MiB a view) goes with them
+    # as soon as the bank and the held views drop them, without waiting for the garbage
+    # collector (which counts objects, not the arrays' bytes), and never past view_cache_size
+    import gc
+    from atr_ros.core.search import ClassLayout
+    pose0 = CameraPose.looking_down([0.0, 0.0, 30.0], 60.0)
+    gray = synthetic_frame(models[:2], CAM, pose0, [(0, 1.0, 20.0, 0.4), (1, -2.0, 16.0, 0.0)], seed=7)
+    pipe = DetectorPipeline(models[:2], DetectorParams(view_cache_size=4))
+    live = []
+    gc.collect()
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for k in range(12):
+            pipe.process(gray, CAM, CameraPose(pose0.R, pose0.t * np.array([1.0, 1.0, 1.05 ** k])))
+            live.append(sum(isinstance(o, ClassLayout) for o in gc.get_objects()))
+    finally:
+        if enabled:
+            gc.enable()
+    assert pipe.bank.stats.misses > 8                     # the views were rendered anew
+    assert len(pipe.bank._cache) <= 4 and len(pipe._tile_views) <= 4
+    assert max(live) <= 2 * 4 * len(models[:2])           # the bank's and the held views' only
+    assert live[-1] <= live[5]
+
+
 def test_thresholds_and_weight_change_at_run_time(models):
     pose = CameraPose.looking_down([0.0, 0.0, 40.0], 90.0)
     truth = [(0, 2.0, 1.0, 0.2), (1, -3.0, -2.0, 0.0)]

@@ -38,6 +38,7 @@ numpy / scipy, numba for the loops over window centres: no ROS here.
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -518,17 +519,20 @@ class BandTables:
 def band_tables(preps: list[PreparedClass], idx: tuple) -> BandTables:
     """The BandTables of templates idx[t] of each tile's class preps[t]. They depend only on the
     tiles' layouts and margins, which a held view keeps frame after frame, so they are kept with
-    the first tile's layout (checked by identity: a layout or margins made anew make them anew)."""
+    the first tile's layout (checked by identity: a layout or margins made anew make them anew).
+    The entry names the layouts and margins by weak reference: a layout holding itself or the
+    other tiles' layouts would make cycles that only the garbage collector frees, long after
+    the bank let their views go (it counts objects, not the arrays' bytes)."""
     cache = kept_cache(preps[0].layout, "band_tables", BAND_TABLES_KEPT)
     key = (tuple((id(p.layout), id(p.margins)) for p in preps), idx)
     hit = cache.get(key)
-    if hit is not None and all(a is p.layout and b is p.margins for (a, b), p in zip(hit[0], preps)):
+    if hit is not None and all(a() is p.layout and b() is p.margins for (a, b), p in zip(hit[0], preps)):
         return hit[1]
     rows = [list(i) for i in idx]
     band = BandTables(*(np.stack([get(p)[i] for p, i in zip(preps, rows)]) for get in (
         lambda p: p.margins, lambda p: p.shapes, lambda p: p.centres, lambda p: p.inside,
         lambda p: p.layout.full.top_inside)), runs=_tiles_runs(preps, idx))
-    cache[key] = (tuple((p.layout, p.margins) for p in preps), band)
+    cache[key] = (tuple((weakref.ref(p.layout), weakref.ref(p.margins)) for p in preps), band)
     return band
 
 

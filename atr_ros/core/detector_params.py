@@ -119,6 +119,11 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
               "frame holds the GIL, so 2 threads gain far less than 2x in throughput, more in latency "
               "(the README's Live figures); detectors sharing a machine's cores: 1 each",
               range=(0, 256), read_only=True),
+    ParamSpec("view_cache_size", 64, "views whose templates a detector keeps (a view: one search tile's "
+              "quantised elevation and range; a frame has 1-25), with what its search makes of them; memory "
+              "grows with the views kept, about 14 MiB each with the five default classes (README 'Memory'), "
+              "and a view let go and seen again is rendered anew (30-100 ms a frame)",
+              range=(4, 4096), read_only=True),
     ParamSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages",
               range=(0.1, 60.0), read_only=True),
     ParamSpec("expected_rate", 0.0, "expected image rate, Hz, that /diagnostics grades the input "

@@ -43,10 +43,6 @@ from atr_ros.core.records import DETECTION_DTYPE, empty
 from atr_ros.core.templates import TemplateBank, ViewGeometry, view_geometry, wrap_azimuth, wrap_azimuths
 from atr_ros.core.types import CANDIDATE_DTYPE, ClassTemplates, Template
 
-#: view keys the template bank keeps (a frame uses one per search tile; several frames' worth)
-BANK_CACHE_SIZE = 256
-
-
 @dataclass
 class FrameReport:
     """What the last `process` call did (for diagnostics and tests)."""
@@ -115,7 +111,7 @@ class DetectorPipeline:
             class_thresholds(self.models, params.default_t1, params.default_t2, params.thresholds))
         self._lock = threading.Lock()
         self.bank = TemplateBank(self.models, azimuth_step_deg=params.azimuth_step_deg,
-                                 cache_size=BANK_CACHE_SIZE)
+                                 cache_size=params.view_cache_size)
         self.last_report: FrameReport | None = None
         self._tile_views: OrderedDict[tuple, _HeldView] = OrderedDict()
         self._layout = None        # (camera, params, up, height, tiles) of the last tiling
@@ -392,7 +388,7 @@ class DetectorPipeline:
             return held, geo.beta - held.geo.beta
         held = self._tile_views[key] = _HeldView(camera, geo, self.bank.for_view(camera, pose, tile.ground_point))
         self._tile_views.move_to_end(key)
-        while len(self._tile_views) > BANK_CACHE_SIZE:
+        while len(self._tile_views) > self._params.view_cache_size:
             self._tile_views.popitem(last=False)
         return held, 0.0
 

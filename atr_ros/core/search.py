@@ -355,11 +355,12 @@ class LayoutCache:
     ClassTemplates it hands out, (the bank's serial number, its ViewKey, the class id). One key
     means one rendering of one class for one quantised view, so the layout made from its masks
     serves every frame that view recurs (the ClassTemplates around it are fresh each lookup,
-    with that frame's azimuth labels and thresholds). ClassTemplates without a key (made by
-    hand) get a layout made from their masks anew on each call. Bounded: least recently used
-    out; the capacity holds every layout of three UAVs' views (five classes, ~25 tiles each) in
-    one process (`atr detect`, `atr bench --bag` on a swarm bag), which with fewer would render
-    layouts anew every frame."""
+    with that frame's azimuth labels and thresholds). The bank's templates bring their own slot
+    (meta `layout_slot`, a dict of the bank's entry): the layout is kept there, so it and the
+    caches the search hangs on it live as long as the bank keeps the view, not longer (a view
+    dropped and rendered again, as a climbing UAV's are, would otherwise leave its layouts here).
+    Keyed templates without a slot (made by hand) are kept here, least recently used out;
+    ClassTemplates without a key get a layout made from their masks anew on each call."""
 
     def __init__(self, capacity: int = 384):
         self.capacity = capacity
@@ -367,20 +368,25 @@ class LayoutCache:
 
     def get(self, ct: ClassTemplates) -> ClassLayout:
         masks, tops = [t.mask for t in ct.templates], [t.top for t in ct.templates]
-        key = ct.meta.get("layout_key") if isinstance(ct.meta, dict) else None
+        meta = ct.meta if isinstance(ct.meta, dict) else {}
+        key = meta.get("layout_key")
         if key is None:
             return class_layout(masks, tops)
-        hit = self._items.get(key)
+        slot = meta.get("layout_slot")
+        items = self._items if slot is None else slot
+        hit = items.get(key)
         # the key names a rendering; a layout made from other arrays (the view rendered again
         # after the bank let it go) is made anew
         if hit is not None and len(hit.full.masks) == len(masks) and all(
                 a is b for a, b in zip(hit.full.masks, masks)):
-            self._items.move_to_end(key)
+            if slot is None:
+                self._items.move_to_end(key)
             return hit
         layout = class_layout(masks, tops)
-        self._items[key] = layout
-        while len(self._items) > self.capacity:
-            self._items.popitem(last=False)
+        items[key] = layout
+        if slot is None:
+            while len(self._items) > self.capacity:
+                self._items.popitem(last=False)
         return layout
 
 

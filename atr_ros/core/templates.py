@@ -52,7 +52,7 @@ import math
 import threading
 import time
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -116,12 +116,15 @@ class BankStats:
 
 @dataclass(frozen=True)
 class _Canonical:
-    """One class's templates in the canonical frame: relative yaws, masks, offsets."""
+    """One class's templates in the canonical frame: relative yaws, masks, offsets; `layouts`
+    holds what the search makes of these masks (`atr_ros.core.search.LayoutCache`) for as long
+    as the bank keeps them."""
 
     yaws: tuple[float, ...]
     templates: tuple[Template, ...]
     refused: str | None
     dropped: int
+    layouts: dict = field(default_factory=dict, compare=False, repr=False)
 
 
 def view_geometry(camera: PinholeCamera, pose: CameraPose, ground_point) -> ViewGeometry:
@@ -196,7 +199,8 @@ class TemplateBank:
     dropped (templates dropped for size), cached (whether this lookup was a cache hit), and
     layout_key = (this bank's serial number, view_key, class_id): the search keeps the layout of
     the masks by it (`atr_ros.core.search.LayoutCache`), and takes masks under such a key as the
-    renderer's own (valid 0/1 arrays, frozen).
+    renderer's own (valid 0/1 arrays, frozen); layout_slot, where it keeps it: a dict of the
+    bank's entry, so the layout and its caches go when the bank lets the view go.
     """
 
     def __init__(self, models: list[TargetModel], azimuth_step_deg: float = 10.0, cache_size: int = 64, *,
@@ -336,7 +340,8 @@ class TemplateBank:
                          for yaw, t in zip(canon.yaws, canon.templates)]
             result.append(ClassTemplates(
                 class_id=class_id, name=model.name, templates=templates,
-                meta={"view_key": key, "layout_key": (self.serial, key, class_id), "phi": geo.phi, "r": geo.r,
+                meta={"view_key": key, "layout_key": (self.serial, key, class_id), "layout_slot": canon.layouts,
+                      "phi": geo.phi, "r": geo.r,
                       "beta": geo.beta, "refused": canon.refused, "dropped": canon.dropped, "cached": hit}))
         return result
 

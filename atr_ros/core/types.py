@@ -59,9 +59,9 @@ class ClassTemplates:
 
     def with_templates(self, templates: list[Template]) -> "ClassTemplates":
         """This class with other templates (a subset, or masks changed): the bank's layout key
-        no longer names them, so it is dropped."""
+        and slot no longer name them, so they are dropped."""
         return replace(self, templates=list(templates),
-                       meta={k: v for k, v in self.meta.items() if k != "layout_key"})
+                       meta={k: v for k, v in self.meta.items() if k not in ("layout_key", "layout_slot")})
 
 
 #: What the detector returns for each kept candidate (one row per cluster maximum).
