@@ -221,9 +221,9 @@ def format_table(r: dict) -> str:
 MODE_OPTIONS = {"fixed": ("frames", "exhaustive_frames", "seed"),
                 "bag": ("frames", "params", "targets", "ns", "warmup", "threads", "repeat", "prepare", "quiet",
                         "output"),
-                "live": ("params", "targets", "ns", "rate", "seconds", "yaw_rate", "quiet")}
+                "live": ("params", "targets", "ns", "rate", "seconds", "yaw_rate", "climb_rate", "quiet")}
 MODE_DEFAULTS = {"exhaustive_frames": 3, "seed": 7, "warmup": 1, "threads": 1, "repeat": 1, "rate": 10.0,
-                 "seconds": 20.0, "yaw_rate": 0.0}
+                 "seconds": 20.0, "yaw_rate": 0.0, "climb_rate": 0.0}
 _MODE_NAMES = {"fixed": "the fixed benchmark (no --bag)", "bag": "--bag without --live", "live": "--live"}
 
 
@@ -273,6 +273,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--yaw-rate", type=float, metavar="DEG_S",
                     help="with --live: turn each published pose about the vertical by this many degrees a second "
                          "(the image unchanged): held views whose azimuth labels turn, as in flight (default 0)")
+    ap.add_argument("--climb-rate", type=float, metavar="M_S",
+                    help="with --live: raise each published pose by this many metres a second, up 40 m and down "
+                         "again (the image unchanged): new views rendered and old ones let go, as over a long "
+                         "flight (default 0)")
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     ap.add_argument("-o", "--output", metavar="DIR",
                     help="with --bag: also write every timed frame there (bench.json, frames.csv, frames.png)")

@@ -1,4 +1,4 @@
-"""`atr bench --live --bag BAG [--rate HZ] [--seconds S] [--yaw-rate DEG_S] [--ns NS] [--params FILE] [--targets FILE]`
+"""`atr bench --live --bag BAG [--rate HZ] [--seconds S] [--yaw-rate DEG_S] [--climb-rate M_S] [--ns NS] [--params FILE] [--targets FILE]`
 
 The detector as users run it, timed from outside: a real `detector` process and this process
 (one rclpy node on its own thread) talk over DDS. This process publishes one namespace's frames
@@ -17,7 +17,10 @@ Looped frames repeat a few poses, which a flight never does. With `--yaw-rate` e
 is turned about the vertical through the camera by that many degrees a second since the first
 frame (the image itself unchanged): the views stay held while their azimuth labels turn frame
 after frame, as a UAV that yaws or circles sees them, so the memory figure covers the caches such
-frames fill.
+frames fill. With `--climb-rate` each published pose rises by that many metres a second, up
+CLIMB_SPAN_M and down again, over and over: new range bands, so new views are rendered and old
+ones let go, as a UAV climbing and descending over a long flight sees them (the detector's view
+cache fills and must stay bounded).
 """
 from __future__ import annotations
 
@@ -36,6 +39,8 @@ TAIL_S = 2.0
 #: its summary leaves out (the caches fill while the looped frames' views are first rendered; all
 #: samples count in a shorter window).
 RSS_SAMPLE_S, RSS_SETTLE_S = 1.0, 30.0
+#: Metres the published pose climbs with --climb-rate before it descends again.
+CLIMB_SPAN_M = 40.0
 
 
 def bag_frames(path: str, ns: str | None) -> tuple[str, list[tuple]]:
@@ -63,7 +68,7 @@ def bag_frames(path: str, ns: str | None) -> tuple[str, list[tuple]]:
 class LiveDriver:
     """Publishes the frames and keeps the arrival time of each detections message by stamp."""
 
-    def __init__(self, ns: str, frames, yaw_rate_deg_s: float = 0.0):
+    def __init__(self, ns: str, frames, yaw_rate_deg_s: float = 0.0, climb_rate_m_s: float = 0.0):
         from geometry_msgs.msg import PoseStamped
         from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
@@ -71,6 +76,8 @@ class LiveDriver:
         from atr_ros.tools.demo import GraphWatch
         self.frames = frames
         self.yaw_rate = math.radians(yaw_rate_deg_s)
+        self.climb_rate = float(climb_rate_m_s)
+        self.heights = [p.pose.position.z for _, p, _ in frames]
         self.poses = [(p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w)
                       for _, p, _ in frames]
         self.t0_ns: int | None = None
@@ -100,11 +107,14 @@ class LiveDriver:
         stamp = ns_to_stamp(stamp_ns)
         for msg in (info, pose, image):
             msg.header.stamp = stamp
+        self.t0_ns = stamp_ns if self.t0_ns is None else self.t0_ns
+        elapsed_s = (stamp_ns - self.t0_ns) / 1e9
         if self.yaw_rate:
-            self.t0_ns = stamp_ns if self.t0_ns is None else self.t0_ns
-            turned = yawed(self.poses[k % len(self.frames)], self.yaw_rate * (stamp_ns - self.t0_ns) / 1e9)
+            turned = yawed(self.poses[k % len(self.frames)], self.yaw_rate * elapsed_s)
             o = pose.pose.orientation
             o.x, o.y, o.z, o.w = turned
+        if self.climb_rate:
+            pose.pose.position.z = self.heights[k % len(self.frames)] + climbed(self.climb_rate * elapsed_s)
         self.pubs["info"].publish(info)
         self.pubs["pose"].publish(pose)
         self.pubs["image"].publish(image)
@@ -130,9 +140,15 @@ def yawed(q: tuple[float, float, float, float], angle: float) -> tuple[float, fl
     return (c * x - s * y, c * y + s * x, c * z + s * w, c * w - s * z)
 
 
+def climbed(distance: float, span: float = CLIMB_SPAN_M) -> float:
+    """Height above the start after travelling `distance` metres up and down between 0 and
+    `span` (a triangle wave: up to span, down to 0, up again)."""
+    return span - abs(math.fmod(distance, 2.0 * span) - span)
+
+
 def run_live_benchmark(bag: str, rate: float = 10.0, seconds: float = 20.0, ns: str | None = None,
                        params: str | None = None, targets: str | None = None, progress=None,
-                       yaw_rate: float = 0.0) -> dict:
+                       yaw_rate: float = 0.0, climb_rate: float = 0.0) -> dict:
     """The numbers of `atr bench --live` (module docstring). Raises BagError, ValueError (a bag
     without usable frames) or RuntimeError (the detector did not start or answer)."""
     import numpy as np
@@ -153,7 +169,7 @@ def run_live_benchmark(bag: str, rate: float = 10.0, seconds: float = 20.0, ns: 
             procs.start("detector", cmd)
             if not procs.wait_for_log("detector", "detector ready", START_S):
                 raise RuntimeError(f"the detector did not start:\n{procs.procs['detector'].tail(20)}")
-            driver = LiveDriver(ns, frames, yaw_rate)
+            driver = LiveDriver(ns, frames, yaw_rate, climb_rate)
             try:
                 end = time.monotonic() + START_S
                 while not driver.matched():
@@ -200,6 +216,7 @@ def run_live_benchmark(bag: str, rate: float = 10.0, seconds: float = 20.0, ns: 
         return float(np.percentile(lat, q)) if len(lat) else float("nan")
     return {"bag": str(bag), "namespace": ns, "frames_in_bag": len(frames), "params": params, "targets": targets,
             "rate_hz": rate, "seconds": seconds, "yaw_rate_deg_s": yaw_rate,
+            "climb_rate_m_s": climb_rate,
             "sent_rate_hz": len(stamps) / sent_s if sent_s > 0 else float("nan"),
             "warmup_s": warmup_s, "sent": len(stamps), "answered": len(answers),
             "processed_share": len(answers) / len(stamps) if stamps else 0.0,
@@ -219,6 +236,8 @@ def format_table(r: dict) -> str:
     return "\n".join([
         f"atr bench --live {r['bag']}: {r['namespace']} ({r['frames_in_bag']} frames looped"
         + (f", the pose turning {r['yaw_rate_deg_s']:g} deg/s" if r.get("yaw_rate_deg_s") else "")
+        + (f", climbing and descending {CLIMB_SPAN_M:g} m at {r['climb_rate_m_s']:g} m/s"
+           if r.get("climb_rate_m_s") else "")
         + f") to a detector process over DDS, params {r['params'] or '(defaults)'}",
         f"sent {r['sent']} images at {r['sent_rate_hz']:.1f} Hz for {r['seconds']:g} s (after {r['warmup_s']:.1f} s "
         f"of warm-up); answered {r['answered']} ({100 * r['processed_share']:.0f} % processed, the rest dropped "
@@ -235,11 +254,14 @@ def main_live(args) -> int:
     if not math.isfinite(args.yaw_rate):
         print("atr bench: --yaw-rate must be a finite number of degrees a second", file=sys.stderr)
         return 2
+    if not (math.isfinite(args.climb_rate) and args.climb_rate >= 0):
+        print("atr bench: --climb-rate must be a finite, non-negative number of metres a second", file=sys.stderr)
+        return 2
     try:
         result = run_live_benchmark(args.bag, args.rate, args.seconds, (args.ns or [None])[0], args.params,
                                     args.targets, progress=None if args.quiet else
                                     (lambda text: print(f"atr bench --live: {text}", file=sys.stderr)),
-                                    yaw_rate=args.yaw_rate)
+                                    yaw_rate=args.yaw_rate, climb_rate=args.climb_rate)
     except (BagError, ValueError, OSError, RuntimeError) as e:
         print(f"atr bench: {e}", file=sys.stderr)
         return 1
