@@ -303,6 +303,33 @@ def test_a_climbing_view_s_layouts_go_with_the_views_the_bank_lets_go(models):
     assert live[-1] <= live[5]
 
 
+def test_a_view_s_layouts_keep_its_templates_once(models):
+    # a detector holds up to view_cache_size views, each its classes' layouts: the layout keeps a
+    # 0/1 cell per template in a byte, not a float copy; the tops are the templates' own arrays and
+    # the shaded models' pixel-by-pixel regressors a view of their rows
+    from atr_ros.core.contrast import ShadedModel
+    pose = CameraPose.looking_down([0.0, 0.0, 30.0], 60.0)
+    gray = synthetic_frame(models, CAM, pose, [(0, 1.0, 20.0, 0.4), (1, -2.0, 16.0, 0.0), (2, 3.0, 12.0, 0.8)], seed=7)
+    pipe = DetectorPipeline(models, DetectorParams())
+    pipe.process(gray, CAM, pose)
+    tops = shaded = 0
+    for canonicals in pipe.bank._cache.values():
+        for canon in canonicals:
+            for layout in canon.layouts.values():
+                full = layout.full
+                assert full.matrix.dtype == np.bool_
+                assert full.matrix.sum() == sum(int((t.mask > 0).sum()) for t in canon.templates)
+                for a, t in enumerate(canon.templates):
+                    if full.top_inside[a] > 0:
+                        assert full.top_mask(a) is t.top
+                        tops += 1
+                for item in layout.derived.values():
+                    if isinstance(item, ShadedModel):
+                        assert np.shares_memory(item.by_pixel, item.A)
+                        shaded += 1
+    assert tops and shaded
+
+
 def test_thresholds_and_weight_change_at_run_time(models):
     pose = CameraPose.looking_down([0.0, 0.0, 40.0], 90.0)
     truth = [(0, 2.0, 1.0, 0.2), (1, -3.0, -2.0, 0.0)]

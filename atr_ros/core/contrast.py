@@ -423,7 +423,6 @@ class ShadedModel:
         k = regs.shape[0]
         self.shape = regs.shape
         self.A = regs.reshape(k, -1)
-        self.by_pixel = np.ascontiguousarray(self.A.T)
         n = self.A.shape[1]
         self.sums = self.A.sum(axis=1)
         self.products = self.A @ self.A.T
@@ -431,6 +430,11 @@ class ShadedModel:
         self.G = self.products - n * (self.col_mean[:, None] * self.col_mean)
         self.empty = not regs[0].any()
         self._integrals = None
+
+    @property
+    def by_pixel(self) -> np.ndarray:
+        """(H*W, k): the regressors pixel by pixel, a view of A (no copy kept)."""
+        return self.A.T
 
     @property
     def integrals(self) -> tuple[np.ndarray, np.ndarray]:

@@ -584,10 +584,7 @@ def dense_tile(img: FrameImage, prep: PreparedClass, rect):
 
 def _top_mask(prep: PreparedClass, a: int) -> np.ndarray:
     """Template a's top region on its own J x K grid (from the layout's embedded column)."""
-    full = prep.layout.full
-    J, K = prep.shapes[a]
-    r0, c0 = full.anchor[0] - int(prep.centres[a, 0]), full.anchor[1] - int(prep.centres[a, 1])
-    return full.top_matrix[:, a].reshape(full.canvas)[r0:r0 + J, c0:c0 + K]
+    return prep.layout.full.top_mask(a)
 
 
 def _sector_map(prep: PreparedClass, a: int) -> np.ndarray:

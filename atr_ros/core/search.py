@@ -92,12 +92,23 @@ class Layout:
     anchor: tuple[int, int]     # canvas element of the window centre
     canvas: tuple[int, int]     # Ju, Ku
     union: np.ndarray           # Ju x Ku float32 0/1
-    matrix: np.ndarray          # (Ju*Ku, A) float32
-    #: (Ju*Ku, A) float32: each template's top region (Template.top) embedded like its mask;
-    #: zero columns for templates without one (or whose top is the whole silhouette); None when
-    #: no template has one
-    top_matrix: np.ndarray | None = None
+    #: (Ju*Ku, A) bool: where each embedded template's mask is > 0 (the float32 columns the
+    #: gathered evaluation multiplies by are `weights`, made on first use)
+    matrix: np.ndarray
+    #: (A,) each template's top region (Template.top, float32 J_a x K_a, the very array), None for
+    #: templates without one or whose top is the whole silhouette; None when no template has one
+    tops: list | None = None
     top_inside: np.ndarray | None = None    # (A,) pixels of each top region (0: none)
+
+    @cached_property
+    def weights(self) -> np.ndarray:
+        """(Ju*Ku, A) float32: the embedded templates as columns, for the gathered evaluation
+        (`evaluate_layout`: only the thesis statistic's azimuth groups use it)."""
+        return _embed_columns(self.masks, self.centres, self.anchor, self.canvas, np.float32)
+
+    def top_mask(self, a: int) -> np.ndarray:
+        """Template a's top region on its own J x K grid (only where top_inside[a] > 0)."""
+        return self.tops[a]
 
     @property
     def extent(self) -> tuple[int, int, int, int]:
@@ -115,7 +126,8 @@ class Layout:
 
         def runs_of(matrix):
             return row_runs(matrix.T.reshape(-1, ju, ku), self.anchor)
-        return runs_of(self.matrix), None if self.top_matrix is None else runs_of(self.top_matrix)
+        tops = None if self.tops is None else _embed_columns(self.tops, self.centres, self.anchor, self.canvas, bool)
+        return runs_of(self.matrix), None if tops is None else runs_of(tops)
 
 
 def row_runs(masks: np.ndarray, anchor: tuple[int, int]) -> tuple:
@@ -248,6 +260,19 @@ def anchored_spectrum(mask: np.ndarray, anchor: tuple[int, int], shape: tuple[in
     return np.conj(sfft.rfft2(placed))
 
 
+def _embed_columns(arrays, centres, anchor, canvas, dtype) -> np.ndarray:
+    """(Ju*Ku, A) C-contiguous: array a (J_a x K_a, None: nothing) embedded in the canvas so that
+    its window centre centres[a] falls on `anchor`, as column a; bool: where it is > 0."""
+    (up, left), (ju, ku) = anchor, canvas
+    out = np.zeros((len(arrays), ju, ku), dtype)
+    for a, m in enumerate(arrays):
+        if m is None:
+            continue
+        r0, c0 = up - int(centres[a, 0]), left - int(centres[a, 1])
+        out[a, r0:r0 + m.shape[0], c0:c0 + m.shape[1]] = (m > 0) if dtype is bool else m
+    return np.ascontiguousarray(out.reshape(len(arrays), -1).T)
+
+
 def layout_of(masks, tops=None) -> Layout:
     """The Layout of these template masks (and their top regions: Template.top, or None)."""
     masks = [np.ascontiguousarray(m, dtype=np.float32) for m in masks]
@@ -258,20 +283,21 @@ def layout_of(masks, tops=None) -> Layout:
     down, right = (shapes - 1 - centres).max(axis=0)
     ju, ku = int(up + down + 1), int(left + right + 1)
     matrix = np.zeros((len(masks), ju, ku), np.float32)
-    top_matrix = np.zeros_like(matrix)
+    kept_tops = [None] * len(masks)
+    top_inside = np.zeros(len(masks), np.float64)
     for a, m in enumerate(masks):
         r0, c0 = up - centres[a, 0], left - centres[a, 1]
         matrix[a, r0:r0 + m.shape[0], c0:c0 + m.shape[1]] = m
         t = tops[a]
         if t is not None and t.sum() < m.sum():
-            top_matrix[a, r0:r0 + m.shape[0], c0:c0 + m.shape[1]] = t
-    top_inside = top_matrix.reshape(len(masks), -1).sum(axis=1, dtype=np.float64)
+            kept_tops[a] = t = np.ascontiguousarray(t, dtype=np.float32)
+            top_inside[a] = t.sum(dtype=np.float64)
     return Layout(masks=masks, shapes=shapes, centres=centres,
                   inside=np.array([m.sum(dtype=np.float64) for m in masks]),
                   anchor=(int(up), int(left)), canvas=(ju, ku), union=matrix.max(axis=0),
-                  matrix=np.ascontiguousarray(matrix.reshape(len(masks), -1).T),
-                  # no top region at all (an azimuth group's layout): no matrix of zeros to keep
-                  top_matrix=np.ascontiguousarray(top_matrix.reshape(len(masks), -1).T) if top_inside.any() else None,
+                  matrix=np.ascontiguousarray(matrix.reshape(len(masks), -1).T > 0),
+                  # no top region at all (an azimuth group's layout): no tops to keep
+                  tops=kept_tops if top_inside.any() else None,
                   top_inside=top_inside)
 
 
@@ -499,10 +525,11 @@ def evaluate_layout(img: SearchImage, layout: Layout, flat: np.ndarray):
     best_z = np.zeros(n, np.float32)
     N = img.X.shape[1]
     inv_inside = (1.0 / layout.inside).astype(np.float32)
-    step = max(1, GATHER_BYTES // (4 * layout.matrix.shape[0]))
+    weights = layout.weights
+    step = max(1, GATHER_BYTES // (4 * weights.shape[0]))
     for s in range(0, n, step):
         idx = flat[s:s + step]
-        z = img.windows(layout, idx // N, idx % N) @ layout.matrix
+        z = img.windows(layout, idx // N, idx % N) @ weights
         z *= inv_inside
         a = np.argmax(z, axis=1)
         best_a[s:s + step] = a
