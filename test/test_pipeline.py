@@ -321,7 +321,7 @@ def test_a_view_s_layouts_keep_its_templates_once(models):
                 assert full.matrix.sum() == sum(int((t.mask > 0).sum()) for t in canon.templates)
                 for a, t in enumerate(canon.templates):
                     if full.top_inside[a] > 0:
-                        assert full.top_mask(a) is t.top
+                        assert full.tops[a] is t.top
                         tops += 1
                 for item in layout.derived.values():
                     if isinstance(item, ShadedModel):

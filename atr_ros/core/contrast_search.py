@@ -583,8 +583,8 @@ def dense_tile(img: FrameImage, prep: PreparedClass, rect):
 
 
 def _top_mask(prep: PreparedClass, a: int) -> np.ndarray:
-    """Template a's top region on its own J x K grid (from the layout's embedded column)."""
-    return prep.layout.full.top_mask(a)
+    """Template a's top region on its own J x K grid (only where the layout's top_inside[a] > 0)."""
+    return prep.layout.full.tops[a]
 
 
 def _sector_map(prep: PreparedClass, a: int) -> np.ndarray:

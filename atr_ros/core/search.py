@@ -106,10 +106,6 @@ class Layout:
         (`evaluate_layout`: only the thesis statistic's azimuth groups use it)."""
         return _embed_columns(self.masks, self.centres, self.anchor, self.canvas, np.float32)
 
-    def top_mask(self, a: int) -> np.ndarray:
-        """Template a's top region on its own J x K grid (only where top_inside[a] > 0)."""
-        return self.tops[a]
-
     @property
     def extent(self) -> tuple[int, int, int, int]:
         """Canvas reach around the window centre: (up, down, left, right) pixels."""
@@ -282,20 +278,18 @@ def layout_of(masks, tops=None) -> Layout:
     up, left = centres.max(axis=0)
     down, right = (shapes - 1 - centres).max(axis=0)
     ju, ku = int(up + down + 1), int(left + right + 1)
-    matrix = np.zeros((len(masks), ju, ku), np.float32)
+    embedded = _embed_columns(masks, centres, (up, left), (ju, ku), np.float32)
     kept_tops = [None] * len(masks)
     top_inside = np.zeros(len(masks), np.float64)
     for a, m in enumerate(masks):
-        r0, c0 = up - centres[a, 0], left - centres[a, 1]
-        matrix[a, r0:r0 + m.shape[0], c0:c0 + m.shape[1]] = m
         t = tops[a]
         if t is not None and t.sum() < m.sum():
             kept_tops[a] = t = np.ascontiguousarray(t, dtype=np.float32)
             top_inside[a] = t.sum(dtype=np.float64)
     return Layout(masks=masks, shapes=shapes, centres=centres,
                   inside=np.array([m.sum(dtype=np.float64) for m in masks]),
-                  anchor=(int(up), int(left)), canvas=(ju, ku), union=matrix.max(axis=0),
-                  matrix=np.ascontiguousarray(matrix.reshape(len(masks), -1).T > 0),
+                  anchor=(int(up), int(left)), canvas=(ju, ku), union=embedded.max(axis=1).reshape(ju, ku),
+                  matrix=embedded > 0,
                   # no top region at all (an azimuth group's layout): no tops to keep
                   tops=kept_tops if top_inside.any() else None,
                   top_inside=top_inside)
