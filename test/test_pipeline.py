@@ -305,8 +305,9 @@ def test_a_climbing_view_s_layouts_go_with_the_views_the_bank_lets_go(models):
 
 def test_a_view_s_layouts_keep_its_templates_once(models):
     # a detector holds up to view_cache_size views, each its classes' layouts: the layout keeps a
-    # 0/1 cell per template in a byte, not a float copy; the tops are the templates' own arrays and
-    # the shaded models' pixel-by-pixel regressors a view of their rows
+    # 0/1 cell per template in a byte, not a float copy; the tops are the templates' own bool
+    # arrays, the runs along rows int32 offsets and the shaded models' pixel-by-pixel regressors a
+    # view of their rows
     from atr_ros.core.contrast import ShadedModel
     pose = CameraPose.looking_down([0.0, 0.0, 30.0], 60.0)
     gray = synthetic_frame(models, CAM, pose, [(0, 1.0, 20.0, 0.4), (1, -2.0, 16.0, 0.0), (2, 3.0, 12.0, 0.8)], seed=7)
@@ -321,8 +322,10 @@ def test_a_view_s_layouts_keep_its_templates_once(models):
                 assert full.matrix.sum() == sum(int((t.mask > 0).sum()) for t in canon.templates)
                 for a, t in enumerate(canon.templates):
                     if full.top_inside[a] > 0:
-                        assert full.tops[a] is t.top
+                        assert full.tops[a] is t.top and t.top.dtype == np.bool_
                         tops += 1
+                for runs in filter(None, full.runs):
+                    assert all(v.dtype == np.int32 for v in runs[:3])
                 for item in layout.derived.values():
                     if isinstance(item, ShadedModel):
                         assert np.shares_memory(item.by_pixel, item.A)

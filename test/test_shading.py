@@ -360,23 +360,30 @@ def test_the_trimmed_fit_is_two_least_squares_passes(row, col, quantised):
 
 def test_the_border_fits_integrals_are_those_of_the_regressors_products():
     """The shaded model's integral images for windows the border cuts: of each regressor and of
-    each pair's product (a <= c, `contrast.pair_index`), made pair by pair in one compiled pass,
-    the values of numpy's cumulative sums over the product maps to the last bit."""
+    each pair's product, made pair by pair in one compiled pass, the values of numpy's cumulative
+    sums over the product maps to the last bit; the pairs whose product vanishes everywhere (an
+    inside regressor's with a surround one's) share one map of zeros instead of a map each."""
     size, radius = 40, 15.0
     yy, xx = np.mgrid[:size, :size] - (size - 1) / 2
     disk = (yy ** 2 + xx ** 2 <= radius ** 2).astype(np.float64)
     normals = np.zeros((size, size, 3), np.float32)
-    normals[..., 0], normals[..., 2] = disk * xx / radius, disk
+    normals[..., 0], normals[..., 1], normals[..., 2] = disk * xx / radius, disk * yy / radius, disk
     model = contrast.shaded_model(disk, normals, 9)
     k, H, W = model.shape
-    regs_i, pairs_i = model.integrals
+    regs_i, pairs_i, index_i = model.integrals
     regs = model.A.reshape(k, H, W)
     products = (regs[:, None] * regs[None, :]).reshape(k * k, H, W)
     expected = np.zeros((k * k, H + 1, W + 1))
     np.cumsum(products, axis=1, out=expected[:, 1:, 1:])
     np.cumsum(expected[:, 1:, 1:], axis=2, out=expected[:, 1:, 1:])
-    assert pairs_i.shape == (k * (k + 1) // 2, H + 1, W + 1)
-    assert np.array_equal(pairs_i[contrast.pair_index(k).ravel()], expected)
+    vanishing = [(a, c) for a in range(k) for c in range(a, k) if not (regs[a] * regs[c]).any()]
+    assert sorted(vanishing) == [(a, c) for a in range(4) for c in (4, 5)]
+    assert pairs_i.shape == (k * (k + 1) // 2 - len(vanishing) + 1, H + 1, W + 1)
+    assert np.array_equal(pairs_i[index_i.ravel()], expected)
+    assert (index_i == index_i.T).all() and not pairs_i[-1].any()
+    rect = (3, H - 5, 0, W - 2)
+    assert np.array_equal(model.rect_products(*rect), contrast._rect_sums(
+        expected, *rect).reshape(k, k))
     assert np.allclose(regs_i[:, -1, -1], regs.sum(axis=(1, 2)), rtol=1e-12, atol=1e-9)
     index = contrast.pair_index(4)
     assert (index == index.T).all() and sorted(set(index.ravel())) == list(range(10))

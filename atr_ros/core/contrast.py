@@ -437,14 +437,28 @@ class ShadedModel:
         return self.A.T
 
     @property
-    def integrals(self) -> tuple[np.ndarray, np.ndarray]:
+    def integrals(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Integral images over the window of the regressors ((k, H + 1, W + 1)) and of their
-        pairwise products a <= c ((k (k + 1) / 2, H + 1, W + 1), in `pair_index` order): any
-        rectangle's sums in four lookups (a window the border cuts sees a rectangle of itself)."""
+        pairwise products that do not vanish everywhere (an inside-only regressor's with a
+        surround-only one does: 8 of the 28 pairs), then one map of zeros ((m + 1, H + 1, W + 1)),
+        and the (k, k) index of each pair's map there: any rectangle's sums in four lookups (a
+        window the border cuts sees a rectangle of itself)."""
         if self._integrals is None:
             k, H, W = self.shape
-            self._integrals = (_stacked_integral(self.A.reshape(k, H, W)), _product_integrals(self.A, H, W))
+            index = pair_index(k)
+            a, c = np.triu_indices(k)
+            vanish = ~np.any((self.A[a] != 0) & (self.A[c] != 0), axis=1)
+            slot = np.cumsum(~vanish) - 1
+            slot[vanish] = int((~vanish).sum())          # the map of zeros, after the others
+            self._integrals = (_stacked_integral(self.A.reshape(k, H, W)),
+                               _product_integrals(self.A, H, W, a[~vanish], c[~vanish]), slot[index])
         return self._integrals
+
+    def rect_products(self, lo_r, hi_r, lo_c, hi_c) -> np.ndarray:
+        """The regressors' pairwise products' sums over the rectangle rows [lo_r, hi_r), columns
+        [lo_c, hi_c) of the window ((k, k), or (k, k, n) for n rectangles), from `integrals`."""
+        _, pairs, index = self.integrals
+        return _rect_sums(pairs, lo_r, hi_r, lo_c, hi_c)[index]
 
 
 @functools.lru_cache(maxsize=None)
@@ -470,24 +484,21 @@ def _stacked_integral(F: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def _product_integrals(A, H, W):
-    """`_stacked_integral` of the products A[a] A[c] (a <= c, `pair_index` order) of the
-    regressors A ((k, H*W)), each product formed as it is summed: down the columns, then along the
-    rows, the same additions in the same order."""
-    k = A.shape[0]
-    out = np.zeros((k * (k + 1) // 2, H + 1, W + 1))
-    t = 0
-    for a in range(k):
-        for c in range(a, k):
-            I = out[t]
-            for i in range(H):
-                for j in range(W):
-                    p = i * W + j
-                    I[i + 1, j + 1] = I[i, j + 1] + A[a, p] * A[c, p]
-            for i in range(1, H + 1):
-                for j in range(1, W + 1):
-                    I[i, j] += I[i, j - 1]
-            t += 1
+def _product_integrals(A, H, W, first, second):
+    """`_stacked_integral` of the products A[first[t]] A[second[t]] of the regressors A ((k,
+    H*W)), then one map of zeros: each product formed as it is summed, down the columns, then
+    along the rows, the same additions in the same order."""
+    out = np.zeros((len(first) + 1, H + 1, W + 1))
+    for t in range(len(first)):
+        a, c = first[t], second[t]
+        I = out[t]
+        for i in range(H):
+            for j in range(W):
+                p = i * W + j
+                I[i + 1, j + 1] = I[i, j + 1] + A[a, p] * A[c, p]
+        for i in range(1, H + 1):
+            for j in range(1, W + 1):
+                I[i, j] += I[i, j - 1]
     return out
 
 
@@ -554,13 +565,8 @@ def _shaded_fits_at_border(X, model: ShadedModel, anchor, margin, row, col, reac
     lo_r, hi_r = np.clip(a0 - r0 - dr, 0, H), np.clip(a1 - r0 - dr, 0, H)
     lo_c, hi_c = np.clip(b0 - c0 - dc, 0, W), np.clip(b1 - c0 - dc, 0, W)
     hi_r, hi_c = np.maximum(hi_r, lo_r), np.maximum(hi_c, lo_c)
-    regs, products = model.integrals
-
-    def rect_sums(I):
-        return _rect_sums(I, lo_r, hi_r, lo_c, hi_c).T
-
     n = ((hi_r - lo_r) * (hi_c - lo_c)).astype(np.float64)
-    col = rect_sums(regs)                               # each regressor's sum over the seen pixels
+    col = _rect_sums(model.integrals[0], lo_r, hi_r, lo_c, hi_c).T    # each regressor's sum over the seen pixels
     ok = (n > 0) & (col[:, 0] > 0)                      # some of the window and of the silhouette seen
     if not ok.any():
         return 0.0, (0, 0)
@@ -568,7 +574,8 @@ def _shaded_fits_at_border(X, model: ShadedModel, anchor, margin, row, col, reac
     x, n, col = x[ok], n[ok], col[ok]
     sums = x.sum(axis=1)
     # each window's normal equations from the regressors' pairwise products over what it sees
-    G = rect_sums(products)[ok][:, pair_index(k)] - col[:, :, None] * col[:, None, :] / n[:, None, None]
+    products = np.moveaxis(model.rect_products(lo_r[ok], hi_r[ok], lo_c[ok], hi_c[ok]), -1, 0)
+    G = products - col[:, :, None] * col[:, None, :] / n[:, None, None]
     b = x @ model.A.T - col * (sums / n)[:, None]
     return _best_centre(_r_squared(G, b, np.square(x).sum(axis=1) - sums * sums / n, n), index, reach)
 
@@ -593,9 +600,8 @@ def _trimmed_fit(X, model: ShadedModel, anchor, margin, row, col, trim: float) -
     if (lo_r, hi_r, lo_c, hi_c) == (0, H, 0, W):
         sums, products = model.sums, model.products
     else:
-        regs, pairs = model.integrals
-        sums = _rect_sums(regs, lo_r, hi_r, lo_c, hi_c)
-        products = _rect_sums(pairs, lo_r, hi_r, lo_c, hi_c)[pair_index(k)]
+        sums = _rect_sums(model.integrals[0], lo_r, hi_r, lo_c, hi_c)
+        products = model.rect_products(lo_r, hi_r, lo_c, hi_c)
     return float(_trimmed_r_squared(X, model.by_pixel, sums, products, H, W, r0, c0, float(trim), FLAT_VARIANCE))
 
 

@@ -347,7 +347,7 @@ def _tiles_runs(preps: list[PreparedClass], idx: list[tuple[int, ...]]) -> tuple
         if all(x is None for x in parts):
             out.append(None)
             continue
-        none = np.zeros(0, np.int64)
+        none = np.zeros(0, np.int32)
         parts = [(none, none, none, np.zeros(len(i) + 1, np.int64)) if x is None else x for x, i in zip(parts, idx)]
         offsets = np.cumsum([0] + [len(x[0]) for x in parts[:-1]])
         out.append(tuple(np.concatenate([x[k] for x in parts]) for k in range(3)) +

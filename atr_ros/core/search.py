@@ -95,7 +95,7 @@ class Layout:
     #: (Ju*Ku, A) bool: where each embedded template's mask is > 0 (the float32 columns the
     #: gathered evaluation multiplies by are `weights`, made on first use)
     matrix: np.ndarray
-    #: (A,) each template's top region (Template.top, float32 J_a x K_a, the very array), None for
+    #: (A,) each template's top region (Template.top, bool J_a x K_a, the very array), None for
     #: templates without one or whose top is the whole silhouette; None when no template has one
     tops: list | None = None
     top_inside: np.ndarray | None = None    # (A,) pixels of each top region (0: none)
@@ -128,8 +128,8 @@ class Layout:
 
 def row_runs(masks: np.ndarray, anchor: tuple[int, int]) -> tuple:
     """The pixels of (A, J, K) masks as runs along their rows, relative to the element `anchor`:
-    (row, first column, one-past-last column) arrays of all runs, mask after mask, and each
-    mask's first run (A + 1 bounds)."""
+    (row, first column, one-past-last column) int32 arrays of all runs, mask after mask, and
+    each mask's first run (A + 1 int64 bounds)."""
     inside = np.ascontiguousarray(np.asarray(masks) > 0)
     return _row_runs(inside, int(anchor[0]), int(anchor[1]))
 
@@ -144,7 +144,7 @@ def _row_runs(inside, ar, ac):
             for c in range(K):
                 if inside[a, r, c] and (c == 0 or not inside[a, r, c - 1]):
                     n += 1
-    row, first, stop = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
+    row, first, stop = np.empty(n, np.int32), np.empty(n, np.int32), np.empty(n, np.int32)
     bounds = np.empty(A + 1, np.int64)
     k = 0
     for a in range(A):
@@ -284,7 +284,7 @@ def layout_of(masks, tops=None) -> Layout:
     for a, m in enumerate(masks):
         t = tops[a]
         if t is not None and t.sum() < m.sum():
-            kept_tops[a] = t = np.ascontiguousarray(t, dtype=np.float32)
+            kept_tops[a] = t = np.ascontiguousarray(t)
             top_inside[a] = t.sum(dtype=np.float64)
     return Layout(masks=masks, shapes=shapes, centres=centres,
                   inside=np.array([m.sum(dtype=np.float64) for m in masks]),

@@ -380,9 +380,8 @@ def _top_region(cov, view: int, mask: np.ndarray, row0: int, col0: int):
     top &= mask.astype(bool)
     if top.sum() < MIN_TOP_SHARE * mask.sum():
         return None
-    out = top.astype(np.float32)
-    out.flags.writeable = False
-    return out
+    top.flags.writeable = False
+    return top
 
 
 def render_silhouette(model: RenderModel, camera: PinholeCamera, pose: CameraPose,

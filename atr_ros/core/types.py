@@ -23,7 +23,7 @@ class Template:
     azimuth: float                # target yaw in the world frame, radians
     offset: tuple[float, float]   # (d_row, d_col), pixels
     #: the part of the silhouette where the target's upward-facing surfaces show (a box's or a
-    #: cylinder's top, a sphere's cap), float32 0/1 like `mask`; None when none shows
+    #: cylinder's top, a sphere's cap), bool on the mask's grid; None when none shows
     top: np.ndarray | None = None
     #: where the silhouette was rendered from (atr_ros.core.silhouette.Surface): its surface
     #: normals per pixel, computed when first asked; None for templates made by hand
