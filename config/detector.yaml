@@ -41,7 +41,7 @@
     nominal_altitude: 0.0       # run time; without a pose, search as from nadir at this height (0: skip such frames)
     competition: fit            # run time; how overlapping classes are ranked: fit (z1), score or raw (eq. 3.1)
     threads: 0                  # worker threads for a frame (the classes side by side); 0: one per CPU
-    view_cache_size: 64         # views whose templates are kept (about 16 MiB each with five classes: README "Memory")
+    view_cache_size: 64         # views whose templates are kept (about 13-14 MiB each with five classes: README "Memory")
     diagnostics_period: 1.0     # seconds between /diagnostics messages (graded over 5 periods)
     expected_rate: 0.0          # run time; Hz /diagnostics expects images at; 0: the camera_info rate
     enabled: true               # run time; false pauses the detector (no subscription); also ~/enable

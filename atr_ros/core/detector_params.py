@@ -121,7 +121,7 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
               range=(0, 256), read_only=True),
     ParamSpec("view_cache_size", 64, "views whose templates a detector keeps (a view: one search tile's "
               "quantised elevation and range; a frame has 1-25), with what its search makes of them; memory "
-              "grows with the views kept, about 16 MiB each with the five default classes (README 'Memory'), "
+              "grows with the views kept, about 13-14 MiB each with the five default classes (README 'Memory'), "
               "and a view let go and seen again is rendered anew (30-100 ms a frame)",
               range=(4, 4096), read_only=True),
     ParamSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages",
