@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from atr_ros.core import contrast
+from atr_ros.core import contrast, search
 from atr_ros.core.camera import CameraPose, PinholeCamera
 from atr_ros.core.detect import DetectorConfig, class_posterior, compete, competition_rank, rivals, \
     settle_by_evidence, settle_classes, shaded_evidence
@@ -185,6 +185,59 @@ def test_the_class_of_the_larger_evidence_takes_the_place_and_the_posterior_weig
     ev = shaded_evidence(c, {0: 0.8, 1: float("nan")}.get, 0.2)
     assert ev(0, {1: 1}) == (pytest.approx(0.91), {1: pytest.approx(0.90)})
     assert settle_by_evidence(c, g, 0.5, keep, ev).tolist() == keep.tolist()
+
+
+class _Fits:
+    """Shaded fits by candidate and the IoU of every two candidates' silhouettes (`ShadedFits`'
+    two calls)."""
+
+    def __init__(self, fits, iou):
+        self.fits, self.iou = fits, iou
+
+    def __call__(self, i):
+        return self.fits[i]
+
+    def overlap(self, i, j):
+        return self.iou
+
+
+def test_a_gap_in_z1_counts_as_far_as_the_two_silhouettes_differ():
+    # the cylinder fits the place 0.05 better (z1), the sphere's shading 0.03 better (weight 0.7)
+    c, g = candidates([(50, 50, 2, 0.88), (51, 50, 1, 0.83)])
+    keep = compete(c, g, 0.5, competition_rank(c, 0.7, "fit"), declared_first=False)
+    fits = {0: 0.878, 1: 0.937}
+    # silhouettes that nearly coincide (IoU 0.9): 2 x 0.1 of the gap counts, and shading decides
+    ev = shaded_evidence(c, _Fits(fits, 0.9), 0.7)
+    own, others = ev(0, {1: 1})
+    assert own == pytest.approx(0.88 + 0.7 * 0.878)
+    assert others[1] == pytest.approx(0.88 + 0.2 * (0.83 - 0.88) + 0.7 * 0.937)
+    assert settle_by_evidence(c, g, 0.5, keep, ev).tolist() == [False, True]
+    # silhouettes that differ (IoU under 1 - 1 / SILHOUETTE_GAP_GAIN): the whole gap, z1 decides
+    ev = shaded_evidence(c, _Fits(fits, 0.4), 0.7)
+    assert ev(0, {1: 1})[1][1] == pytest.approx(0.83 + 0.7 * 0.937)
+    assert settle_by_evidence(c, g, 0.5, keep, ev).tolist() == keep.tolist() == [True, False]
+    # without overlaps (fits as a plain function) the gap counts whole, as before
+    assert settle_by_evidence(c, g, 0.5, keep, shaded_evidence(c, fits.get, 0.7)).tolist() == [True, False]
+    # the posterior of a place whose silhouettes coincide says the class is unsure
+    new = settle_by_evidence(c, g, 0.5, keep, shaded_evidence(c, _Fits(fits, 0.9), 0.7))
+    p = class_posterior(c, g, 0.5, new, 0.01, shaded_evidence(c, _Fits(fits, 0.9), 0.7))
+    assert 0.5 < p[0] < 0.99
+
+
+def test_the_iou_of_two_placed_silhouettes():
+    yy, xx = np.mgrid[:21, :21] - 10
+    disk = (yy ** 2 + xx ** 2 <= 10 ** 2)
+    small = (yy ** 2 + xx ** 2 <= 9 ** 2)
+    assert search.mask_iou((disk, (10, 10), (40, 40)), (disk, (10, 10), (40, 40))) == 1.0
+    assert search.mask_iou((disk, (10, 10), (40, 40)), (disk, (10, 10), (40, 70))) == 0.0
+    assert search.mask_iou((disk, (10, 10), (40, 40)), (small, (10, 10), (40, 40))) == \
+        pytest.approx(small.sum() / disk.sum())
+    # the same disk one pixel lower: the rows it leaves and gains
+    shifted = search.mask_iou((disk, (10, 10), (40, 40)), (disk, (10, 10), (41, 40)))
+    both = (disk[1:] & disk[:-1]).sum()
+    assert shifted == pytest.approx(both / (2 * disk.sum() - both))
+    # a mask's centre element is where it lies: the same silhouette given from another centre
+    assert search.mask_iou((disk, (10, 10), (40, 40)), (disk, (0, 0), (30, 30))) == 1.0
 
 
 def test_settle_classes_weighs_shading_only_for_the_contrast_statistic_and_a_weight_above_zero():

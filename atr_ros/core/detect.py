@@ -319,6 +319,15 @@ def fit_evidence(cands: np.ndarray, fit: np.ndarray | None = None):
     return evidence
 
 
+#: How much of the gap in z1 between two classes at a place counts as evidence: min(1, this x (1 -
+#: IoU)), IoU that of their silhouettes as placed. Where two silhouettes nearly coincide (a sphere
+#: and an upright cylinder of one size seen obliquely: IoU 0.8-0.9) their z1 differ by what
+#: their few differing pixels see, the target's own shadow or a lit cap over a shaded underside
+#: as much as its outline, and the shading should decide. Chosen on the suite's tuning split and
+#: the third renderer's first seed (docs/suite.md "Whose silhouettes nearly coincide").
+SILHOUETTE_GAP_GAIN = 2.0
+
+
 def shaded_evidence(cands: np.ndarray, shaded, weight: float, fit: np.ndarray | None = None):
     """The evidence z1 (or `fit`, as `fit_evidence`) + weight x shaded fit (`contrast.shaded_fit`,
     `shaded(i)` candidate i's):
@@ -327,16 +336,22 @@ def shaded_evidence(cands: np.ndarray, shaded, weight: float, fit: np.ndarray | 
     limb (z1), but its shading explains the limb; the two err in opposite directions. Where a
     template at the place has no surface (made by hand), the place is judged by z1 alone. A
     sphere and an upright cylinder seen from above have one outline: for outline candidates the
-    shading tells them apart."""
+    shading tells them apart. With `shaded.overlap(i, j)` (`ShadedFits`: the IoU of two
+    candidates' silhouettes) a rival's evidence counts the gap in z1 only as far as the
+    silhouettes differ (SILHOUETTE_GAP_GAIN)."""
     z1 = class_fit(cands) if fit is None else np.asarray(fit, np.float64)
     plain = fit_evidence(cands, z1)
+    overlap = getattr(shaded, "overlap", None)
 
     def evidence(i: int, rv: dict) -> tuple[float, dict]:
         fits = [shaded(i)] + [shaded(j) for j in rv.values()]
         if not np.all(np.isfinite(fits)):
             return plain(i, rv)
-        return float(z1[i] + weight * fits[0]), {c: float(z1[j] + weight * f)
-                                                   for (c, j), f in zip(rv.items(), fits[1:])}
+        others = {}
+        for (c, j), f in zip(rv.items(), fits[1:]):
+            share = 1.0 if overlap is None else min(1.0, SILHOUETTE_GAP_GAIN * (1.0 - overlap(i, j)))
+            others[c] = float(z1[i] + share * (z1[j] - z1[i]) + weight * f)
+        return float(z1[i] + weight * fits[0]), others
     return evidence
 
 
@@ -448,7 +463,8 @@ def add_outline_candidates(kept: np.ndarray, kept_gates: np.ndarray, found: np.n
     found, found_gates = found[index], found_gates[index]
     if not len(found):
         return kept
-    own = None if shaded is None else (lambda i: shaded(int(index[i])))
+    own = None if shaded is None else (shaded.subset(index) if hasattr(shaded, "subset")
+                                       else (lambda i: shaded(int(index[i]))))
     found, keep = _class_decision(found, found_gates, config, compete(found, found_gates, config.class_overlap), own,
                                   found["outline"])
     found_gates = found_gates[keep]
@@ -493,22 +509,50 @@ def mark_cast_shadows(cands: np.ndarray, gates: np.ndarray, factor: float, marka
     cands["declared"][shadow] = 0
 
 
-def shaded_fits(X: np.ndarray, cands: np.ndarray, preps: list):
-    """`settle_classes`' `shaded`: candidate i's shaded fit (`contrast.shaded_fit`, the best
-    within contrast.SHADED_REACH of its window centre) in image X with its template (`preps[i]`,
-    the PreparedClass it was found with), computed once; NaN for a template without a surface
-    (made by hand)."""
-    memo: dict[int, float] = {}
+class ShadedFits:
+    """`settle_classes`' `shaded`: shaded(i) is candidate i's shaded fit (`contrast.shaded_fit`,
+    the best within contrast.SHADED_REACH of its window centre) in image X with its template
+    (`preps[i]`, the PreparedClass it was found with), computed once, NaN for a template without
+    a surface (made by hand); overlap(i, j) the IoU of candidates i's and j's silhouettes where
+    they were found (`shaded_evidence`). `index` maps the candidates asked for to those of
+    `cands` (a subset's view)."""
 
-    def shaded(i: int) -> float:
-        if i not in memo:
-            prep, a = preps[i], int(cands["template"][i])
+    def __init__(self, X: np.ndarray, cands: np.ndarray, preps: list, index=None, memo=None):
+        self.X, self.cands, self.preps = X, cands, preps
+        self.index = index
+        self.memo: dict[int, float] = {} if memo is None else memo
+
+    def _at(self, i: int) -> int:
+        return int(i) if self.index is None else int(self.index[i])
+
+    def __call__(self, i: int) -> float:
+        i = self._at(i)
+        if i not in self.memo:
+            cands, prep, a = self.cands, self.preps[i], int(self.cands["template"][i])
             surface = prep.surfaces[a] if a < len(prep.surfaces) else None
-            memo[i] = float("nan") if surface is None else contrast.shaded_fit_of(
-                X, _shaded_model(prep, a, surface), tuple(int(v) for v in prep.centres[a]), int(prep.margins[a]),
-                int(cands["wrow"][i]), int(cands["wcol"][i]), contrast.SHADED_REACH, contrast.SHADED_TRIM)
-        return memo[i]
-    return shaded
+            self.memo[i] = float("nan") if surface is None else contrast.shaded_fit_of(
+                self.X, _shaded_model(prep, a, surface), tuple(int(v) for v in prep.centres[a]),
+                int(prep.margins[a]), int(cands["wrow"][i]), int(cands["wcol"][i]), contrast.SHADED_REACH,
+                contrast.SHADED_TRIM)
+        return self.memo[i]
+
+    def overlap(self, i: int, j: int) -> float:
+        placed = [self._placed(self._at(k)) for k in (i, j)]
+        return search.mask_iou(*placed)
+
+    def _placed(self, i: int):
+        prep, a = self.preps[i], int(self.cands["template"][i])
+        return prep.masks[a], prep.centres[a], (int(self.cands["wrow"][i]), int(self.cands["wcol"][i]))
+
+    def subset(self, index) -> "ShadedFits":
+        """The same fits for the candidates `index` of these (the memo shared)."""
+        index = np.asarray(index) if self.index is None else np.asarray(self.index)[np.asarray(index)]
+        return ShadedFits(self.X, self.cands, self.preps, index, self.memo)
+
+
+def shaded_fits(X: np.ndarray, cands: np.ndarray, preps: list) -> ShadedFits:
+    """`ShadedFits` of the candidates in image X."""
+    return ShadedFits(X, cands, preps)
 
 
 def _shaded_model(prep, a: int, surface) -> contrast.ShadedModel:

@@ -269,6 +269,22 @@ def _embed_columns(arrays, centres, anchor, canvas, dtype) -> np.ndarray:
     return np.ascontiguousarray(out.reshape(len(arrays), -1).T)
 
 
+def mask_iou(a, b) -> float:
+    """Intersection over union of two silhouettes placed in one frame, each given as (mask, its
+    centre element (row, col) in the mask, the frame pixel that element lies on)."""
+    boxes = []
+    for mask, centre, at in (a, b):
+        m = np.asarray(mask) > 0
+        boxes.append((m, int(at[0]) - int(centre[0]), int(at[1]) - int(centre[1])))
+    r0, c0 = min(t for _, t, _ in boxes), min(l for _, _, l in boxes)
+    r1, c1 = max(t + m.shape[0] for m, t, _ in boxes), max(l + m.shape[1] for m, _, l in boxes)
+    canvas = np.zeros((2, r1 - r0, c1 - c0), bool)
+    for k, (m, t, l) in enumerate(boxes):
+        canvas[k, t - r0:t - r0 + m.shape[0], l - c0:l - c0 + m.shape[1]] = m
+    union = int(np.count_nonzero(canvas[0] | canvas[1]))
+    return float(np.count_nonzero(canvas[0] & canvas[1]) / union) if union else 0.0
+
+
 def layout_of(masks, tops=None) -> Layout:
     """The Layout of these template masks (and their top regions: Template.top, or None)."""
     masks = [np.ascontiguousarray(m, dtype=np.float32) for m in masks]
