@@ -552,7 +552,7 @@ def _shaded_fits_at_border(X, model: ShadedModel, anchor, margin, row, col, reac
     """`_shaded_fits_inside` where some of the windows reach past the image: each centre's fit
     on its own pixels inside the image, their normal equations stacked."""
     M, N = X.shape
-    k, H, W = model.shape
+    _, H, W = model.shape
     r0, c0 = row - anchor[0] - margin - reach, col - anchor[1] - margin - reach
     PH, PW = H + 2 * reach, W + 2 * reach
     patch = np.zeros((PH, PW))
@@ -592,7 +592,7 @@ def _trimmed_fit(X, model: ShadedModel, anchor, margin, row, col, trim: float) -
     seen pixels' regressor sums and products are the template's own for a window inside the
     image, else its border integrals' over the rectangle the image covers."""
     M, N = X.shape
-    k, H, W = model.shape
+    _, H, W = model.shape
     r0, c0 = int(row - anchor[0] - margin), int(col - anchor[1] - margin)
     lo_r, hi_r, lo_c, hi_c = min(max(-r0, 0), H), min(max(M - r0, 0), H), min(max(-c0, 0), W), min(max(N - c0, 0), W)
     if hi_r <= lo_r or hi_c <= lo_c:

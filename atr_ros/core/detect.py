@@ -448,7 +448,7 @@ def add_outline_candidates(kept: np.ndarray, kept_gates: np.ndarray, found: np.n
     of places they leave free: an outline candidate closer than cluster_factor x the larger
     gate J + K to a kept candidate of any class is the same target. The ones left compete across
     classes as region candidates do (`settled`), by their outline match plus their shaded fit
-    (`shaded_evidence`, `shaded(i)` candidate i's of `found`), their scores times their class
+    (`shaded_evidence`; `shaded`: the `ShadedFits` of `found`), their scores times their class
     posterior; a dark one beside a brighter candidate at least as strong is its cast shadow
     (`mark_cast_shadows`' rule). The region candidates stay as they are."""
     if not len(found):
@@ -463,8 +463,7 @@ def add_outline_candidates(kept: np.ndarray, kept_gates: np.ndarray, found: np.n
     found, found_gates = found[index], found_gates[index]
     if not len(found):
         return kept
-    own = None if shaded is None else (shaded.subset(index) if hasattr(shaded, "subset")
-                                       else (lambda i: shaded(int(index[i]))))
+    own = None if shaded is None else shaded.subset(index)
     found, keep = _class_decision(found, found_gates, config, compete(found, found_gates, config.class_overlap), own,
                                   found["outline"])
     found_gates = found_gates[keep]
