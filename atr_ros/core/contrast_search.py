@@ -502,6 +502,41 @@ def evaluate_tiles(img: FrameImage, preps: list[PreparedClass], tile: np.ndarray
     return _evaluate_tiles(img, band, tile, rows, cols, bool(with_top.any()))
 
 
+def evaluate_each(img: FrameImage, prep: PreparedClass, which: np.ndarray, rows: np.ndarray, cols: np.ndarray):
+    """r and Delta ((n,) each) of template which[i] of the class at window centre (rows[i],
+    cols[i]): `evaluate_tiles` with every template a tile of its own (`solo_tables`)."""
+    band = solo_tables(prep)
+    which = np.asarray(which, np.int64)
+    with_top = band.top_inside[:, 0] > 0
+    r, delta = np.zeros((len(rows), 1)), np.zeros((len(rows), 1))
+    for top in (False, True):
+        sel = np.flatnonzero(with_top[which] == top)
+        if len(sel):
+            r[sel], delta[sel] = _evaluate_tiles(img, band, which[sel], rows[sel], cols[sel], top)
+    return r[:, 0], delta[:, 0]
+
+
+def solo_tables(prep: PreparedClass) -> "BandTables":
+    """The BandTables of the class's templates, each as a tile of its own (`evaluate_each`): the
+    class's own table of every template (`band_tables`, kept as the band's are) with its rows
+    taken as tiles."""
+    full = band_tables([prep], (tuple(range(prep.count)),))
+    hit = prep.layout.derived.get("solo_tables")
+    if hit is not None and hit[0] is full:
+        return hit[1]
+    A = prep.count
+
+    def solo(runs):
+        if runs is None:
+            return None
+        row, first, stop, bounds = runs
+        return row, first, stop, np.stack([bounds[0, :-1], bounds[0, 1:]], axis=1)
+    band = BandTables(full.margins.reshape(A, 1), full.shapes.reshape(A, 1, 2), full.centres.reshape(A, 1, 2),
+                      full.inside.reshape(A, 1), full.top_inside.reshape(A, 1), runs=tuple(solo(r) for r in full.runs))
+    prep.layout.derived["solo_tables"] = (full, band)
+    return band
+
+
 @dataclass(frozen=True)
 class BandTables:
     """Some templates of each tile of a band (idx[t] of tile t) as the band's evaluation reads
@@ -1454,6 +1489,126 @@ def _evaluate_runs(img: FrameImage, tiles: list[TileClass], background: Backgrou
     return out
 
 
+#: A class is fitted at another class's declared place with its templates' window centres within
+#: this many pixels (rows and columns) of where each template puts the place's footprint centre
+#: (`rival_s1`).
+RIVAL_REACH = 3
+
+
+def rival_s1(img: FrameImage, tiles: list[TileClass], rows: np.ndarray, cols: np.ndarray, polarity: int,
+             reach: int = RIVAL_REACH) -> tuple[S1, np.ndarray]:
+    """The class's best fit at each of some places (footprint centres rows, cols, frame pixels)
+    for `polarity`, whatever its z1: the templates of the tile that holds the place's window
+    centre, each at the tile's window centres within `reach` of where it puts the footprint
+    centre. A place other classes found may be this class's target all the same (a sphere's
+    dark underside and shadow keep its own silhouette under t1 while a narrower cylinder's or a
+    larger box's passes), and the class competition can only choose among the classes it is
+    shown. Returns the fits and the index of the place of each (a place whose window centres
+    all lie outside its tile has none)."""
+    M, N = img.X.shape
+    rows, cols = np.asarray(rows, np.float64), np.asarray(cols, np.float64)
+    side = np.arange(-reach, reach + 1)
+    dr, dc = (g.ravel() for g in np.meshgrid(side, side, indexing="ij"))
+    by_tile: dict[int, list[int]] = {}
+    for k, (r, c) in enumerate(zip(rows, cols)):
+        off = tiles[_tile_holding(tiles, r, c)].prep.offsets.mean(axis=0)
+        by_tile.setdefault(_tile_holding(tiles, r - off[0], c - off[1]), []).append(k)
+    found = []
+    for t, places in by_tile.items():
+        prep, (r0, r1, c0, c1) = tiles[t].prep, tiles[t].rect
+        A = prep.count
+        # each template's own centres near each place: (places, A, (2 reach + 1)^2)
+        rr = np.rint(rows[places, None] - prep.offsets[None, :, 0]).astype(np.int64)[:, :, None] + dr
+        cc = np.rint(cols[places, None] - prep.offsets[None, :, 1]).astype(np.int64)[:, :, None] + dc
+        ok = (rr >= max(r0, 0)) & (rr < min(r1, M)) & (cc >= max(c0, 0)) & (cc < min(c1, N))
+        which = np.broadcast_to(np.arange(A)[None, :, None], rr.shape)
+        place = np.broadcast_to(np.arange(len(places))[:, None, None], rr.shape)
+        rr, cc, which, place = rr[ok], cc[ok], which[ok], place[ok]
+        if not len(rr):
+            continue
+        r, d = evaluate_each(img, prep, which, rr, cc)
+        z = r if polarity == 0 else -r
+        order = np.lexsort((-z, place))
+        first = order[np.r_[True, place[order][1:] != place[order][:-1]]]
+        for i in first:
+            found.append((places[int(place[i])], rr[i], cc[i], t, which[i], z[i], d[i]))
+    if not found:
+        return S1.empty(), np.zeros(0, np.int64)
+    found.sort(key=lambda f: f[0])
+    at, rr, cc, t, a, z, d = (np.array(v) for v in zip(*found))
+    return S1(rr.astype(np.int64), cc.astype(np.int64), t.astype(np.int64), a.astype(np.int64), z.astype(np.float32),
+              d.astype(np.float64)), at.astype(np.int64)
+
+
+@dataclass
+class ClassFound:
+    """One class's search of a frame as `rival_records` reads it: its tiles (every band's, in
+    the order the records' S1 indexes them), each tile's band background, and per polarity its
+    records and their gates."""
+
+    class_id: int
+    t2: float
+    tiles: list[TileClass]
+    backgrounds: list["BackgroundMap"]
+    records: dict[int, np.ndarray]
+    gates: dict[int, np.ndarray]
+
+
+def rival_records(img: FrameImage, found: list[ClassFound], c: int, config, share: float):
+    """Class found[c]'s candidates at the other classes' declared places where it has no
+    candidate of that polarity within the class competition's reach (`rival_s1`, one per place:
+    places of two other classes within reach of each other are one), as `records` makes them
+    (declared as a record of its own is, without t1: the place passed a class's t1). Returns
+    (records, gates, the PreparedClass of each)."""
+    me = found[c]
+    recs_out, gates_out, preps_out = [np.zeros(0, CANDIDATE_DTYPE)], [np.zeros(0)], []
+    for p, own in me.records.items():
+        others = [(f.records[p], f.gates[p]) for k, f in enumerate(found) if k != c and p in f.records]
+        rows = np.concatenate([r["row"][r["declared"] > 0] for r, _ in others] + [np.zeros(0)]).astype(np.float64)
+        cols = np.concatenate([r["col"][r["declared"] > 0] for r, _ in others] + [np.zeros(0)]).astype(np.float64)
+        gates = np.concatenate([g[r["declared"] > 0] for r, g in others] + [np.zeros(0)])
+        if not len(rows):
+            continue
+        idx = _free_places(rows, cols, gates, own, me.gates[p], config.class_overlap)
+        if not len(idx):
+            continue
+        s1, _ = rival_s1(img, me.tiles, rows[idx], cols[idx], p)
+        if not len(s1.rows):
+            continue
+        expected = np.array([me.backgrounds[int(t)].expected_false_alarms(s1.rows[k:k + 1], s1.cols[k:k + 1],
+                                                                          s1.delta[k:k + 1], p)[0]
+                             for k, t in enumerate(s1.tile)])
+        every = np.arange(len(s1.rows))
+        recs, gate = records(img, me.tiles, s1, every, me.class_id, me.t2, p, config, expected, share)
+        recs_out.append(recs)
+        gates_out.append(gate)
+        preps_out.extend(record_preps(me.tiles, s1, every))
+    return np.concatenate(recs_out), np.concatenate(gates_out), preps_out
+
+
+def _free_places(rows, cols, gates, own: np.ndarray, own_gates: np.ndarray, overlap: float) -> list[int]:
+    """The places (footprint centres and gates) with no candidate of `own` within `overlap` x the
+    smaller gate, the first of any two places within that reach of each other."""
+    free = np.ones(len(rows), bool)
+    if len(own):
+        d2 = (rows[:, None] - own["row"][None, :]) ** 2 + (cols[:, None] - own["col"][None, :]) ** 2
+        reach = overlap * np.minimum(gates[:, None], own_gates[None, :])
+        free = ~(d2 < reach * reach).any(axis=1)
+    idx: list[int] = []
+    for i in np.flatnonzero(free):
+        if all((rows[i] - rows[j]) ** 2 + (cols[i] - cols[j]) ** 2 >= (overlap * min(gates[i], gates[j])) ** 2
+               for j in idx):
+            idx.append(int(i))
+    return idx
+
+
+def _tile_holding(tiles: list[TileClass], row: float, col: float) -> int:
+    """The tile whose rectangle of window centres holds (row, col), else the nearest."""
+    dist = [max(t.rect[0] - row, row - (t.rect[1] - 1), 0.0) + max(t.rect[2] - col, col - (t.rect[3] - 1), 0.0)
+            for t in tiles]
+    return int(np.argmin(dist))
+
+
 def record_preps(tiles: list[TileClass], s1: S1, keep: np.ndarray) -> list:
     """The PreparedClass each of `records`' candidates was found with, in its order."""
     idx = np.flatnonzero(keep) if keep.dtype == bool else np.asarray(keep)
@@ -1464,7 +1619,8 @@ def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, c
             polarity: int, config, expected: np.ndarray, share: float):
     """Candidate records (CANDIDATE_DTYPE) of the kept S1 centres and their J + K gates: z2 (S2),
     score = significance x (a z1 + (1 - a) z2) x the enclosure's factor (`contrast.enclosure`,
-    `contrast.enclosure_factor`), declared = z1 >= t1 (S1 holds only those),
+    `contrast.enclosure_factor`), declared = z1 >= t1 (S1 holds only those; `rival_records`'
+    places passed another class's),
     z2 >= t2 (less config.dark_t2_allowance for the dark polarity), enough of the surround inside
     the frame and, with a false-alarm budget, no more expected background candidates this strong
     than the class's and polarity's share.

@@ -113,6 +113,7 @@ class DetectorConfig:
     cast_shadow_factor: float = SPECS["cast_shadow_factor"].default
     outline_search: bool = SPECS["outline_search"].default
     outline_t: float = SPECS["outline_t"].default
+    rival_fits: bool = SPECS["rival_fits"].default
 
     def __post_init__(self):
         check_weight(self.a)
@@ -142,6 +143,8 @@ class DetectorConfig:
         if not isinstance(self.outline_search, (bool, np.bool_)):
             raise ValueError(f"outline_search must be true or false, got {self.outline_search!r}")
         _unit("outline_t", self.outline_t)
+        if not isinstance(self.rival_fits, (bool, np.bool_)):
+            raise ValueError(f"rival_fits must be true or false, got {self.rival_fits!r}")
         w = self.shading_weight
         if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or not 0 <= w <= 10:
             raise ValueError(f"shading_weight must be a number in [0, 10], got {w!r}")
@@ -694,8 +697,9 @@ def cluster_s1(s1, tiles, radius_factor: float) -> np.ndarray:
 
 def _contrast_candidates(X, classes, preps, config, frame_pixels):
     """Per class and polarity, the records of the contrast-invariant statistic over the whole
-    image as one search tile (`atr_ros.core.contrast_search`), and with config.outline_search
-    the outline candidates' records and gates (else None)."""
+    image as one search tile (`atr_ros.core.contrast_search`; with config.rival_fits each class's
+    `rival_records` after them), and with config.outline_search the outline candidates' records
+    and gates (else None)."""
     from atr_ros.core import contrast_search as cs
     from atr_ros.core.outline import OutlineField
     img = cs.FrameImage(X, contrast_pad(preps))
@@ -703,14 +707,17 @@ def _contrast_candidates(X, classes, preps, config, frame_pixels):
     found, gates, o_found, o_gates, o_preps = [], [], [], [], []
     share = config.false_alarm_budget / (len(classes) * len(config.polarity_codes))
     M, N = X.shape
+    searched = []
     for ct, prep in zip(classes, preps):
         tiles = [cs.TileClass((0, M, 0, N), prep)]
         trials = len(prep.layout.group_indices) * frame_pixels / float(prep.shapes[0].prod())
         s1, background = cs.search_class(img, tiles, 0, ct.t1, config.polarity_codes, config.mode, trials)
+        searched.append(cs.ClassFound(ct.class_id, ct.t2, tiles, [background], {}, {}))
         for polarity, s in s1.items():
             keep = cluster_s1(s, tiles, config.cluster_factor)
             expected = background.expected_false_alarms(s.rows[keep], s.cols[keep], s.delta[keep], polarity)
             recs, gate = cs.records(img, tiles, s, keep, ct.class_id, ct.t2, polarity, config, expected, share)
+            searched[-1].records[polarity], searched[-1].gates[polarity] = recs, gate
             found.append(recs)
             gates.append(gate)
         if edges is not None:
@@ -718,6 +725,11 @@ def _contrast_candidates(X, classes, preps, config, frame_pixels):
             o_found.append(recs)
             o_gates.append(gate)
             o_preps.extend(o_prep)
+    if config.rival_fits and len(searched) > 1:
+        for c in range(len(searched)):
+            recs, gate, _ = cs.rival_records(img, searched, c, config, share)
+            found.append(recs)
+            gates.append(gate)
     outlined = (np.concatenate(o_found), np.concatenate(o_gates), o_preps) if edges is not None else None
     return found, gates, outlined
 

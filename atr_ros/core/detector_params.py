@@ -63,6 +63,11 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("outline_t", 0.75, "contrast statistic, outline_search: an outline candidate is declared when its "
               "outline match (the share of the silhouette's outline lying along image edges of its direction, "
               "in [0, 1]) reaches this and its class's T1, and enough of its surround lies inside the image", range=(0.0, 1.0)),
+    ParamSpec("rival_fits", True, "contrast statistic: at every declared place, each class with no candidate "
+              "of that polarity there is fitted too (its templates within 3 pixels of where they put the place), "
+              "whatever its z1, and competes for the place like the classes that found it (a sphere whose dark "
+              "underside and shadow keep its silhouette under T1 while a narrower cylinder's passes is then "
+              "still judged by its shading); false: the classes that passed T1 there alone"),
     ParamSpec("a", 0.7, "weight a of the first metric in the dual statistic a*z1 + (1-a)*z2 (thesis eq. 2.4)",
               range=(0.0, 1.0)),
     ParamSpec("azimuth_step_deg", 10.0, "azimuth step of the template bank, degrees",
@@ -200,7 +205,7 @@ def _detector_config(p):
                           false_alarm_budget=p.false_alarm_budget,
                           class_temperature=p.class_temperature, dark_class_temperature=p.dark_class_temperature,
                           shading_weight=p.shading_weight, cast_shadow_factor=p.cast_shadow_factor,
-                          outline_search=p.outline_search, outline_t=p.outline_t)
+                          outline_search=p.outline_search, outline_t=p.outline_t, rival_fits=p.rival_fits)
 
 
 DetectorParams = params_class(

@@ -220,10 +220,11 @@ class DetectorPipeline:
     def _contrast_frame(self, gray, tiles, prepared, thresholds, config, clock: _StageClock):
         """Candidates of the contrast statistic over the frame (`atr_ros.core.contrast_search`):
         per class, each range band's tiles searched together (one background, one screen), the
-        window centres clustered frame-wide, z2 at the kept ones; with their J + K gates, the
-        shaded fits, and (with config.outline_search; else None) the outline candidates, their
-        gates and shaded fits (`contrast_search.outline_found`, one orientation field of the frame
-        for every class).
+        window centres clustered frame-wide, z2 at the kept ones, then (config.rival_fits) each
+        class's fits at the other classes' declared places (`contrast_search.rival_records`);
+        with their J + K gates, the shaded fits, and (with config.outline_search; else None) the
+        outline candidates, their gates and shaded fits (`contrast_search.outline_found`, one
+        orientation field of the frame for every class).
         `prepared`: per tile, its classes (`_tile_prepared`); `thresholds`: (t1, t2) per class."""
         pol = config.polarity_codes
         n_classes = len(self.models)
@@ -243,12 +244,14 @@ class DetectorPipeline:
 
         def search_one_class(cid: int):
             """One class over every band: its records and gates per polarity, its outline
-            candidates' (None without the outline search), and the seconds spent in the first
-            stage, the second metric and the outline search."""
+            candidates' (None without the outline search), the seconds spent in the first
+            stage, the second metric and the outline search, and its search as
+            `contrast_search.rival_records` reads it."""
             t_first = t_second = 0.0
             t0 = time.perf_counter()
             t1, t2 = thresholds[cid]
             members: list[cs.TileClass] = []
+            member_bg: list = []
             parts: dict[int, list] = {p: [] for p in pol}
             expected: dict[int, list] = {p: [] for p in pol}
             for band_tiles in bands.values():
@@ -269,6 +272,7 @@ class DetectorPipeline:
                     parts[p].append(s1)
                     expected[p].append(exp)
                 members.extend(tcs)
+                member_bg.extend([background] * len(tcs))
             out_found, out_gates, out_preps = [], [], []
             for p in pol:
                 s1 = cs.S1.concat(parts[p])
@@ -287,7 +291,8 @@ class DetectorPipeline:
             if edges is not None:
                 outlined = outline_candidates(edges, img, members, cid, t1, config)
                 t_outline = time.perf_counter() - t0
-            return out_found, out_gates, out_preps, t_first, t_second, outlined, t_outline
+            searched = cs.ClassFound(cid, t2, members, member_bg, dict(zip(pol, out_found)), dict(zip(pol, out_gates)))
+            return out_found, out_gates, out_preps, t_first, t_second, outlined, t_outline, searched
 
         run = map
         if self._pool is not None and n_classes > 1:
@@ -299,6 +304,13 @@ class DetectorPipeline:
         found = [recs for r in results for recs in r[0]]
         gates = [gate for r in results for gate in r[1]]
         preps = [prep for r in results for prep in r[2]]
+        if config.rival_fits and n_classes > 1:
+            searched = [r[7] for r in results]
+            for recs, gate, own in run(lambda cid: cs.rival_records(img, searched, cid, config, share),
+                                       range(n_classes)):
+                found.append(recs)
+                gates.append(gate)
+                preps.extend(own)
         cands = np.concatenate(found)
         outlined = None
         if edges is not None:
