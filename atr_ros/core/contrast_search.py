@@ -1493,6 +1493,11 @@ def _evaluate_runs(img: FrameImage, tiles: list[TileClass], background: Backgrou
 #: this many pixels (rows and columns) of where each template puts the place's footprint centre
 #: (`rival_s1`).
 RIVAL_REACH = 3
+#: ... and competes for it only when its z1 there is within this of the declaring candidate's:
+#: a class that fits a place far worse than the one that found it is seldom what is there, and
+#: its record and shaded fit cost the frame (`atr bench`'s frame 45 → 34 ms; on the tuning
+#: frames the same Pd within 0.05 false alarms, ROC areas within 0.02; docs/suite.md).
+RIVAL_FIT_GAP = 0.15
 
 
 def rival_s1(img: FrameImage, tiles: list[TileClass], rows: np.ndarray, cols: np.ndarray, polarity: int,
@@ -1557,13 +1562,15 @@ class ClassFound:
 def rival_records(img: FrameImage, found: list[ClassFound], c: int, config, share: float):
     """Class found[c]'s candidates at the other classes' declared places where it has no
     candidate of that polarity within the class competition's reach (`rival_s1`, one per place:
-    places of two other classes within reach of each other are one), as `records` makes them
+    places of two other classes within reach of each other are one) and whose z1 there is within
+    RIVAL_FIT_GAP of the declaring candidate's, as `records` makes them
     (declared as a record of its own is, without t1: the place passed a class's t1). Returns
     (records, gates, the PreparedClass of each)."""
     me = found[c]
     recs_out, gates_out, preps_out = [np.zeros(0, CANDIDATE_DTYPE)], [np.zeros(0)], []
     for p, own in me.records.items():
         others = [(f.records[p], f.gates[p]) for k, f in enumerate(found) if k != c and p in f.records]
+        fits = np.concatenate([r["z1"][r["declared"] > 0] for r, _ in others] + [np.zeros(0)]).astype(np.float64)
         rows = np.concatenate([r["row"][r["declared"] > 0] for r, _ in others] + [np.zeros(0)]).astype(np.float64)
         cols = np.concatenate([r["col"][r["declared"] > 0] for r, _ in others] + [np.zeros(0)]).astype(np.float64)
         gates = np.concatenate([g[r["declared"] > 0] for r, g in others] + [np.zeros(0)])
@@ -1572,7 +1579,9 @@ def rival_records(img: FrameImage, found: list[ClassFound], c: int, config, shar
         idx = _free_places(rows, cols, gates, own, me.gates[p], config.class_overlap)
         if not len(idx):
             continue
-        s1, _ = rival_s1(img, me.tiles, rows[idx], cols[idx], p)
+        s1, at = rival_s1(img, me.tiles, rows[idx], cols[idx], p)
+        close = s1.z1 >= fits[np.asarray(idx)[at]] - RIVAL_FIT_GAP
+        s1 = S1(*(getattr(s1, f)[close] for f in ("rows", "cols", "tile", "template", "z1", "delta")))
         if not len(s1.rows):
             continue
         expected = np.array([me.backgrounds[int(t)].expected_false_alarms(s1.rows[k:k + 1], s1.cols[k:k + 1],

@@ -65,9 +65,10 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
               "in [0, 1]) reaches this and its class's T1, and enough of its surround lies inside the image", range=(0.0, 1.0)),
     ParamSpec("rival_fits", True, "contrast statistic: at every declared place, each class with no candidate "
               "of that polarity there is fitted too (its templates within 3 pixels of where they put the place), "
-              "whatever its z1, and competes for the place like the classes that found it (a sphere whose dark "
-              "underside and shadow keep its silhouette under T1 while a narrower cylinder's passes is then "
-              "still judged by its shading); false: the classes that passed T1 there alone"),
+              "whatever its T1, and where its z1 there is within 0.15 of the declaring class's it competes for "
+              "the place like the classes that found it (a sphere whose dark underside and shadow keep its "
+              "silhouette under T1 while a narrower cylinder's passes is then still judged by its shading); "
+              "false: the classes that passed T1 there alone"),
     ParamSpec("a", 0.7, "weight a of the first metric in the dual statistic a*z1 + (1-a)*z2 (thesis eq. 2.4)",
               range=(0.0, 1.0)),
     ParamSpec("azimuth_step_deg", 10.0, "azimuth step of the template bank, degrees",
