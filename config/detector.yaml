@@ -16,7 +16,7 @@
     shading_weight: 0.7         # run time; a class's evidence at a contested place: z1 + this x its shaded surface's fit (0: z1 alone)
     outline_search: false       # run time; also find silhouette outlines along the image's edges where the region search has nothing (costs about 1.5x per frame)
     outline_t: 0.75             # run time; an outline candidate is declared at this outline match
-    rival_fits: true            # run time; every class is fitted at every declared place and competes for it, whatever its own z1
+    rival_fits: true            # run time; every class is fitted at every declared place, whatever its T1, and competes for it within 0.15 of the declaring class's z1
     a: 0.7                      # run time; weight of z1 in the dual statistic a*z1 + (1-a)*z2 (eq. 2.4)
     azimuth_step_deg: 10.0      # template bank azimuth step, degrees
     polarity: both              # run time; bright (targets on dark ground), dark, or both

@@ -489,10 +489,14 @@ def evaluate_tiles(img: FrameImage, preps: list[PreparedClass], tile: np.ndarray
     template of tiles with as many), the tiles evaluated together: the same values as one
     `evaluate_at` per tile."""
     idx = tuple(tuple(range(p.count)) if templates is None else tuple(templates[t]) for t, p in enumerate(preps))
-    band = band_tables(preps, idx)
+    return _evaluate_band(img, band_tables(preps, idx), tile, rows, cols)
+
+
+def _evaluate_band(img: FrameImage, band: "BandTables", tile, rows, cols):
+    """`evaluate_tiles` over the tables of its tiles' templates."""
     with_top = band.top_inside.any(axis=1)
     if with_top.any() and not with_top.all():      # tiles with and without top regions: each its own fit
-        A = len(idx[0])
+        A = band.margins.shape[1]
         r, delta = np.zeros((len(rows), A)), np.zeros((len(rows), A))
         for top in (False, True):
             sel = np.flatnonzero(with_top[tile] == top)
@@ -505,14 +509,7 @@ def evaluate_tiles(img: FrameImage, preps: list[PreparedClass], tile: np.ndarray
 def evaluate_each(img: FrameImage, prep: PreparedClass, which: np.ndarray, rows: np.ndarray, cols: np.ndarray):
     """r and Delta ((n,) each) of template which[i] of the class at window centre (rows[i],
     cols[i]): `evaluate_tiles` with every template a tile of its own (`solo_tables`)."""
-    band = solo_tables(prep)
-    which = np.asarray(which, np.int64)
-    with_top = band.top_inside[:, 0] > 0
-    r, delta = np.zeros((len(rows), 1)), np.zeros((len(rows), 1))
-    for top in (False, True):
-        sel = np.flatnonzero(with_top[which] == top)
-        if len(sel):
-            r[sel], delta[sel] = _evaluate_tiles(img, band, which[sel], rows[sel], cols[sel], top)
+    r, delta = _evaluate_band(img, solo_tables(prep), np.asarray(which, np.int64), rows, cols)
     return r[:, 0], delta[:, 0]
 
 
@@ -1570,23 +1567,23 @@ def rival_records(img: FrameImage, found: list[ClassFound], c: int, config, shar
     recs_out, gates_out, preps_out = [np.zeros(0, CANDIDATE_DTYPE)], [np.zeros(0)], []
     for p, own in me.records.items():
         others = [(f.records[p], f.gates[p]) for k, f in enumerate(found) if k != c and p in f.records]
-        fits = np.concatenate([r["z1"][r["declared"] > 0] for r, _ in others] + [np.zeros(0)]).astype(np.float64)
-        rows = np.concatenate([r["row"][r["declared"] > 0] for r, _ in others] + [np.zeros(0)]).astype(np.float64)
-        cols = np.concatenate([r["col"][r["declared"] > 0] for r, _ in others] + [np.zeros(0)]).astype(np.float64)
+        places = np.concatenate([r[r["declared"] > 0] for r, _ in others] + [np.zeros(0, CANDIDATE_DTYPE)])
         gates = np.concatenate([g[r["declared"] > 0] for r, g in others] + [np.zeros(0)])
-        if not len(rows):
+        if not len(places):
             continue
-        idx = _free_places(rows, cols, gates, own, me.gates[p], config.class_overlap)
+        rows, cols = places["row"].astype(np.float64), places["col"].astype(np.float64)
+        idx = np.array(_free_places(rows, cols, gates, own, me.gates[p], config.class_overlap), np.int64)
         if not len(idx):
             continue
         s1, at = rival_s1(img, me.tiles, rows[idx], cols[idx], p)
-        close = s1.z1 >= fits[np.asarray(idx)[at]] - RIVAL_FIT_GAP
+        close = s1.z1 >= places["z1"][idx[at]].astype(np.float64) - RIVAL_FIT_GAP
         s1 = S1(*(getattr(s1, f)[close] for f in ("rows", "cols", "tile", "template", "z1", "delta")))
         if not len(s1.rows):
             continue
-        expected = np.array([me.backgrounds[int(t)].expected_false_alarms(s1.rows[k:k + 1], s1.cols[k:k + 1],
-                                                                          s1.delta[k:k + 1], p)[0]
-                             for k, t in enumerate(s1.tile)])
+        expected = np.zeros(len(s1.rows))
+        for t in np.unique(s1.tile):        # each tile's band background
+            k = np.flatnonzero(s1.tile == t)
+            expected[k] = me.backgrounds[int(t)].expected_false_alarms(s1.rows[k], s1.cols[k], s1.delta[k], p)
         every = np.arange(len(s1.rows))
         recs, gate = records(img, me.tiles, s1, every, me.class_id, me.t2, p, config, expected, share)
         recs_out.append(recs)
