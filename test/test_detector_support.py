@@ -81,6 +81,40 @@ def match(dets: np.ndarray, truth: list[tuple[int, float, float]], gate: float) 
 
 # --- messages -------------------------------------------------------------------------------
 
+def named_at_nadir(params: dict, azimuths) -> dict[str, int]:
+    """Two spheres and two slightly smaller upright cylinders at nadir (the simulator's renderer,
+    suite_targets.yaml's classes), lit by a 60 degree sun from each of `azimuths`: per class, how
+    many of its targets the pipeline with these params-file values declares with their class."""
+    from atr_ros.nodes.detector_step import step_from_params_file_values
+    from atr_ros.sim.frames import Simulator
+    from atr_ros.sim.render import Lighting, sun_vector
+    from atr_ros.sim.scenario import scenario_from_dict
+
+    targets = str(REPO / "config" / "suite_targets.yaml")
+    classes = [{"name": "box", "shape": "box", "size": [2.0, 2.0, 1.0]},
+               {"name": "sphere", "shape": "sphere", "radius": 0.8},
+               {"name": "cylinder", "shape": "cylinder", "radius": 0.7, "height": 1.2}]
+    placed = [("sphere", (-4.0, 0.0)), ("cylinder", (4.0, 0.0)), ("sphere", (0.0, 5.0)), ("cylinder", (0.0, -5.0))]
+    doc = {"frames": 1, "ground": {"material": "grass", "albedo": 0.25, "variation": 0.0}, "classes": classes,
+           "targets": [{"class": c, "position": list(p), "albedo": 0.8} for c, p in placed],
+           "trees": [], "runways": [], "uavs": [{"trajectory": {"type": "straight", "start": [0, 0], "altitude": 30}}]}
+    sim = Simulator(scenario_from_dict(doc, source="test.yaml"), seed=0)
+    camera = PinholeCamera.from_fov(640, 480, 60.0)
+    pose = CameraPose.looking_down([0.0, 0.0, 38.0], 90.0, 0.0)
+    where = project_world(camera, pose, np.array([[x, y, 0.0] for _, (x, y) in placed]))[0]
+    pipe = step_from_params_file_values(params, "test.yaml", targets, warn=lambda text: None).pipeline
+    right = {"sphere": 0, "cylinder": 0}
+    for azimuth in azimuths:
+        light = Lighting(sun=sun_vector(azimuth, 60.0), intensity=0.7, ambient=0.25, shadows=True)
+        image = np.round(np.clip(sim.renderer.render(camera, pose, light).radiance, 0, 1) * 255) / 255
+        found = pipe.process(image.astype(np.float32), camera, pose)
+        found = found[found["declared"] == 1]
+        for (name, _), (u, v) in zip(placed, where):
+            here = found[np.hypot(found["u"] - u, found["v"] - v) <= 4]
+            right[name] += int(len(here) > 0 and pipe.models[int(here["class_id"][0])].name == name)
+    return right
+
+
 def frame_messages(gray, camera, pose, stamp_ns: int, encoding: str = "mono8", world="map"):
     """(camera_info, pose, image) messages of one frame, all stamped `stamp_ns`."""
     from atr_ros.interfaces.convert import array_to_image, camera_pose_to_pose, camera_to_camera_info, make_header

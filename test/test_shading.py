@@ -258,39 +258,9 @@ def test_rendered_spheres_seen_from_above_are_named_by_their_shading():
     upright cylinders at nadir under a 60 degree sun from four azimuths. The silhouette fit alone
     names the spheres cylinders (the dark limb leaves a smaller bright disk); with the shaded fit
     the spheres' shading names most of them, and no cylinder is lost."""
-    from atr_ros.core.camera import project_world
-    from atr_ros.nodes.detector_step import step_from_params_file_values
-    from atr_ros.sim.frames import Simulator
-    from atr_ros.sim.render import Lighting, sun_vector
-    from atr_ros.sim.scenario import scenario_from_dict
-    from test_detector_support import REPO
+    from test_detector_support import named_at_nadir
 
-    targets = str(REPO / "config" / "suite_targets.yaml")
-    classes = [{"name": "box", "shape": "box", "size": [2.0, 2.0, 1.0]},
-               {"name": "sphere", "shape": "sphere", "radius": 0.8},
-               {"name": "cylinder", "shape": "cylinder", "radius": 0.7, "height": 1.2}]
-    placed = [("sphere", (-4.0, 0.0)), ("cylinder", (4.0, 0.0)), ("sphere", (0.0, 5.0)), ("cylinder", (0.0, -5.0))]
-    doc = {"frames": 1, "ground": {"material": "grass", "albedo": 0.25, "variation": 0.0}, "classes": classes,
-           "targets": [{"class": c, "position": list(p), "albedo": 0.8} for c, p in placed],
-           "trees": [], "runways": [], "uavs": [{"trajectory": {"type": "straight", "start": [0, 0], "altitude": 30}}]}
-    sim = Simulator(scenario_from_dict(doc, source="test.yaml"), seed=0)
-    camera = PinholeCamera.from_fov(640, 480, 60.0)
-    pose = CameraPose.looking_down([0.0, 0.0, 38.0], 90.0, 0.0)
-    where = project_world(camera, pose, np.array([[x, y, 0.0] for _, (x, y) in placed]))[0]
-    named = {}
-    for weight in (0.0, 0.2):
-        pipe = step_from_params_file_values({"shading_weight": weight}, "test.yaml", targets,
-                                            warn=lambda text: None).pipeline
-        right = {"sphere": 0, "cylinder": 0}
-        for azimuth in (0.0, 90.0, 200.0, 300.0):
-            light = Lighting(sun=sun_vector(azimuth, 60.0), intensity=0.7, ambient=0.25, shadows=True)
-            image = np.round(np.clip(sim.renderer.render(camera, pose, light).radiance, 0, 1) * 255) / 255
-            found = pipe.process(image.astype(np.float32), camera, pose)
-            found = found[found["declared"] == 1]
-            for (name, _), (u, v) in zip(placed, where):
-                here = found[np.hypot(found["u"] - u, found["v"] - v) <= 4]
-                right[name] += int(len(here) > 0 and pipe.models[int(here["class_id"][0])].name == name)
-        named[weight] = right
+    named = {weight: named_at_nadir({"shading_weight": weight}, (0.0, 90.0, 200.0, 300.0)) for weight in (0.0, 0.2)}
     assert named[0.2]["cylinder"] == named[0.0]["cylinder"] == 8
     assert named[0.2]["sphere"] >= 4 and named[0.2]["sphere"] > named[0.0]["sphere"]
 
