@@ -355,6 +355,41 @@ def _trimmed_by_least_squares(X, model, anchor, margin, row, col, trim):
     return fit(use)[0]
 
 
+def test_the_fits_inside_the_image_are_least_squares_fits_at_every_centre_of_the_reach():
+    """The compiled fits of the windows within the reach (every window inside the image: sums
+    and right-hand sides read from the frame, one eigen-decomposition of the template's normal
+    equations) give each window's R^2 of plain least squares, and the border path's fits
+    (normal equations window by window, from the integral images) agree where it is asked for
+    windows inside the image; the best and its offset follow."""
+    size, radius, margin, reach = 25, 10.4, 6, 2
+    yy, xx = np.mgrid[:size, :size] - (size - 1) / 2
+    sphere = (yy ** 2 + xx ** 2 <= radius ** 2).astype(np.float64)
+    nz = np.sqrt(np.clip(1 - (yy ** 2 + xx ** 2) / radius ** 2, 0, 1))
+    normals = (np.stack([xx / radius, yy / radius, nz], -1) * sphere[..., None]).astype(np.float32)
+    model = contrast.shaded_model(sphere, normals, margin)
+    k, H, W = model.shape
+    rng = np.random.default_rng(5)
+    rr, cc = np.mgrid[:120, :120]
+    X = 0.4 + 0.3 * ((rr - 61) ** 2 + (cc - 59) ** 2 <= radius ** 2) * (0.6 + 0.4 * (cc - 59) / radius)
+    X = np.round((ndimage.gaussian_filter(X, 1.0) + rng.normal(0, 0.02, X.shape)) * 255).astype(np.uint8)
+    row, col = 60, 60
+    r0, c0 = row - 12 - margin - reach, col - 12 - margin - reach
+    got = contrast._inside_r_squared(X, r0, c0, H, W, reach, model.A, model.col_mean, *model.eigen,
+                                     contrast.FLAT_VARIANCE)
+    A = model.A.T
+    for o in range((2 * reach + 1) ** 2):
+        dr, dc = divmod(o, 2 * reach + 1)
+        x = X[r0 + dr:r0 + dr + H, c0 + dc:c0 + dc + W].ravel().astype(np.float64)
+        D, y = A - A.mean(axis=0), x - x.mean()
+        coef = np.linalg.lstsq(D, y, rcond=None)[0]
+        assert got[o] == pytest.approx(1.0 - np.sum((y - D @ coef) ** 2) / np.sum(y ** 2), abs=1e-9)
+    best, offset = contrast._shaded_fits_inside(X, model, (12, 12), margin, row, col, reach)
+    assert (best, offset) == (float(got.max()), (int(np.argmax(got)) // 5 - reach, int(np.argmax(got)) % 5 - reach))
+    border, border_offset = contrast._shaded_fits_at_border(X, model, (12, 12), margin, row, col, reach)
+    assert border == pytest.approx(best, abs=1e-12) and border_offset == offset
+    assert offset == (1, -1)            # the disk lies at (61, 59)
+
+
 @pytest.mark.parametrize("row, col", [(60, 60), (14, 60), (60, 108), (8, 8)])
 @pytest.mark.parametrize("quantised", [False, True])
 def test_the_trimmed_fit_is_two_least_squares_passes(row, col, quantised):

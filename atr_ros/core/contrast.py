@@ -430,6 +430,17 @@ class ShadedModel:
         self.G = self.products - n * (self.col_mean[:, None] * self.col_mean)
         self.empty = not regs[0].any()
         self._integrals = None
+        self._eigen = None
+
+    @property
+    def eigen(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The whole window's centred normal equations G decomposed (eigenvalues, eigenvectors
+        as columns) and the eigen-directions kept (above COLLINEAR_CUT of the largest:
+        `_explained`), made on first use."""
+        if self._eigen is None:
+            w, V = np.linalg.eigh(self.G)
+            self._eigen = (w, np.ascontiguousarray(V), w > COLLINEAR_CUT * max(w[-1], 1e-300))
+        return self._eigen
 
     @property
     def by_pixel(self) -> np.ndarray:
@@ -507,23 +518,12 @@ def shaded_model(mask: np.ndarray, normals: np.ndarray, margin: int) -> ShadedMo
     return ShadedModel(_regressors(mask, normals, margin))
 
 
-def _r_squared(G: np.ndarray, b: np.ndarray, totals: np.ndarray, n) -> np.ndarray:
-    """R^2 = b' G^+ b / total of fits whose centred normal equations are G ((k, k), or one per
-    fit (..., k, k)) and right-hand sides b (..., k); eigen-directions under COLLINEAR_CUT of G's
-    largest (collinear regressors) are left out; 0 for a flat window (total <= FLAT_VARIANCE n)."""
-    w, V = np.linalg.eigh(G)
-    keep = w > COLLINEAR_CUT * np.maximum(w[..., -1:], 1e-300)
-    proj = (np.swapaxes(V, -1, -2) @ b[..., None])[..., 0]
-    explained = np.sum(np.where(keep, proj * proj / np.where(keep, w, 1.0), 0.0), axis=-1)
-    flat = totals <= FLAT_VARIANCE * n
-    return np.where(flat, 0.0, np.clip(explained / np.where(flat, 1.0, totals), 0.0, 1.0))
-
-
 def _shaded_fits_inside(X, model: ShadedModel, anchor, margin, row, col, reach):
     """`shaded_fit`'s best R^2 over the centres within `reach` of (row, col) and that centre's
     offset (`_best_centre`), where every such window lies inside the image (else None): the
-    regressors and their normal equations are the same at every centre, so only the window's
-    sums and the regressors' correlations with it change, all from one patch."""
+    regressors and their normal equations are the same at every centre (one eigen-decomposition,
+    `ShadedModel.eigen`), so only the window's sums and the regressors' correlations with it
+    change, all read from the frame in one compiled pass (`_inside_r_squared`)."""
     M, N = X.shape
     k, H, W = model.shape
     r0, c0 = row - anchor[0] - margin - reach, col - anchor[1] - margin - reach
@@ -531,13 +531,91 @@ def _shaded_fits_inside(X, model: ShadedModel, anchor, margin, row, col, reach):
         return None
     if model.empty:
         return 0.0, (0, 0)
-    patch = X[r0:r0 + H + 2 * reach, c0:c0 + W + 2 * reach].astype(np.float64)
-    x = np.lib.stride_tricks.sliding_window_view(patch, (H, W)).reshape(-1, H * W)
-    n = H * W
-    sums = x.sum(axis=1)
-    means = sums / n
-    b = x @ model.A.T - n * means[:, None] * model.col_mean
-    return _best_centre(_r_squared(model.G, b, np.square(x).sum(axis=1) - sums * means, n), np.arange(len(x)), reach)
+    w, V, keep = model.eigen
+    r2 = _inside_r_squared(X, int(r0), int(c0), H, W, int(reach), model.A, model.col_mean, w, V, keep, FLAT_VARIANCE)
+    return _best_centre(r2, np.arange(len(r2)), reach)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _inside_r_squared(X, r0, c0, H, W, reach, A, col_mean, w, V, keep, flat_variance):
+    """R^2 (`_explained` / total, clipped to [0, 1]; 0 for a flat window: total <=
+    flat_variance n) of the windows of top-left (r0 + dr, c0 + dc), dr and dc in
+    [0, 2 reach], row-major, all inside X, against the regressors A ((k, H*W)) whose centred
+    normal equations have eigenvalues w and eigenvectors V (columns), `keep` those above the
+    collinear cut."""
+    k = A.shape[0]
+    side = 2 * reach + 1
+    n = float(H * W)
+    patch = np.empty((H + 2 * reach, W + 2 * reach))
+    for i in range(H + 2 * reach):
+        for j in range(W + 2 * reach):
+            patch[i, j] = X[r0 + i, c0 + j]
+    s, q, b = _window_moments(patch, A, H, W, side)
+    out = np.empty(side * side)
+    bo = np.empty(k)
+    for o in range(side * side):
+        dr, dc = o // side, o % side
+        mean = s[dr, dc] / n
+        total = q[dr, dc] - s[dr, dc] * mean
+        if total <= flat_variance * n:
+            out[o] = 0.0
+            continue
+        for t in range(k):
+            bo[t] = b[t, dr, dc] - n * mean * col_mean[t]
+        out[o] = _explained(w, V, keep, bo) / total
+        out[o] = min(max(out[o], 0.0), 1.0)
+    return out
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _window_moments(patch, A, H, W, side):
+    """Per window of top-left (dr, dc) of `patch` (dr, dc in [0, side)): the sum of its pixels,
+    of their squares (from the patch's integral images), and each regressor's correlation with
+    them (A: (k, H*W)). The correlations accumulate side by side, pixel by pixel of the
+    template: independent additions, and a regressor's zeros (each is zero on the surround or
+    inside, or away from the outline) skipped."""
+    k = A.shape[0]
+    PH, PW = patch.shape
+    I1 = np.zeros((PH + 1, PW + 1))
+    I2 = np.zeros((PH + 1, PW + 1))
+    for i in range(PH):
+        for j in range(PW):
+            v = patch[i, j]
+            I1[i + 1, j + 1] = I1[i, j + 1] + I1[i + 1, j] - I1[i, j] + v
+            I2[i + 1, j + 1] = I2[i, j + 1] + I2[i + 1, j] - I2[i, j] + v * v
+    s = np.empty((side, side))
+    q = np.empty((side, side))
+    for dr in range(side):
+        for dc in range(side):
+            s[dr, dc] = I1[dr + H, dc + W] - I1[dr, dc + W] - I1[dr + H, dc] + I1[dr, dc]
+            q[dr, dc] = I2[dr + H, dc + W] - I2[dr, dc + W] - I2[dr + H, dc] + I2[dr, dc]
+    b = np.zeros((k, side, side))
+    for i in range(H):
+        for j in range(W):
+            p = i * W + j
+            for t in range(k):
+                a = A[t, p]
+                if a != 0.0:
+                    for dr in range(side):
+                        for dc in range(side):
+                            b[t, dr, dc] += a * patch[i + dr, j + dc]
+    return s, q, b
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _explained(w, V, keep, b):
+    """b' G^+ b of centred normal equations G = V diag(w) V' and right-hand side b over the
+    kept eigen-directions: those above COLLINEAR_CUT of the largest eigenvalue, so collinear
+    regressors (a flat top, where T n_z = T) drop out. R^2 is this over the window's total sum
+    of squares."""
+    explained = 0.0
+    for e in range(len(w)):
+        if keep[e]:
+            proj = 0.0
+            for t in range(len(b)):
+                proj += V[t, e] * b[t]
+            explained += proj * proj / w[e]
+    return explained
 
 
 def _best_centre(r2: np.ndarray, index: np.ndarray, reach: int) -> tuple[float, tuple[int, int]]:
@@ -550,7 +628,9 @@ def _best_centre(r2: np.ndarray, index: np.ndarray, reach: int) -> tuple[float, 
 
 def _shaded_fits_at_border(X, model: ShadedModel, anchor, margin, row, col, reach) -> tuple[float, tuple[int, int]]:
     """`_shaded_fits_inside` where some of the windows reach past the image: each centre's fit
-    on its own pixels inside the image, their normal equations stacked."""
+    on its own pixels inside the image (a rectangle of the window), its normal equations from
+    the template's integral images (`ShadedModel.integrals`), in one compiled pass
+    (`_border_r_squared`)."""
     M, N = X.shape
     _, H, W = model.shape
     r0, c0 = row - anchor[0] - margin - reach, col - anchor[1] - margin - reach
@@ -558,26 +638,55 @@ def _shaded_fits_at_border(X, model: ShadedModel, anchor, margin, row, col, reac
     patch = np.zeros((PH, PW))
     a0, b0, a1, b1 = max(r0, 0), max(c0, 0), min(r0 + PH, M), min(c0 + PW, N)
     if a1 > a0 and b1 > b0:
-        patch[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = X[a0:a1, b0:b1]
-    x = np.lib.stride_tricks.sliding_window_view(patch, (H, W)).reshape(-1, H * W)     # zero where unseen
-    # the pixels each window sees are a rectangle of it: rows [lo_r, hi_r), columns [lo_c, hi_c)
-    dr, dc = np.divmod(np.arange((2 * reach + 1) ** 2), 2 * reach + 1)
-    lo_r, hi_r = np.clip(a0 - r0 - dr, 0, H), np.clip(a1 - r0 - dr, 0, H)
-    lo_c, hi_c = np.clip(b0 - c0 - dc, 0, W), np.clip(b1 - c0 - dc, 0, W)
-    hi_r, hi_c = np.maximum(hi_r, lo_r), np.maximum(hi_c, lo_c)
-    n = ((hi_r - lo_r) * (hi_c - lo_c)).astype(np.float64)
-    col = _rect_sums(model.integrals[0], lo_r, hi_r, lo_c, hi_c).T    # each regressor's sum over the seen pixels
-    ok = (n > 0) & (col[:, 0] > 0)                      # some of the window and of the silhouette seen
+        patch[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = X[a0:a1, b0:b1]       # zero where unseen
+    regs, pairs, index = model.integrals
+    r2, ok = _border_r_squared(patch, model.A, H, W, 2 * reach + 1, a0 - r0, a1 - r0, b0 - c0, b1 - c0, regs, pairs,
+                               index, COLLINEAR_CUT, FLAT_VARIANCE)
     if not ok.any():
         return 0.0, (0, 0)
-    index = np.flatnonzero(ok)
-    x, n, col = x[ok], n[ok], col[ok]
-    sums = x.sum(axis=1)
-    # each window's normal equations from the regressors' pairwise products over what it sees
-    products = np.moveaxis(model.rect_products(lo_r[ok], hi_r[ok], lo_c[ok], hi_c[ok]), -1, 0)
-    G = products - col[:, :, None] * col[:, None, :] / n[:, None, None]
-    b = x @ model.A.T - col * (sums / n)[:, None]
-    return _best_centre(_r_squared(G, b, np.square(x).sum(axis=1) - sums * sums / n, n), index, reach)
+    at = np.flatnonzero(ok)
+    return _best_centre(r2[at], at, reach)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _border_r_squared(patch, A, H, W, side, p0, p1, q0, q1, regs, pairs, index, cut, flat_variance):
+    """R^2 of each window of top-left (dr, dc) of the zero-filled patch whose rows [p0, p1) and
+    columns [q0, q1) the image covers, on the pixels it sees, and whether it sees some of the
+    window and of the silhouette: each window's normal equations from the regressors' sums and
+    pairwise products over the rectangle it sees (`regs`, `pairs`, `index`: ShadedModel.integrals)."""
+    k = A.shape[0]
+    s, q, b = _window_moments(patch, A, H, W, side)
+    out = np.zeros(side * side)
+    ok = np.zeros(side * side, np.bool_)
+    col = np.empty(k)
+    G = np.empty((k, k))
+    bo = np.empty(k)
+    for o in range(side * side):
+        dr, dc = o // side, o % side
+        lo_r, hi_r = min(max(p0 - dr, 0), H), min(max(p1 - dr, 0), H)
+        lo_c, hi_c = min(max(q0 - dc, 0), W), min(max(q1 - dc, 0), W)
+        hi_r, hi_c = max(hi_r, lo_r), max(hi_c, lo_c)
+        n = float((hi_r - lo_r) * (hi_c - lo_c))
+        for t in range(k):
+            col[t] = regs[t, hi_r, hi_c] - regs[t, lo_r, hi_c] - regs[t, hi_r, lo_c] + regs[t, lo_r, lo_c]
+        if not (n > 0 and col[0] > 0):
+            continue
+        ok[o] = True
+        for t in range(k):
+            for u in range(k):
+                m = index[t, u]
+                G[t, u] = (pairs[m, hi_r, hi_c] - pairs[m, lo_r, hi_c] - pairs[m, hi_r, lo_c] + pairs[m, lo_r, lo_c]
+                           - col[t] * col[u] / n)
+        mean = s[dr, dc] / n
+        total = q[dr, dc] - s[dr, dc] * s[dr, dc] / n
+        if total <= flat_variance * n:
+            continue
+        for t in range(k):
+            bo[t] = b[t, dr, dc] - col[t] * mean
+        w, V = np.linalg.eigh(G)
+        keep = w > cut * max(w[k - 1], 1e-300)
+        out[o] = min(max(_explained(w, V, keep, bo) / total, 0.0), 1.0)
+    return out, ok
 
 
 def _rect_sums(I: np.ndarray, lo_r, hi_r, lo_c, hi_c) -> np.ndarray:
@@ -609,7 +718,7 @@ def _trimmed_fit(X, model: ShadedModel, anchor, margin, row, col, trim: float) -
 def _trimmed_r_squared(X, P, sums, products, H, W, r0, c0, trim, flat_variance):
     """`_trimmed_fit` on the window of top-left (r0, c0), the regressors P ((H*W, k), a pixel's
     k values side by side) and their sums (k) and pairwise products' sums ((k, k)) over the
-    window's pixels inside the image: R^2 as `_r_squared` gives it (the same rank cut of collinear
+    window's pixels inside the image: R^2 as `_explained` gives it (the same rank cut of collinear
     regressors and flatness test), after the second pass. Each pass's normal equations come from
     the used pixels' sums (the second's: the first's less the pixels left out), so a pixel costs a
     few products, not a pass of k^2 per round."""
