@@ -521,6 +521,48 @@ def test_second_metric_sees_a_stripe_through_the_surround_and_a_half_filled_disk
     assert contrast.second_metric(inside_full, clean, dark=False, seen=0.4) == pytest.approx(0.4 + 0.5 * 0.6)
 
 
+def _z2_by_numpy(inside, surround, dark, seen):
+    """z2 spelt out with numpy: the split at the midpoint of the inside's mean and the surround's
+    median, the pixels compared with it as numpy compares a float32 array with a Python float."""
+    if inside.size == 0:
+        q = 0.0
+    elif surround.size == 0:
+        q = 1.0
+    else:
+        mu_in, background = float(inside.mean(dtype=np.float64)), float(np.median(surround))
+        mid = 0.5 * (mu_in + background)
+        if dark:
+            clean, filled = np.mean(surround > mid), np.mean(inside <= mid)
+        else:
+            clean, filled = np.mean(surround < mid), np.mean(inside >= mid)
+        q = 0.0 if (mu_in <= background) != dark else float(min(clean, filled))
+    return seen * q + 0.5 * (1.0 - seen)
+
+
+@pytest.mark.parametrize("dark", [False, True])
+def test_a_window_s_second_metric_is_that_of_its_inside_and_surround_pixels(dark):
+    """window_second_metric (the window's pixels gathered and judged in one compiled pass) gives
+    the z2 of window_pixels' inside and surround: inside the image and where its border cuts the
+    window, with and without a top region, on values quantised to tenths (many pixels equal to
+    the surround's median), with surrounds of an odd and an even pixel count."""
+    rng = np.random.default_rng(3)
+    X = (np.round(rng.uniform(0.3, 0.6, (60, 70)) * 10) / 10).astype(np.float32)
+    mask = disk_mask(4)
+    X[20:29, 30:39][mask > 0] = 0.9 if not dark else 0.1
+    top = np.zeros_like(mask)
+    top[:5] = mask[:5]
+    centre = (4, 4)
+    for row, col in ((24, 34), (2, 34), (24, 68), (58, 1), (24, 35)):
+        for lit in (None, top):
+            for margin in (3, 4):
+                got = contrast.window_second_metric(X, mask, centre, margin, row, col, dark, lit)
+                inside, surround, seen = contrast.window_pixels(X, mask, centre, margin, row, col, lit)
+                assert got == (_z2_by_numpy(inside, surround, dark, seen), seen)
+    # the contrasting disk is judged clean and filled; a window on plain ground is not
+    assert contrast.window_second_metric(X, mask, centre, 4, 24, 34, dark)[0] == 1.0
+    assert contrast.window_second_metric(X, mask, centre, 4, 45, 12, dark)[0] < 0.8
+
+
 def _enclosure_at(X, mask, row, col, margin=4, dark=False):
     from test_detect_support import window_centre
     anchor = window_centre(*mask.shape)

@@ -303,26 +303,85 @@ def second_metric(inside: np.ndarray, surround: np.ndarray, dark: bool, seen: fl
     """z2 of the module docstring from a candidate's inside and surround pixel values (dark: the
     target is darker than its surround). `seen` is the fraction of the surround inside the image:
     the unseen part counts as undecided (0.5), neither clean nor cluttered."""
-    return seen * _split_quality(inside, surround, dark) + 0.5 * (1.0 - seen)
+    q = _split_quality(np.ascontiguousarray(inside, np.float32).ravel(),
+                       np.ascontiguousarray(surround, np.float32).ravel(), bool(dark))
+    return seen * q + 0.5 * (1.0 - seen)
 
 
-def _split_quality(inside: np.ndarray, surround: np.ndarray, dark: bool) -> float:
+def window_second_metric(X: np.ndarray, mask: np.ndarray, anchor: tuple[int, int], margin: int, row: int,
+                         col: int, dark: bool, top: np.ndarray | None = None) -> tuple[float, float]:
+    """(`second_metric` of one candidate's window, the surround's share inside the image): the
+    window's pixels as `window_pixels` splits them, gathered and judged in one compiled pass."""
+    J, K = mask.shape
+    total = (J + 2 * margin) * (K + 2 * margin) - int(mask.sum())
+    q, seen_pixels = _window_split(X, mask, mask if top is None else top, int(anchor[0]), int(anchor[1]),
+                                   int(margin), int(row), int(col), bool(dark))
+    seen = seen_pixels / total if total else 1.0
+    return seen * q + 0.5 * (1.0 - seen), seen
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _window_split(X, mask, lit, ar, ac, margin, row, col, dark):
+    """`_split_quality` of the window's inside (`lit` > 0: the mask, or its top region) and
+    surround (mask == 0) pixels inside the image, in row-major order, and the surround's pixel
+    count there."""
+    M, N = X.shape
+    J, K = mask.shape
+    r0, c0 = row - ar - margin, col - ac - margin
+    H, W = J + 2 * margin, K + 2 * margin
+    inside = np.empty(H * W, np.float32)
+    surround = np.empty(H * W, np.float32)
+    n_in = n_out = 0
+    for i in range(max(r0, 0), min(r0 + H, M)):
+        u = i - r0 - margin
+        for j in range(max(c0, 0), min(c0 + W, N)):
+            v = j - c0 - margin
+            box = 0 <= u < J and 0 <= v < K
+            x = X[i, j]
+            if box and lit[u, v] > 0:
+                inside[n_in] = x
+                n_in += 1
+            if not (box and mask[u, v] > 0):
+                surround[n_out] = x
+                n_out += 1
+    return _split_quality(inside[:n_in], surround[:n_out], dark), float(n_out)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _split_quality(inside, surround, dark):
+    """min(clean, filled) of float32 pixel values split at the midpoint of the inside's mean and
+    the surround's median (numpy's: the two middle values' float32 mean for an even count), the
+    pixels compared with it in float32 as numpy compares a float32 array with a Python float; 0
+    without the contrast's expected sign."""
     if inside.size == 0:
         return 0.0
     if surround.size == 0:
         return 1.0
-    mu_in = float(inside.mean(dtype=np.float64))
-    background = float(np.median(surround))
-    mid = 0.5 * (mu_in + background)
-    if dark:
-        clean = np.count_nonzero(surround > mid) / surround.size
-        filled = np.count_nonzero(inside <= mid) / inside.size
+    s = 0.0
+    for k in range(inside.size):
+        s += np.float64(inside[k])
+    mu_in = s / inside.size
+    n = surround.size
+    ordered = np.partition(surround, n // 2)
+    if n % 2:
+        background = np.float64(ordered[n // 2])
     else:
-        clean = np.count_nonzero(surround < mid) / surround.size
-        filled = np.count_nonzero(inside >= mid) / inside.size
+        background = np.float64((ordered[:n // 2].max() + ordered[n // 2]) / np.float32(2.0))
+    mid = np.float32(0.5 * (mu_in + background))
+    clean = filled = 0
+    if dark:
+        for k in range(surround.size):
+            clean += surround[k] > mid
+        for k in range(inside.size):
+            filled += inside[k] <= mid
+    else:
+        for k in range(surround.size):
+            clean += surround[k] < mid
+        for k in range(inside.size):
+            filled += inside[k] >= mid
     if (mu_in <= background) != dark:      # no contrast of the expected sign: nothing separates
         return 0.0
-    return float(min(clean, filled))
+    return min(clean / surround.size, filled / inside.size)
 
 
 #: How far (pixels, along rows and columns) `shaded_fit` lets a class's shaded surface settle

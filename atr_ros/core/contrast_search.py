@@ -1642,8 +1642,7 @@ def records(img: FrameImage, tiles: list[TileClass], s1: S1, keep: np.ndarray, c
         top = _top_mask(prep, a) if prep.layout.full.top_inside[a] > 0 else None
         anchor, margin = tuple(int(v) for v in prep.centres[a]), int(prep.margins[a])
         row, col = int(s1.rows[i]), int(s1.cols[i])
-        inside, surround, frac = contrast.window_pixels(img.X, prep.masks[a], anchor, margin, row, col, top)
-        z2 = contrast.second_metric(inside, surround, dark=polarity == 1, seen=frac)
+        z2, frac = contrast.window_second_metric(img.X, prep.masks[a], anchor, margin, row, col, polarity == 1, top)
         z1 = float(s1.z1[i])
         e = float(expected[j])
         rec = out[j]
