@@ -558,6 +558,8 @@ def test_a_window_s_second_metric_is_that_of_its_inside_and_surround_pixels(dark
                 got = contrast.window_second_metric(X, mask, centre, margin, row, col, dark, lit)
                 inside, surround, seen = contrast.window_pixels(X, mask, centre, margin, row, col, lit)
                 assert got == (_z2_by_numpy(inside, surround, dark, seen), seen)
+                wide = inside.astype(np.float64) + 1e-9, surround.astype(np.float64)      # float64 values stay float64
+                assert contrast.second_metric(*wide, dark, seen) == _z2_by_numpy(*wide, dark, seen)
     # the contrasting disk is judged clean and filled; a window on plain ground is not
     assert contrast.window_second_metric(X, mask, centre, 4, 24, 34, dark)[0] == 1.0
     assert contrast.window_second_metric(X, mask, centre, 4, 45, 12, dark)[0] < 0.8

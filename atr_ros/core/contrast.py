@@ -303,8 +303,10 @@ def second_metric(inside: np.ndarray, surround: np.ndarray, dark: bool, seen: fl
     """z2 of the module docstring from a candidate's inside and surround pixel values (dark: the
     target is darker than its surround). `seen` is the fraction of the surround inside the image:
     the unseen part counts as undecided (0.5), neither clean nor cluttered."""
-    q = _split_quality(np.ascontiguousarray(inside, np.float32).ravel(),
-                       np.ascontiguousarray(surround, np.float32).ravel(), bool(dark))
+    inside, surround = np.ravel(inside), np.ravel(surround)
+    if inside.dtype != np.float32 or surround.dtype != np.float32:
+        inside, surround = inside.astype(np.float64), surround.astype(np.float64)
+    q = _split_quality(np.ascontiguousarray(inside), np.ascontiguousarray(surround), bool(dark))
     return seen * q + 0.5 * (1.0 - seen)
 
 
@@ -349,10 +351,10 @@ def _window_split(X, mask, lit, ar, ac, margin, row, col, dark):
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _split_quality(inside, surround, dark):
-    """min(clean, filled) of float32 pixel values split at the midpoint of the inside's mean and
-    the surround's median (numpy's: the two middle values' float32 mean for an even count), the
-    pixels compared with it in float32 as numpy compares a float32 array with a Python float; 0
-    without the contrast's expected sign."""
+    """min(clean, filled) of pixel values (float32, or float64) split at the midpoint of the
+    inside's mean and the surround's median (numpy's: the mean of the two middle values in the
+    pixels' type for an even count), the pixels compared with it in their type, as numpy
+    compares an array with a Python float; 0 without the contrast's expected sign."""
     if inside.size == 0:
         return 0.0
     if surround.size == 0:
@@ -363,11 +365,12 @@ def _split_quality(inside, surround, dark):
     mu_in = s / inside.size
     n = surround.size
     ordered = np.partition(surround, n // 2)
+    half = np.full(1, 0.5).astype(surround.dtype)[0]
     if n % 2:
         background = np.float64(ordered[n // 2])
     else:
-        background = np.float64((ordered[:n // 2].max() + ordered[n // 2]) / np.float32(2.0))
-    mid = np.float32(0.5 * (mu_in + background))
+        background = np.float64((ordered[:n // 2].max() + ordered[n // 2]) * half)
+    mid = np.full(1, 0.5 * (mu_in + background)).astype(surround.dtype)[0]
     clean = filled = 0
     if dark:
         for k in range(surround.size):
