@@ -599,6 +599,12 @@ def _shaded_fits_inside(X, model: ShadedModel, anchor, margin, row, col, reach):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
+def box_sum(I, a0, a1, b0, b1):
+    """The sum over rows [a0, a1), columns [b0, b1) of the map whose integral image is I."""
+    return I[a1, b1] - I[a0, b1] - I[a1, b0] + I[a0, b0]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _inside_r_squared(X, r0, c0, H, W, reach, A, col_mean, w, V, keep, flat_variance):
     """R^2 (`_explained` / total, clipped to [0, 1]; 0 for a flat window: total <=
     flat_variance n) of the windows of top-left (r0 + dr, c0 + dc), dr and dc in
@@ -624,8 +630,7 @@ def _inside_r_squared(X, r0, c0, H, W, reach, A, col_mean, w, V, keep, flat_vari
             continue
         for t in range(k):
             bo[t] = b[t, dr, dc] - n * mean * col_mean[t]
-        out[o] = _explained(w, V, keep, bo) / total
-        out[o] = min(max(out[o], 0.0), 1.0)
+        out[o] = min(max(_explained(w, V, keep, bo) / total, 0.0), 1.0)
     return out
 
 
@@ -649,8 +654,8 @@ def _window_moments(patch, A, H, W, side):
     q = np.empty((side, side))
     for dr in range(side):
         for dc in range(side):
-            s[dr, dc] = I1[dr + H, dc + W] - I1[dr, dc + W] - I1[dr + H, dc] + I1[dr, dc]
-            q[dr, dc] = I2[dr + H, dc + W] - I2[dr, dc + W] - I2[dr + H, dc] + I2[dr, dc]
+            s[dr, dc] = box_sum(I1, dr, dr + H, dc, dc + W)
+            q[dr, dc] = box_sum(I2, dr, dr + H, dc, dc + W)
     b = np.zeros((k, side, side))
     for i in range(H):
         for j in range(W):
@@ -730,15 +735,13 @@ def _border_r_squared(patch, A, H, W, side, p0, p1, q0, q1, regs, pairs, index, 
         hi_r, hi_c = max(hi_r, lo_r), max(hi_c, lo_c)
         n = float((hi_r - lo_r) * (hi_c - lo_c))
         for t in range(k):
-            col[t] = regs[t, hi_r, hi_c] - regs[t, lo_r, hi_c] - regs[t, hi_r, lo_c] + regs[t, lo_r, lo_c]
+            col[t] = box_sum(regs[t], lo_r, hi_r, lo_c, hi_c)
         if not (n > 0 and col[0] > 0):
             continue
         ok[o] = True
         for t in range(k):
             for u in range(k):
-                m = index[t, u]
-                G[t, u] = (pairs[m, hi_r, hi_c] - pairs[m, lo_r, hi_c] - pairs[m, hi_r, lo_c] + pairs[m, lo_r, lo_c]
-                           - col[t] * col[u] / n)
+                G[t, u] = box_sum(pairs[index[t, u]], lo_r, hi_r, lo_c, hi_c) - col[t] * col[u] / n
         mean = s[dr, dc] / n
         total = q[dr, dc] - s[dr, dc] * s[dr, dc] / n
         if total <= flat_variance * n:

@@ -235,11 +235,6 @@ def grid_fits(img: FrameImage, mask_shape, anchor, margin: int, inside: float, m
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _box(I, a0, a1, b0, b1):
-    return I[a1, b1] - I[a0, b1] - I[a1, b0] + I[a0, b0]
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _span(n, lo, size):
     """Elements of [lo, lo + size) inside [0, n)."""
     return min(max(lo + size, 0), n) - min(max(lo, 0), n)
@@ -251,7 +246,7 @@ def _mask_inside(Im, M, N, J, K, ar, ac, row, col):
     frame for the window centred at (row, col): exact, O(1)."""
     lo_r, hi_r = min(max(ar - row, 0), J), min(max(M + ar - row, 0), J)
     lo_c, hi_c = min(max(ac - col, 0), K), min(max(N + ac - col, 0), K)
-    return _box(Im, lo_r, max(hi_r, lo_r), lo_c, max(hi_c, lo_c))
+    return contrast.box_sum(Im, lo_r, max(hi_r, lo_r), lo_c, max(hi_c, lo_c))
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -267,8 +262,8 @@ def _grid_fits(I1, I2, pad, M, N, r0, c0, step, s_step, J, K, ar, ac, m, inside,
         for j in range(r.shape[1]):
             col = c0 + j * step
             left = col - (ac + m)
-            s_w = _box(I1, top + pad, top + h + pad, left + pad, left + w + pad)
-            q_w = _box(I2, top + pad, top + h + pad, left + pad, left + w + pad)
+            s_w = contrast.box_sum(I1, top + pad, top + h + pad, left + pad, left + w + pad)
+            q_w = contrast.box_sum(I2, top + pad, top + h + pad, left + pad, left + w + pad)
             n_w = rows_in * float(_span(N, left, w))
             n_in = inside
             if row_cut or col - ac < 0 or col - ac + K > N:
@@ -451,8 +446,8 @@ def _fits_at(I1, I2, pad, M, N, rows, cols, tile, margins, shapes, centres, insi
 def _window_sums(I1, I2, pad, M, N, top, left, h, w):
     """The sums of X and X^2 over the h x w window at (top, left) (frame pixels; the integral
     images of the frame padded by `pad`) and its pixels inside the M x N frame."""
-    s_w = _box(I1, top + pad, top + h + pad, left + pad, left + w + pad)
-    q_w = _box(I2, top + pad, top + h + pad, left + pad, left + w + pad)
+    s_w = contrast.box_sum(I1, top + pad, top + h + pad, left + pad, left + w + pad)
+    q_w = contrast.box_sum(I2, top + pad, top + h + pad, left + pad, left + w + pad)
     return s_w, q_w, float(_span(M, top, h) * _span(N, left, w))
 
 
