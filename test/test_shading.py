@@ -292,6 +292,15 @@ def test_a_blurred_flat_disk_is_fitted_by_the_flat_top_not_by_a_sphere(blur, mon
         assert sphere_fit > flat_fit
 
 
+def sphere_silhouette(size: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """A disk of `radius` px centred in a size x size box and a sphere's unit normals over it
+    (zero outside), as a template's mask and surface normals."""
+    yy, xx = np.mgrid[:size, :size] - (size - 1) / 2
+    sphere = (yy ** 2 + xx ** 2 <= radius ** 2).astype(np.float64)
+    nz = np.sqrt(np.clip(1 - (yy ** 2 + xx ** 2) / radius ** 2, 0, 1))
+    return sphere, (np.stack([xx / radius, yy / radius, nz], -1) * sphere[..., None]).astype(np.float32)
+
+
 @pytest.mark.parametrize("shift", [5, 7, 9])
 def test_a_dark_disk_s_joined_shadow_is_left_out_of_the_shaded_fit(shift):
     """A dark flat disk (an upright cylinder's top from above) with its cast shadow joined to
@@ -303,9 +312,7 @@ def test_a_dark_disk_s_joined_shadow_is_left_out_of_the_shaded_fit(shift):
     top = (yy ** 2 + xx ** 2 <= 81).astype(np.float64)             # radius 9 px
     flat = np.zeros((size, size, 3), np.float32)
     flat[..., 2] = top
-    sphere = (yy ** 2 + xx ** 2 <= radius ** 2).astype(np.float64)
-    nz = np.sqrt(np.clip(1 - (yy ** 2 + xx ** 2) / radius ** 2, 0, 1))
-    normals = (np.stack([xx / radius, yy / radius, nz], -1) * sphere[..., None]).astype(np.float32)
+    sphere, normals = sphere_silhouette(size, radius)
     rr, cc = np.mgrid[:120, :120]
     X = np.full((120, 120), 0.7)
     X[(rr - 60) ** 2 + (cc - 60 - shift) ** 2 <= 81] -= 0.25       # the shadow, offset to the right
@@ -361,11 +368,8 @@ def test_the_fits_inside_the_image_are_least_squares_fits_at_every_centre_of_the
     equations) give each window's R^2 of plain least squares, and the border path's fits
     (normal equations window by window, from the integral images) agree where it is asked for
     windows inside the image; the best and its offset follow."""
-    size, radius, margin, reach = 25, 10.4, 6, 2
-    yy, xx = np.mgrid[:size, :size] - (size - 1) / 2
-    sphere = (yy ** 2 + xx ** 2 <= radius ** 2).astype(np.float64)
-    nz = np.sqrt(np.clip(1 - (yy ** 2 + xx ** 2) / radius ** 2, 0, 1))
-    normals = (np.stack([xx / radius, yy / radius, nz], -1) * sphere[..., None]).astype(np.float32)
+    radius, margin, reach = 10.4, 6, 2
+    sphere, normals = sphere_silhouette(25, radius)
     model = contrast.shaded_model(sphere, normals, margin)
     k, H, W = model.shape
     rng = np.random.default_rng(5)
@@ -396,11 +400,8 @@ def test_the_trimmed_fit_is_two_least_squares_passes(row, col, quantised):
     """contrast._trimmed_fit (normal equations from running sums, the left-out pixels chosen by a
     selection) gives the R^2 of two plain least-squares passes, wholly inside the image and where
     its border cuts the window; an 8-bit window's ties in the residuals break in pixel order."""
-    size, radius = 25, 10.4
-    yy, xx = np.mgrid[:size, :size] - (size - 1) / 2
-    sphere = (yy ** 2 + xx ** 2 <= radius ** 2).astype(np.float64)
-    nz = np.sqrt(np.clip(1 - (yy ** 2 + xx ** 2) / radius ** 2, 0, 1))
-    normals = (np.stack([xx / radius, yy / radius, nz], -1) * sphere[..., None]).astype(np.float32)
+    radius = 10.4
+    sphere, normals = sphere_silhouette(25, radius)
     model = contrast.shaded_model(sphere, normals, 6)
     rng = np.random.default_rng(11)
     rr, cc = np.mgrid[:120, :120]
