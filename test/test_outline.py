@@ -14,6 +14,7 @@ from atr_ros.core.detector_params import DETECTOR_PARAMS, detector_params
 from atr_ros.core.models import load_targets
 from atr_ros.core.params import resolve_values
 from atr_ros.core.pipeline import DetectorPipeline
+from atr_ros.core.templates import view_geometries
 from atr_ros.core.types import CANDIDATE_DTYPE
 from atr_ros.sim import simulate
 from atr_ros.sim.conditions import condition_scenario
@@ -197,9 +198,10 @@ def test_the_screen_of_every_other_azimuth_finds_the_full_maps_outline_peaks(run
     params = pipeline.params
     box = [m.name for m in models].index("box")
     tiles = pipeline._tiles(fr.camera, fr.pose, params)
+    sights = view_geometries(fr.camera, fr.pose, np.array([t.ground_point for t in tiles]))
     tcs = [cs.TileClass((t.row0, t.row1, t.col0, t.col1),
-                        pipeline._tile_prepared(fr.camera, fr.pose, t, params, params.detector_config().margin)[box])
-           for t in tiles]
+                        pipeline._tile_prepared(fr.camera, fr.pose, t, s, params, params.detector_config().margin)[box])
+           for t, s in zip(tiles, sights)]
     assert all(tc.prep.count > cs.OUTLINE_SCREEN_MIN_TEMPLATES for tc in tcs)       # the box's 9 azimuths
     field = outline.OutlineField(gray, cs.outline_reach([tc.prep for tc in tcs]))
     screened = cs.outline_found(field, tcs, 0.3, -1.0)      # every peak at 0.3, closed or not

@@ -13,6 +13,7 @@ from atr_ros.core import search
 from atr_ros.core.models import build_model, load_targets
 from atr_ros.core.pipeline import DetectorParams, DetectorPipeline, dedupe_across_tiles
 from atr_ros.core.records import DETECTION_DTYPE
+from atr_ros.core.templates import view_geometry
 from atr_ros.core.types import CANDIDATE_DTYPE
 from atr_ros.paths import config_path
 
@@ -232,12 +233,15 @@ def test_held_views_prepare_their_classes_once_and_turn_only_the_azimuths(models
     gray = synthetic_frame(models[:2], CAM, pose, [(0, 1.0, 25.0, 0.2)], seed=5)
     pipe.process(gray, CAM, pose)
     tile = pipe.last_report.tiles[0]
-    first = pipe._tile_prepared(CAM, pose, tile, params, params.template_margin)
-    assert all(a is b for a, b in zip(first, pipe._tile_prepared(CAM, pose, tile, params, params.template_margin)))
+    sight = view_geometry(CAM, pose, tile.ground_point)
+    first = pipe._tile_prepared(CAM, pose, tile, sight, params, params.template_margin)
+    assert all(a is b for a, b in zip(first, pipe._tile_prepared(CAM, pose, tile, sight, params,
+                                                                  params.template_margin)))
     yawed = CameraPose(pose.R @ euler_to_matrix(0.0, 0.0, math.radians(0.4)), pose.t)
-    turned = pipe._tile_prepared(CAM, yawed, tile, params, params.template_margin)
+    sight = view_geometry(CAM, yawed, tile.ground_point)
+    turned = pipe._tile_prepared(CAM, yawed, tile, sight, params, params.template_margin)
     fresh = [search.prepare(c, params.template_margin) for c in
-             pipe._tile_classes(CAM, yawed, tile, pipe.class_thresholds(), params)]
+             pipe._tile_classes(CAM, yawed, tile, sight, pipe.class_thresholds(), params)]
     assert pipe.bank.stats.misses == len(pipe.last_report.tiles)        # the view was held
     changed = False
     for p, q, base in zip(turned, fresh, first):

@@ -10,7 +10,7 @@ from atr_ros.core.camera import CameraPose, PinholeCamera, ground_points, projec
 from atr_ros.core.models import TargetModel, build_model, load_targets
 from atr_ros.core.raster import RasterTooLarge, rasterise_polygons
 from atr_ros.core.silhouette import RenderModel, SilhouetteRefused, render_silhouettes, window_centre, yaw_matrix
-from atr_ros.core.templates import TemplateBank, canonical_pose, view_geometry
+from atr_ros.core.templates import TemplateBank, canonical_pose, view_geometries, view_geometry
 from atr_ros.paths import config_path
 
 BARREL = (-0.28, 0.09, 0.0012, -0.0008, -0.01)
@@ -345,6 +345,27 @@ def test_canonical_decomposition_reproduces_the_view():
         Rz = yaw_matrix(-geo.beta)
         assert np.allclose(rebuilt.R, Rz @ pose.R, atol=1e-9)
         assert np.allclose(rebuilt.t, Rz @ (pose.t - g), atol=1e-7)
+
+
+def test_view_geometries_of_many_points_equal_each_points_own():
+    """The detector takes every tile's view geometry in one pass: the same values, to the last bit,
+    as each point's alone (the camera-frame product is taken point by point for that)."""
+    rng = np.random.default_rng(5)
+    cam = camera(BARREL)
+    for _ in range(40):
+        pose = CameraPose.looking_down([rng.uniform(-9, 9), rng.uniform(-9, 9), rng.uniform(20, 200)],
+                                       rng.uniform(20, 90), rng.uniform(0, 360))
+        pose = CameraPose(pose.R @ yaw_matrix(rng.uniform(-0.4, 0.4)), pose.t)
+        pts, ok = ground_points(cam, pose, np.column_stack([rng.uniform(0, 639, 24), rng.uniform(0, 479, 24)]))
+        pts = pts[ok]
+        together = view_geometries(cam, pose, pts)
+        assert len(together) == len(pts)
+        assert together == [view_geometries(cam, pose, p[None, :])[0] for p in pts]
+        assert together == [view_geometry(cam, pose, p) for p in pts]
+    pose = CameraPose.looking_down([0.0, 0.0, 50.0], 30.0, 0.0)
+    assert view_geometries(cam, pose, np.zeros((0, 3))) == []
+    with pytest.raises(ValueError, match="behind the camera"):
+        view_geometries(cam, pose, np.array([[0.0, 10.0, 0.0], [0.0, -100.0, 0.0]]))
 
 
 # -- refusals ---------------------------------------------------------------------------------

@@ -40,7 +40,7 @@ from atr_ros.core.detect import (add_outline_candidates, cluster_s1, contrast_pa
 from atr_ros.core.detector_params import BANK_FIELDS, SPECS, DetectorParams, class_thresholds
 from atr_ros.core.models import TargetModel
 from atr_ros.core.records import DETECTION_DTYPE, empty
-from atr_ros.core.templates import TemplateBank, ViewGeometry, view_geometry, wrap_azimuth, wrap_azimuths
+from atr_ros.core.templates import TemplateBank, ViewGeometry, view_geometries, wrap_azimuth, wrap_azimuths
 from atr_ros.core.types import CANDIDATE_DTYPE, ClassTemplates, Template
 
 @dataclass
@@ -180,7 +180,8 @@ class DetectorPipeline:
         thresholds = self.class_thresholds(params)
         clock.lap("planning")
         if config.statistic == "contrast":
-            prepared = [self._tile_prepared(camera, pose, tile, params, config.margin) for tile in tiles]
+            prepared = [self._tile_prepared(camera, pose, tile, sight, params, config.margin)
+                        for tile, sight in zip(tiles, _tile_sights(camera, pose, tiles))]
             cands, gate, shaded, outlined = self._contrast_frame(gray, tiles, prepared, thresholds, config, clock)
             kept, keep = settled(cands, gate, config, shaded)
             if outlined is not None:
@@ -193,9 +194,10 @@ class DetectorPipeline:
                                            candidates=len(cands), duplicates=0, stage_s=clock.seconds)
             return out
         frame_pixels = gray.size
+        sights = {_tile_key(t): s for t, s in zip(tiles, _tile_sights(camera, pose, tiles))}
 
         def classes_of(tile):
-            classes = self._tile_classes(camera, pose, tile, thresholds, params)
+            classes = self._tile_classes(camera, pose, tile, sights[_tile_key(tile)], thresholds, params)
             clock.lap("templates")
             return classes
 
@@ -348,7 +350,8 @@ class DetectorPipeline:
         tiles = self._tiles(camera, pose, params)
         if held_layout is None or self._layout is not held_layout:
             return False
-        return all(self._kept_view(camera, pose, tile, params)[2] is not None for tile in tiles)
+        return all(self._kept_view(camera, tile, sight, params)[2] is not None
+                   for tile, sight in zip(tiles, _tile_sights(camera, pose, tiles)))
 
     @staticmethod
     def _check_image(gray: np.ndarray, camera: PinholeCamera) -> None:
@@ -382,9 +385,9 @@ class DetectorPipeline:
         self._layout = (camera, params, up, height, tiles)
         return tiles
 
-    def _held_view(self, camera, pose, tile: SearchTile, params) -> tuple["_HeldView", float]:
+    def _held_view(self, camera, pose, tile: SearchTile, sight: ViewGeometry, params) -> tuple["_HeldView", float]:
         """The tile's templates and how far (radians) the image's "up" direction turned since
-        they were made.
+        they were made (`sight`: the tile's view geometry from `pose`, `_tile_sights`).
 
         The bank caches templates by quantised view geometry (1 degree, 2 % bins); noisy poses
         flip views across bin edges and would re-render every tile frame after frame. So each
@@ -393,7 +396,7 @@ class DetectorPipeline:
         labels follow the turn (exact, as the bank does). The bank's objects are shared: copied,
         never edited.
         """
-        key, geo, held = self._kept_view(camera, pose, tile, params)
+        key, geo, held = self._kept_view(camera, tile, sight, params)
         if held is not None:
             self._tile_views.move_to_end(key)
             self.held_views += 1
@@ -404,20 +407,21 @@ class DetectorPipeline:
             self._tile_views.popitem(last=False)
         return held, 0.0
 
-    def _kept_view(self, camera, pose, tile: SearchTile, params) -> tuple[tuple, ViewGeometry, "_HeldView | None"]:
-        """The tile's key, its view geometry from `pose`, and the view it holds when that is close
+    def _kept_view(self, camera, tile: SearchTile, sight: ViewGeometry, params
+                   ) -> tuple[tuple, ViewGeometry, "_HeldView | None"]:
+        """The tile's key, its view geometry (`sight`), and the view it holds when that is close
         enough to keep (`_close`; else None)."""
-        geo = view_geometry(camera, pose, tile.ground_point)
-        key = (tile.row0, tile.row1, tile.col0, tile.col1)
+        key = _tile_key(tile)
         held = self._tile_views.get(key)
-        if held is not None and held.camera == camera and _close(held.geo, geo, params):
-            return key, geo, held
-        return key, geo, None
+        if held is not None and held.camera == camera and _close(held.geo, sight, params):
+            return key, sight, held
+        return key, sight, None
 
-    def _tile_classes(self, camera, pose, tile: SearchTile, thresholds, params) -> list[ClassTemplates]:
+    def _tile_classes(self, camera, pose, tile: SearchTile, sight: ViewGeometry, thresholds, params
+                      ) -> list[ClassTemplates]:
         """The templates for the tile's ground point (`_held_view`), labelled with this view's
         azimuths, with the current thresholds."""
-        held, turn = self._held_view(camera, pose, tile, params)
+        held, turn = self._held_view(camera, pose, tile, sight, params)
         classes = held.classes
         if turn:
             classes = [replace(c, templates=[t.with_azimuth(wrap_azimuth(t.azimuth + turn,
@@ -425,11 +429,11 @@ class DetectorPipeline:
                                              for t in c.templates]) for c in classes]
         return [replace(c, t1=thresholds[c.class_id][0], t2=thresholds[c.class_id][1]) for c in classes]
 
-    def _tile_prepared(self, camera, pose, tile: SearchTile, params, margin: float) -> list:
+    def _tile_prepared(self, camera, pose, tile: SearchTile, sight: ViewGeometry, params, margin: float) -> list:
         """`search.prepare` of the tile's classes (`_tile_classes` without the thresholds; None
         for a class without templates here): prepared once per held view, only the azimuth
         labels turned each frame."""
-        held, turn = self._held_view(camera, pose, tile, params)
+        held, turn = self._held_view(camera, pose, tile, sight, params)
         base = held.prepared.get(margin)
         if base is None:
             base = held.prepared[margin] = [search.prepare(c, margin) if c.templates else None for c in held.classes]
@@ -478,6 +482,16 @@ def _pose_or_nominal(pose: CameraPose | None, params: DetectorParams) -> CameraP
     if params.nominal_altitude <= 0:
         raise ValueError("no camera pose for this frame (and nominal_altitude is 0)")
     return CameraPose.looking_down([0.0, 0.0, params.ground_height + params.nominal_altitude], 90.0)
+
+
+def _tile_key(tile: SearchTile) -> tuple[int, int, int, int]:
+    """The image rectangle a tile holds its view by."""
+    return tile.row0, tile.row1, tile.col0, tile.col1
+
+
+def _tile_sights(camera, pose, tiles: list[SearchTile]) -> list[ViewGeometry]:
+    """Each tile's view geometry from `pose` (of its ground point), all in one pass."""
+    return view_geometries(camera, pose, np.array([t.ground_point for t in tiles], float).reshape(-1, 3))
 
 
 def _close(a: ViewGeometry, b: ViewGeometry, params: DetectorParams) -> bool:

@@ -136,22 +136,38 @@ def view_geometry(camera: PinholeCamera, pose: CameraPose, ground_point) -> View
     g = np.asarray(ground_point, dtype=float).reshape(-1)
     if g.shape != (3,) or not np.all(np.isfinite(g)):
         raise ValueError(f"ground point must be 3 finite numbers, got {np.asarray(ground_point).tolist()}")
-    if not pose.t[2] - g[2] > 0:
-        raise ValueError(f"ground point {g.tolist()} is at or above the horizon: the camera "
+    return view_geometries(camera, pose, g[None, :])[0]
+
+
+def view_geometries(camera: PinholeCamera, pose: CameraPose, ground_points: np.ndarray) -> list[ViewGeometry]:
+    """`view_geometry` of each of some ground points ((N, 3), finite), the same values as one at a
+    time: each point is taken to the camera frame on its own (a batched product rounds
+    differently), every other step is per point. Raises ValueError like `view_geometry` for the
+    first point at or above the horizon or behind the camera."""
+    g = np.asarray(ground_points, dtype=float).reshape(-1, 3)
+    if not len(g):
+        return []
+    above = np.flatnonzero(~(pose.t[2] - g[:, 2] > 0))
+    if len(above):
+        raise ValueError(f"ground point {g[above[0]].tolist()} is at or above the horizon: the camera "
                          f"(z = {pose.t[2]:.3g} m) is not above it")
-    g_cam = pose.world_to_camera(g)[0]
-    if not g_cam[2] > NEAR_PLANE:
-        raise ValueError(f"ground point {g.tolist()} is behind the camera (depth {g_cam[2]:.3g} m)")
-    uv = camera.project(g_cam[None, :])[0][0]
-    phi, r = (float(x[0]) for x in elevation_range(pose, g[None, :]))
-    d = (g - pose.t) / r                       # line of sight, world
-    w = pose.R @ _UP_CAM                       # image "up", world
-    e = w - (w[2] / d[2]) * d                  # ground direction that appears "up" (d[2] < 0)
-    beta = math.atan2(e[1], e[0])
-    c, s = math.cos(beta), math.sin(beta)
-    rel = pose.t - g
-    bearing = math.atan2(-s * rel[0] + c * rel[1], c * rel[0] + s * rel[1])
-    return ViewGeometry(float(uv[0]), float(uv[1]), phi, r, beta, bearing)
+    g_cam = np.concatenate([pose.world_to_camera(p) for p in g])
+    behind = np.flatnonzero(~(g_cam[:, 2] > NEAR_PLANE))
+    if len(behind):
+        raise ValueError(f"ground point {g[behind[0]].tolist()} is behind the camera "
+                         f"(depth {g_cam[behind[0], 2]:.3g} m)")
+    uv = camera.project(g_cam)[0]
+    phi, r = elevation_range(pose, g)
+    sight = ((g - pose.t) / r[:, None]).tolist()    # line of sight, world
+    rel = (pose.t - g).tolist()
+    w0, w1, w2 = (pose.R @ _UP_CAM).tolist()        # image "up", world
+    out = []
+    for (u, v), p, rng, (d0, d1, d2), (x, y, _) in zip(uv.tolist(), phi.tolist(), r.tolist(), sight, rel):
+        k = w2 / d2                                 # the ground direction that appears "up" (d2 < 0)
+        beta = math.atan2(w1 - k * d1, w0 - k * d0)
+        c, s = math.cos(beta), math.sin(beta)
+        out.append(ViewGeometry(u, v, p, rng, beta, math.atan2(-s * x + c * y, c * x + s * y)))
+    return out
 
 
 def canonical_pose(camera: PinholeCamera, u: float, v: float, phi: float, r: float,
