@@ -446,3 +446,72 @@ def test_the_border_fits_integrals_are_those_of_the_regressors_products():
     assert np.allclose(regs_i[:, -1, -1], regs.sum(axis=(1, 2)), rtol=1e-12, atol=1e-9)
     index = contrast.pair_index(4)
     assert (index == index.T).all() and sorted(set(index.ravel())) == list(range(10))
+
+
+def test_boxes_and_upright_cylinders_are_walled_spheres_are_not():
+    for spec, walled in (({"name": "b", "shape": "box", "size": [2.0, 2.0, 1.0]}, True),
+                         ({"name": "c", "shape": "cylinder", "radius": 0.7, "height": 1.2}, True),
+                         ({"name": "s", "shape": "sphere", "radius": 0.8}, False)):
+        model, pose, t = one_template(spec)
+        assert RenderModel.from_model(model).walled is walled
+        assert t.surface.walled is walled
+
+
+def test_a_walled_silhouettes_side_stands_out_of_the_ground_only_where_it_is_there():
+    """`contrast.side_contrast` of a rendered cylinder (its top region and the wall below it)
+    painted on flat ground: high when the wall has a brightness of its own, near 0 where the wall's
+    pixels are the ground's (a cylinder's silhouette laid over a sphere's lit disk), NaN off the
+    image."""
+    model, pose, t = one_template({"name": "c", "shape": "cylinder", "radius": 0.7, "height": 1.2}, depression=55.0)
+    assert t.top is not None and (t.mask > 0).sum() > t.top.sum() + 20
+    m = 5
+    anchor = window_centre(t.mask.shape)
+    J, K = t.mask.shape
+    row, col = 40, 40
+    r0, c0 = row - anchor[0] - m, col - anchor[1] - m
+    rng = np.random.default_rng(3)
+    for wall, expect_high in ((0.55, True), (0.30, False)):
+        X = (0.30 + rng.normal(0.0, 0.01, (90, 90))).astype(np.float32)
+        inside = np.zeros_like(X, bool)
+        inside[r0 + m:r0 + m + J, c0 + m:c0 + m + K] = t.mask > 0
+        lit = np.zeros_like(X, bool)
+        lit[r0 + m:r0 + m + J, c0 + m:c0 + m + K] = t.top
+        X[inside] = wall
+        X[lit] = 0.9
+        v = contrast.side_contrast(X, t.mask, t.top, anchor, m, row, col)
+        assert (v > 0.5) if expect_high else (v < 0.1), (wall, v)
+    assert math.isnan(contrast.side_contrast(X, t.mask, t.top, anchor, m, 3, 3))
+
+
+class _Sided(_Fits):
+    """`_Fits` with each candidate's side contrast (`ShadedFits.side`)."""
+
+    def __init__(self, fits, iou, sides):
+        super().__init__(fits, iou)
+        self.sides = sides
+
+    def side(self, i):
+        return self.sides[i]
+
+
+def test_a_walled_class_gains_or_loses_evidence_by_its_sides_contrast():
+    from atr_ros.core.detect import WALL_SIDE_GAIN, WALL_SIDE_LEVEL
+    # a cylinder (z1 0.87) and a sphere (0.85) at one place, their shading alike: the cylinder's
+    # side on the ground (contrast 0.05) costs it the place; a side of its own keeps it
+    c, g = candidates([(50, 50, 2, 0.87), (51, 50, 1, 0.85)])
+    keep = compete(c, g, 0.5, competition_rank(c, 0.7, "fit"), declared_first=False)
+    assert keep.tolist() == [True, False]
+    fits = {0: 0.92, 1: 0.92}
+    plain = shaded_evidence(c, _Fits(fits, 0.85), 0.7)(0, {1: 1})
+    ev = shaded_evidence(c, _Sided(fits, 0.85, {0: 0.05, 1: float("nan")}), 0.7)
+    own, others = ev(0, {1: 1})
+    assert own == pytest.approx(plain[0] + WALL_SIDE_GAIN[0] * (0.05 - WALL_SIDE_LEVEL[0]))
+    assert others == {1: pytest.approx(plain[1][1])}
+    assert settle_by_evidence(c, g, 0.5, keep, ev).tolist() == [False, True]
+    ev = shaded_evidence(c, _Sided(fits, 0.85, {0: 1.5, 1: float("nan")}), 0.7)
+    assert settle_by_evidence(c, g, 0.5, keep, ev).tolist() == [True, False]
+    # a dark candidate's side is judged at the dark level
+    c["polarity"] = 1
+    ev = shaded_evidence(c, _Sided(fits, 0.85, {0: 0.05, 1: float("nan")}), 0.7)
+    assert ev(0, {1: 1})[0] == pytest.approx(shaded_evidence(c, _Fits(fits, 0.85), 0.7)(0, {1: 1})[0] +
+                                             WALL_SIDE_GAIN[1] * (0.05 - WALL_SIDE_LEVEL[1]))

@@ -293,6 +293,40 @@ def _sector_fits(X, sectors, ar, ac, margin, row, col, sign, n_sectors, min_pixe
     return e, fit
 
 
+#: The side's ring in `side_contrast`: surround pixels within this many steps (4-connected) of
+#: the silhouette's part below its top region.
+SIDE_RING_PX = 2
+#: `side_contrast` judges a side and its ring of at least this many pixels each.
+SIDE_MIN_PIXELS = 5
+
+
+def side_contrast(X: np.ndarray, mask: np.ndarray, top: np.ndarray, anchor: tuple[int, int], margin: int,
+                  row: int, col: int) -> float:
+    """How far a walled silhouette's side stands out of the ground beside it: the silhouette's
+    part below its top region (a box's or an upright cylinder's visible wall) against the
+    surround pixels within SIDE_RING_PX of it, |mean difference| over the window's standard
+    deviation, for the window centred at (row, col). A wall is seldom the ground's own
+    brightness; laid over a sphere's lit disk, a cylinder's silhouette has its side on the ground
+    there. NaN where the window leaves the image or the side or its ring has fewer than
+    SIDE_MIN_PIXELS pixels."""
+    M, N = X.shape
+    J, K = mask.shape
+    r0, c0 = row - anchor[0] - margin, col - anchor[1] - margin
+    H, W = J + 2 * margin, K + 2 * margin
+    if r0 < 0 or c0 < 0 or r0 + H > M or c0 + W > N:
+        return float("nan")
+    inside = np.zeros((H, W), bool)
+    inside[margin:margin + J, margin:margin + K] = np.asarray(mask) > 0
+    lit = np.zeros((H, W), bool)
+    lit[margin:margin + J, margin:margin + K] = np.asarray(top, bool)
+    side = inside & ~lit
+    ring = ndimage.binary_dilation(side, iterations=SIDE_RING_PX) & ~inside
+    if side.sum() < SIDE_MIN_PIXELS or ring.sum() < SIDE_MIN_PIXELS:
+        return float("nan")
+    win = X[r0:r0 + H, c0:c0 + W]
+    return float(abs(win[side].mean() - win[ring].mean()) / (win.std() + 1e-6))
+
+
 def enclosure_factor(e: float) -> float:
     """The score's factor for an enclosure e: 1 from ENCLOSURE_FLOOR up, falling linearly to 0
     at e = -1 ((1 + e) / (1 + ENCLOSURE_FLOOR) below the floor)."""

@@ -330,6 +330,15 @@ def fit_evidence(cands: np.ndarray, fit: np.ndarray | None = None):
 #: the third renderer's first seed (docs/suite.md "Whose silhouettes nearly coincide").
 SILHOUETTE_GAP_GAIN = 2.0
 
+#: A walled class's evidence at a contested place (`shaded_evidence`) gains WALL_SIDE_GAIN x (its
+#: side's contrast with the ground beside it, `contrast.side_contrast`, - WALL_SIDE_LEVEL), for
+#: bright and dark candidates: a cylinder's silhouette laid over a saturated sphere's lit disk
+#: has its side on the ground. The levels are a logistic fit's on the tuning seeds' contested
+#: places, the gains a quarter of that fit's, chosen on the tuning seeds (docs/suite.md "The
+#: cylinder's side").
+WALL_SIDE_GAIN = (0.016, 0.021)
+WALL_SIDE_LEVEL = (0.65, 1.08)
+
 
 def shaded_evidence(cands: np.ndarray, shaded, weight: float, fit: np.ndarray | None = None):
     """The evidence z1 (or `fit`, as `fit_evidence`) + weight x shaded fit (`contrast.shaded_fit`,
@@ -341,20 +350,32 @@ def shaded_evidence(cands: np.ndarray, shaded, weight: float, fit: np.ndarray | 
     sphere and an upright cylinder seen from above have one outline: for outline candidates the
     shading tells them apart. With `shaded.overlap(i, j)` (`ShadedFits`: the IoU of two
     candidates' silhouettes) a rival's evidence counts the gap in z1 only as far as the
-    silhouettes differ (SILHOUETTE_GAP_GAIN)."""
+    silhouettes differ (SILHOUETTE_GAP_GAIN). With `shaded.side(j)` (`ShadedFits`: a walled
+    class's side contrast, NaN for others) each walled class's evidence moves by WALL_SIDE_GAIN x
+    (side - WALL_SIDE_LEVEL)."""
     z1 = class_fit(cands) if fit is None else np.asarray(fit, np.float64)
     plain = fit_evidence(cands, z1)
     overlap = getattr(shaded, "overlap", None)
+    side = getattr(shaded, "side", None)
+
+    def wall(j: int) -> float:
+        v = float("nan") if side is None else side(j)
+        if not math.isfinite(v):
+            return 0.0
+        p = int(cands["polarity"][j] == 1)
+        return WALL_SIDE_GAIN[p] * (v - WALL_SIDE_LEVEL[p])
 
     def evidence(i: int, rv: dict) -> tuple[float, dict]:
         fits = [shaded(i)] + [shaded(j) for j in rv.values()]
         if not np.all(np.isfinite(fits)):
-            return plain(i, rv)
-        others = {}
-        for (c, j), f in zip(rv.items(), fits[1:]):
-            share = 1.0 if overlap is None else min(1.0, SILHOUETTE_GAP_GAIN * (1.0 - overlap(i, j)))
-            others[c] = float(z1[i] + share * (z1[j] - z1[i]) + weight * f)
-        return float(z1[i] + weight * fits[0]), others
+            own, others = plain(i, rv)
+        else:
+            others = {}
+            for (c, j), f in zip(rv.items(), fits[1:]):
+                share = 1.0 if overlap is None else min(1.0, SILHOUETTE_GAP_GAIN * (1.0 - overlap(i, j)))
+                others[c] = float(z1[i] + share * (z1[j] - z1[i]) + weight * f)
+            own = float(z1[i] + weight * fits[0])
+        return own + wall(i), {c: others[c] + wall(j) for c, j in rv.items()}
     return evidence
 
 
@@ -519,10 +540,11 @@ class ShadedFits:
     they were found (`shaded_evidence`). `index` maps the candidates asked for to those of
     `cands` (a subset's view)."""
 
-    def __init__(self, X: np.ndarray, cands: np.ndarray, preps: list, index=None, memo=None):
+    def __init__(self, X: np.ndarray, cands: np.ndarray, preps: list, index=None, memo=None, sides=None):
         self.X, self.cands, self.preps = X, cands, preps
         self.index = index
         self.memo: dict[int, float] = {} if memo is None else memo
+        self.sides: dict[int, float] = {} if sides is None else sides
 
     def _at(self, i: int) -> int:
         return int(i) if self.index is None else int(self.index[i])
@@ -542,14 +564,28 @@ class ShadedFits:
         placed = [self._placed(self._at(k)) for k in (i, j)]
         return search.mask_iou(*placed)
 
+    def side(self, i: int) -> float:
+        """Candidate i's `contrast.side_contrast` where its class is walled (its template's
+        surface says so) and its template has a top region; NaN elsewhere. Computed once."""
+        i = self._at(i)
+        if i not in self.sides:
+            cands, prep, a = self.cands, self.preps[i], int(self.cands["template"][i])
+            surface = prep.surfaces[a] if a < len(prep.surfaces) else None
+            tops = prep.layout.full.tops
+            top = None if tops is None else tops[a]
+            self.sides[i] = float("nan") if surface is None or not surface.walled or top is None else \
+                contrast.side_contrast(self.X, prep.masks[a], top, tuple(int(v) for v in prep.centres[a]),
+                                       int(prep.margins[a]), int(cands["wrow"][i]), int(cands["wcol"][i]))
+        return self.sides[i]
+
     def _placed(self, i: int):
         prep, a = self.preps[i], int(self.cands["template"][i])
         return prep.masks[a], prep.centres[a], (int(self.cands["wrow"][i]), int(self.cands["wcol"][i]))
 
     def subset(self, index) -> "ShadedFits":
-        """The same fits for the candidates `index` of these (the memo shared)."""
+        """The same fits for the candidates `index` of these (the memos shared)."""
         index = np.asarray(index) if self.index is None else np.asarray(self.index)[np.asarray(index)]
-        return ShadedFits(self.X, self.cands, self.preps, index, self.memo)
+        return ShadedFits(self.X, self.cands, self.preps, index, self.memo, self.sides)
 
 
 def shaded_fits(X: np.ndarray, cands: np.ndarray, preps: list) -> ShadedFits:

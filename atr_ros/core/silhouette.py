@@ -48,6 +48,11 @@ EDGE_SAMPLE_PX = 8.0
 UP_CONE_DEG = 30.0
 #: A top region smaller than this share of its silhouette is dropped (it cannot be told apart).
 MIN_TOP_SHARE = 0.15
+#: A model is walled (its body below the top region is upright walls: a box's, an upright
+#: cylinder's) when this share of the area of its faces that face neither up (UP_CONE_DEG) nor
+#: down lies within WALL_TILT_DEG of vertical; a sphere's is its curved limb.
+WALL_SHARE = 0.9
+WALL_TILT_DEG = 10.0
 
 
 class SilhouetteRefused(ValueError):
@@ -81,6 +86,8 @@ class RenderModel:
     parts: tuple[MeshPart, ...]
     #: (F, 3) vertex indices of the faces whose outward normal is within UP_CONE_DEG of +z
     up_faces: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.int64))
+    #: whether the body below the top region is upright walls (WALL_SHARE)
+    walled: bool = False
 
     @classmethod
     def from_model(cls, model: TargetModel) -> "RenderModel":
@@ -106,7 +113,18 @@ class RenderModel:
         lookup = {tuple(np.round(v, 9)): i for i, v in enumerate(allv)}
         up_faces = np.array([[lookup[tuple(np.round(mesh.vertices[k], 9))] for k in f]
                              for f in np.asarray(mesh.faces)[up]], dtype=np.int64).reshape(-1, 3)
-        return cls(name=name, vertices=allv, parts=tuple(parts), up_faces=up_faces)
+        return cls(name=name, vertices=allv, parts=tuple(parts), up_faces=up_faces, walled=_walled(mesh))
+
+
+def _walled(mesh: trimesh.Trimesh) -> bool:
+    """Whether WALL_SHARE of the area of the mesh's faces that face neither up nor down lies
+    within WALL_TILT_DEG of vertical."""
+    nz = np.asarray(mesh.face_normals)[:, 2]
+    area = np.asarray(mesh.area_faces)
+    side = (nz < math.cos(math.radians(UP_CONE_DEG))) & (nz > -math.cos(math.radians(UP_CONE_DEG)))
+    total = float(area[side].sum())
+    upright = float(area[side & (np.abs(nz) <= math.sin(math.radians(WALL_TILT_DEG)))].sum())
+    return total > 0 and upright >= WALL_SHARE * total
 
 
 def yaw_matrix(theta: float) -> np.ndarray:
@@ -280,6 +298,11 @@ class Surface:
         self._ground_point, self._yaw, self._mask, self._origin = ground_point, float(yaw), mask, origin
         self._normals = None
         self._lock = threading.Lock()
+
+    @property
+    def walled(self) -> bool:
+        """Whether the model's body below its top region is upright walls (RenderModel.walled)."""
+        return self._model.walled
 
     @property
     def normals(self) -> np.ndarray:
