@@ -515,3 +515,27 @@ def test_a_walled_class_gains_or_loses_evidence_by_its_sides_contrast():
     ev = shaded_evidence(c, _Sided(fits, 0.85, {0: 0.05, 1: float("nan")}), 0.7)
     assert ev(0, {1: 1})[0] == pytest.approx(shaded_evidence(c, _Fits(fits, 0.85), 0.7)(0, {1: 1})[0] +
                                              WALL_SIDE_GAIN[1] * (0.05 - WALL_SIDE_LEVEL[1]))
+
+
+def test_the_sides_contrast_is_its_definitions_the_ring_a_dilation_of_the_side():
+    rng = np.random.default_rng(8)
+    for _ in range(60):
+        J, K, m = int(rng.integers(6, 30)), int(rng.integers(6, 30)), int(rng.integers(2, 8))
+        mask = (rng.random((J, K)) < 0.8).astype(np.float32)
+        top = (rng.random((J, K)) < 0.4) & (mask > 0)
+        X = rng.random((80, 80)).astype(np.float32)
+        anchor, row, col = (J // 2, K // 2), 40 + int(rng.integers(-3, 4)), 40 + int(rng.integers(-3, 4))
+        H, W = J + 2 * m, K + 2 * m
+        r0, c0 = row - anchor[0] - m, col - anchor[1] - m
+        inside = np.zeros((H, W), bool)
+        inside[m:m + J, m:m + K] = mask > 0
+        lit = np.zeros((H, W), bool)
+        lit[m:m + J, m:m + K] = top
+        side = inside & ~lit
+        ring = ndimage.binary_dilation(side, iterations=contrast.SIDE_RING_PX) & ~inside
+        win = X[r0:r0 + H, c0:c0 + W].astype(np.float64)
+        v = contrast.side_contrast(X, mask, top, anchor, m, row, col)
+        if side.sum() < contrast.SIDE_MIN_PIXELS or ring.sum() < contrast.SIDE_MIN_PIXELS:
+            assert math.isnan(v)
+        else:
+            assert v == pytest.approx(abs(win[side].mean() - win[ring].mean()) / (win.std() + 1e-6), abs=1e-9)

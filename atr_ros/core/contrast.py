@@ -315,16 +315,57 @@ def side_contrast(X: np.ndarray, mask: np.ndarray, top: np.ndarray, anchor: tupl
     H, W = J + 2 * margin, K + 2 * margin
     if r0 < 0 or c0 < 0 or r0 + H > M or c0 + W > N:
         return float("nan")
-    inside = np.zeros((H, W), bool)
+    inside = np.zeros((H, W), np.bool_)
     inside[margin:margin + J, margin:margin + K] = np.asarray(mask) > 0
-    lit = np.zeros((H, W), bool)
+    lit = np.zeros((H, W), np.bool_)
     lit[margin:margin + J, margin:margin + K] = np.asarray(top, bool)
-    side = inside & ~lit
-    ring = ndimage.binary_dilation(side, iterations=SIDE_RING_PX) & ~inside
-    if side.sum() < SIDE_MIN_PIXELS or ring.sum() < SIDE_MIN_PIXELS:
+    s_side, n_side, s_ring, n_ring, spread = _side_sums(X[r0:r0 + H, c0:c0 + W], inside, lit, SIDE_RING_PX)
+    if n_side < SIDE_MIN_PIXELS or n_ring < SIDE_MIN_PIXELS:
         return float("nan")
-    win = X[r0:r0 + H, c0:c0 + W]
-    return float(abs(win[side].mean() - win[ring].mean()) / (win.std() + 1e-6))
+    return float(abs(s_side / n_side - s_ring / n_ring) / (spread + 1e-6))
+
+
+@numba.njit(cache=True, nogil=True)
+def _side_sums(win, inside, lit, reach):
+    """`side_contrast`'s sums in one pass: of the side (inside, not lit) and of its ring (outside,
+    within `reach` 4-connected steps of a side pixel: a dilation of the side `reach` times), their
+    counts, and the window's standard deviation."""
+    H, W = win.shape
+    s_side = 0.0
+    s_ring = 0.0
+    n_side = 0
+    n_ring = 0
+    total = 0.0
+    for i in range(H):
+        for j in range(W):
+            total += win[i, j]
+    mean = total / (H * W)
+    var = 0.0
+    for i in range(H):
+        for j in range(W):
+            v = np.float64(win[i, j])
+            var += (v - mean) * (v - mean)
+            if inside[i, j]:
+                if not lit[i, j]:
+                    s_side += v
+                    n_side += 1
+                continue
+            near = False
+            for di in range(-reach, reach + 1):
+                ii = i + di
+                if ii < 0 or ii >= H:
+                    continue
+                rest = reach - abs(di)
+                for jj in range(max(j - rest, 0), min(j + rest + 1, W)):
+                    if inside[ii, jj] and not lit[ii, jj]:
+                        near = True
+                        break
+                if near:
+                    break
+            if near:
+                s_ring += v
+                n_ring += 1
+    return s_side, n_side, s_ring, n_ring, np.sqrt(var / (H * W))
 
 
 def enclosure_factor(e: float) -> float:
