@@ -549,14 +549,20 @@ class ShadedFits:
     def _at(self, i: int) -> int:
         return int(i) if self.index is None else int(self.index[i])
 
+    def _template(self, i: int):
+        """Candidate i's (of `cands`) class, template index, surface (None for one made by hand),
+        window centre element, margin and window centre in the frame."""
+        prep, a = self.preps[i], int(self.cands["template"][i])
+        surface = prep.surfaces[a] if a < len(prep.surfaces) else None
+        return (prep, a, surface, tuple(int(v) for v in prep.centres[a]), int(prep.margins[a]),
+                int(self.cands["wrow"][i]), int(self.cands["wcol"][i]))
+
     def __call__(self, i: int) -> float:
         i = self._at(i)
         if i not in self.memo:
-            cands, prep, a = self.cands, self.preps[i], int(self.cands["template"][i])
-            surface = prep.surfaces[a] if a < len(prep.surfaces) else None
+            prep, a, surface, anchor, margin, row, col = self._template(i)
             self.memo[i] = float("nan") if surface is None else contrast.shaded_fit_of(
-                self.X, _shaded_model(prep, a, surface), tuple(int(v) for v in prep.centres[a]),
-                int(prep.margins[a]), int(cands["wrow"][i]), int(cands["wcol"][i]), contrast.SHADED_REACH,
+                self.X, _shaded_model(prep, a, surface), anchor, margin, row, col, contrast.SHADED_REACH,
                 contrast.SHADED_TRIM)
         return self.memo[i]
 
@@ -569,13 +575,11 @@ class ShadedFits:
         surface says so) and its template has a top region; NaN elsewhere. Computed once."""
         i = self._at(i)
         if i not in self.sides:
-            cands, prep, a = self.cands, self.preps[i], int(self.cands["template"][i])
-            surface = prep.surfaces[a] if a < len(prep.surfaces) else None
+            prep, a, surface, anchor, margin, row, col = self._template(i)
             tops = prep.layout.full.tops
             top = None if tops is None else tops[a]
             self.sides[i] = float("nan") if surface is None or not surface.walled or top is None else \
-                contrast.side_contrast(self.X, prep.masks[a], top, tuple(int(v) for v in prep.centres[a]),
-                                       int(prep.margins[a]), int(cands["wrow"][i]), int(cands["wcol"][i]))
+                contrast.side_contrast(self.X, prep.masks[a], top, anchor, margin, row, col)
         return self.sides[i]
 
     def _placed(self, i: int):

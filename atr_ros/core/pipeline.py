@@ -350,7 +350,7 @@ class DetectorPipeline:
         tiles = self._tiles(camera, pose, params)
         if held_layout is None or self._layout is not held_layout:
             return False
-        return all(self._kept_view(camera, tile, sight, params)[2] is not None
+        return all(self._kept_view(camera, tile, sight, params)[1] is not None
                    for tile, sight in zip(tiles, _tile_sights(camera, pose, tiles)))
 
     @staticmethod
@@ -396,26 +396,25 @@ class DetectorPipeline:
         labels follow the turn (exact, as the bank does). The bank's objects are shared: copied,
         never edited.
         """
-        key, geo, held = self._kept_view(camera, tile, sight, params)
+        key, held = self._kept_view(camera, tile, sight, params)
         if held is not None:
             self._tile_views.move_to_end(key)
             self.held_views += 1
-            return held, geo.beta - held.geo.beta
-        held = self._tile_views[key] = _HeldView(camera, geo, self.bank.for_view(camera, pose, tile.ground_point))
+            return held, sight.beta - held.geo.beta
+        held = self._tile_views[key] = _HeldView(camera, sight, self.bank.for_view(camera, pose, tile.ground_point))
         self._tile_views.move_to_end(key)
         while len(self._tile_views) > self._params.view_cache_size:
             self._tile_views.popitem(last=False)
         return held, 0.0
 
-    def _kept_view(self, camera, tile: SearchTile, sight: ViewGeometry, params
-                   ) -> tuple[tuple, ViewGeometry, "_HeldView | None"]:
-        """The tile's key, its view geometry (`sight`), and the view it holds when that is close
-        enough to keep (`_close`; else None)."""
+    def _kept_view(self, camera, tile: SearchTile, sight: ViewGeometry, params) -> tuple[tuple, "_HeldView | None"]:
+        """The tile's key and the view it holds when that is close enough to its view geometry
+        `sight` to keep (`_close`; else None)."""
         key = _tile_key(tile)
         held = self._tile_views.get(key)
         if held is not None and held.camera == camera and _close(held.geo, sight, params):
-            return key, sight, held
-        return key, sight, None
+            return key, held
+        return key, None
 
     def _tile_classes(self, camera, pose, tile: SearchTile, sight: ViewGeometry, thresholds, params
                       ) -> list[ClassTemplates]:
