@@ -315,19 +315,31 @@ def side_contrast(X: np.ndarray, mask: np.ndarray, top: np.ndarray, anchor: tupl
     H, W = J + 2 * margin, K + 2 * margin
     if r0 < 0 or c0 < 0 or r0 + H > M or c0 + W > N:
         return float("nan")
-    inside = np.zeros((H, W), np.bool_)
-    inside[margin:margin + J, margin:margin + K] = np.asarray(mask) > 0
-    lit = np.zeros((H, W), np.bool_)
-    lit[margin:margin + J, margin:margin + K] = np.asarray(top, bool)
-    s_side, n_side, s_ring, n_ring, spread = _side_sums(X[r0:r0 + H, c0:c0 + W], inside, lit, SIDE_RING_PX)
+    s_side, n_side, s_ring, n_ring, spread = _side_sums(X[r0:r0 + H, c0:c0 + W], np.asarray(mask),
+                                                        np.asarray(top, np.bool_), margin, SIDE_RING_PX)
     if n_side < SIDE_MIN_PIXELS or n_ring < SIDE_MIN_PIXELS:
         return float("nan")
     return float(abs(s_side / n_side - s_ring / n_ring) / (spread + 1e-6))
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _in_mask(mask, margin, i, j):
+    """Whether window pixel (i, j) lies in the silhouette `mask` placed `margin` in from the
+    window's corner."""
+    a, b = i - margin, j - margin
+    return 0 <= a < mask.shape[0] and 0 <= b < mask.shape[1] and mask[a, b] > 0
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _on_side(mask, top, margin, i, j):
+    """Whether window pixel (i, j) lies in the silhouette and not in its top region."""
+    return _in_mask(mask, margin, i, j) and not top[i - margin, j - margin]
+
+
 @numba.njit(cache=True, nogil=True)
-def _side_sums(win, inside, lit, reach):
-    """`side_contrast`'s sums in one pass: of the side (inside, not lit) and of its ring (outside,
+def _side_sums(win, mask, top, margin, reach):
+    """`side_contrast`'s sums in one pass over the window (the silhouette `mask` and its top
+    region `top` placed `margin` in): of the side (inside, not top) and of its ring (outside,
     within `reach` 4-connected steps of a side pixel: a dilation of the side `reach` times), their
     counts, and the window's standard deviation."""
     H, W = win.shape
@@ -345,8 +357,8 @@ def _side_sums(win, inside, lit, reach):
         for j in range(W):
             v = np.float64(win[i, j])
             var += (v - mean) * (v - mean)
-            if inside[i, j]:
-                if not lit[i, j]:
+            if _in_mask(mask, margin, i, j):
+                if not top[i - margin, j - margin]:
                     s_side += v
                     n_side += 1
                 continue
@@ -357,7 +369,7 @@ def _side_sums(win, inside, lit, reach):
                     continue
                 rest = reach - abs(di)
                 for jj in range(max(j - rest, 0), min(j + rest + 1, W)):
-                    if inside[ii, jj] and not lit[ii, jj]:
+                    if _on_side(mask, top, margin, ii, jj):
                         near = True
                         break
                 if near:

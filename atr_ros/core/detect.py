@@ -583,8 +583,8 @@ class ShadedFits:
         return self.sides[i]
 
     def _placed(self, i: int):
-        prep, a = self.preps[i], int(self.cands["template"][i])
-        return prep.masks[a], prep.centres[a], (int(self.cands["wrow"][i]), int(self.cands["wcol"][i]))
+        prep, a, _, _, _, row, col = self._template(i)
+        return prep.masks[a], prep.centres[a], (row, col)
 
     def subset(self, index) -> "ShadedFits":
         """The same fits for the candidates `index` of these (the memos shared)."""

@@ -107,21 +107,21 @@ class RenderModel:
                                   convex=bool(comp.is_convex),
                                   closed=bool(comp.is_watertight and comp.is_winding_consistent)))
             n += len(comp.vertices)
-        up = np.asarray(mesh.face_normals)[:, 2] >= math.cos(math.radians(UP_CONE_DEG))
+        nz = np.asarray(mesh.face_normals)[:, 2]
+        up = nz >= math.cos(math.radians(UP_CONE_DEG))
         # the split renumbers vertices: find each up face's corners among the parts' vertices
         allv = np.concatenate(verts)
         lookup = {tuple(np.round(v, 9)): i for i, v in enumerate(allv)}
         up_faces = np.array([[lookup[tuple(np.round(mesh.vertices[k], 9))] for k in f]
                              for f in np.asarray(mesh.faces)[up]], dtype=np.int64).reshape(-1, 3)
-        return cls(name=name, vertices=allv, parts=tuple(parts), up_faces=up_faces, walled=_walled(mesh))
+        walled = _walled(nz, np.asarray(mesh.area_faces), up)
+        return cls(name=name, vertices=allv, parts=tuple(parts), up_faces=up_faces, walled=walled)
 
 
-def _walled(mesh: trimesh.Trimesh) -> bool:
-    """Whether WALL_SHARE of the area of the mesh's faces that face neither up nor down lies
-    within WALL_TILT_DEG of vertical."""
-    nz = np.asarray(mesh.face_normals)[:, 2]
-    area = np.asarray(mesh.area_faces)
-    side = (nz < math.cos(math.radians(UP_CONE_DEG))) & (nz > -math.cos(math.radians(UP_CONE_DEG)))
+def _walled(nz: np.ndarray, area: np.ndarray, up: np.ndarray) -> bool:
+    """Whether WALL_SHARE of the area of the faces (their normals' z `nz`, areas `area`) that
+    face neither up (`up`) nor down lies within WALL_TILT_DEG of vertical."""
+    side = ~up & (nz > -math.cos(math.radians(UP_CONE_DEG)))
     total = float(area[side].sum())
     upright = float(area[side & (np.abs(nz) <= math.sin(math.radians(WALL_TILT_DEG)))].sum())
     return total > 0 and upright >= WALL_SHARE * total
